@@ -1,0 +1,639 @@
+//! Configuration: one ROS 2 params file drives `knr sim`, `knr controller` and `knr plant`.
+//!
+//! The file has the ROS 2 layout (`<node name or /**>: ros__parameters: {...}`); the
+//! `ros__parameters` maps of all node entries are deep-merged in file order, so a file written
+//! for `ros2 run ... --params-file` works here unchanged. Parameters are grouped as
+//! `plant.*`, `controller.*`, `koopman.*` and `sim.*`.
+//!
+//! Parsing is two-stage: serde into `Raw*` structs that reject unknown keys (with the full key
+//! path, via `serde_path_to_error`), then [`validate`] into typed, checked settings with defaults
+//! filled in. Every error names the file, the key and the reason. Settings are validated once,
+//! here; the numeric core trusts them afterwards.
+
+use crate::expr::Program;
+use crate::koopman::{Basis, HorizonVariant};
+use crate::newton::Derivative;
+use crate::plant::{DiffDrive, OdePlant, OverheadCrane, Plant, VanDerPol};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A configuration error: file, key (dotted path) and reason.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The file.
+    pub file: PathBuf,
+    /// Dotted key path, e.g. `koopman.basis[2]`.
+    pub key: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}: {}", self.file.display(), self.key, self.reason)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawParams {
+    #[serde(default)]
+    plant: RawPlant,
+    #[serde(default)]
+    controller: RawController,
+    #[serde(default)]
+    koopman: RawKoopman,
+    #[serde(default)]
+    sim: RawSim,
+}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawPlant {
+    model: Option<String>,
+    params: Option<BTreeMap<String, f64>>,
+    states: Option<Vec<String>>,
+    inputs: Option<Vec<String>>,
+    dynamics: Option<Vec<String>>,
+    initial_state: Option<Vec<f64>>,
+    rate_hz: Option<f64>,
+    substeps: Option<i64>,
+}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawController {
+    rate_hz: Option<f64>,
+    horizon_s: Option<f64>,
+    alpha: Option<f64>,
+    outputs: Option<Vec<String>>,
+    reference: Option<Vec<String>>,
+    u_min: Option<Vec<f64>>,
+    u_max: Option<Vec<f64>>,
+    state_timeout_s: Option<f64>,
+    damping: Option<f64>,
+    nr_derivative: Option<String>,
+    settle_s: Option<f64>,
+}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawKoopman {
+    basis: Option<Vec<String>>,
+    ridge: Option<f64>,
+    variant: Option<String>,
+    window_s: Option<f64>,
+    refit_period_s: Option<f64>,
+    explore_mode: Option<String>,
+    explore_s: Option<f64>,
+    explore_u_min: Option<Vec<f64>>,
+    explore_u_max: Option<Vec<f64>>,
+    trials: Option<i64>,
+    trial_s: Option<f64>,
+    trial_x_min: Option<Vec<f64>>,
+    trial_x_max: Option<Vec<f64>>,
+}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawSim {
+    tf_s: Option<f64>,
+    runs: Option<i64>,
+    seed: Option<i64>,
+}
+
+/// Which plant.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlantModel {
+    /// Built-in Van der Pol, parameter `mu`.
+    VanDerPol {
+        /// mu
+        mu: f64,
+    },
+    /// Built-in overhead crane.
+    OverheadCrane {
+        /// trolley mass (kg)
+        big_m: f64,
+        /// payload mass (kg)
+        m: f64,
+        /// rod length (m)
+        l: f64,
+        /// gravity (m/s^2)
+        g: f64,
+    },
+    /// Built-in differential-drive car.
+    DiffDrive {
+        /// wheel radius (m)
+        rho: f64,
+        /// track width (m)
+        d: f64,
+    },
+    /// Expression-defined ODE.
+    Ode {
+        /// `dx_i/dt` expressions
+        dynamics: Vec<String>,
+    },
+}
+
+/// Plant settings.
+#[derive(Clone, Debug)]
+pub struct PlantConfig {
+    /// Which model.
+    pub model: PlantModel,
+    /// State names (built-ins have fixed names).
+    pub states: Vec<String>,
+    /// Input names.
+    pub inputs: Vec<String>,
+    /// Initial state (default zeros).
+    pub initial_state: Vec<f64>,
+    /// Publish / integration rate of the plant node (Hz), default 100.
+    pub rate_hz: f64,
+    /// RK4 sub-steps per period, default 4.
+    pub substeps: usize,
+}
+
+impl PlantConfig {
+    /// Instantiate the plant.
+    pub fn build(&self) -> Arc<dyn Plant> {
+        match &self.model {
+            PlantModel::VanDerPol { mu } => Arc::new(VanDerPol::new(*mu)),
+            PlantModel::OverheadCrane { big_m, m, l, g } => Arc::new(OverheadCrane::new(*big_m, *m, *l, *g)),
+            PlantModel::DiffDrive { rho, d } => Arc::new(DiffDrive::new(*rho, *d)),
+            PlantModel::Ode { dynamics } => Arc::new(
+                OdePlant::new(&self.states, &self.inputs, dynamics).expect("validated at load"),
+            ),
+        }
+    }
+    /// n
+    pub fn n(&self) -> usize {
+        self.states.len()
+    }
+    /// m
+    pub fn m(&self) -> usize {
+        self.inputs.len()
+    }
+}
+
+/// Controller settings.
+#[derive(Clone, Debug)]
+pub struct ControllerConfig {
+    /// Tick rate (Hz), default 100. Also the Euler step and the data sampling step.
+    pub rate_hz: f64,
+    /// Look-ahead T (s), default 0.15.
+    pub horizon_s: f64,
+    /// Speed-up alpha (1/s), default 20.
+    pub alpha: f64,
+    /// Output expressions of the states (default: the first state).
+    pub outputs: Vec<String>,
+    /// Reference expressions of t; `None`: follow the reference topic.
+    pub reference: Option<Vec<String>>,
+    /// Input bounds.
+    pub u_min: Vec<f64>,
+    /// Input bounds.
+    pub u_max: Vec<f64>,
+    /// State older than this is stale (s), default 0.5.
+    pub state_timeout_s: f64,
+    /// Relative damping of the least-squares inverse, default 1e-3.
+    pub damping: f64,
+    /// dg/du of the model-based NR baseline, default finite differences.
+    pub nr_derivative: Derivative,
+    /// Settling time excluded from the settled MSE (s), default 2.
+    pub settle_s: f64,
+}
+
+impl ControllerConfig {
+    /// Control period (s).
+    pub fn dt(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// How the controller explores before the first model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExploreMode {
+    /// Random excitation from wherever the plant is.
+    Free,
+    /// The paper's protocol: trials from random initial states (needs a reset service online).
+    Trials,
+}
+
+/// Koopman / identification settings.
+#[derive(Clone, Debug)]
+pub struct KoopmanConfig {
+    /// Basis functions (first n are the states). Default: the states.
+    pub basis: Vec<String>,
+    /// Ridge (dimensionless, on unit-RMS regressors), default 1e-8.
+    pub ridge: f64,
+    /// Horizon map variant, default discrete.
+    pub variant: HorizonVariant,
+    /// Rolling window (s), default 20.
+    pub window_s: f64,
+    /// Refit period (s), default 1.
+    pub refit_period_s: f64,
+    /// Exploration mode, default free.
+    pub explore_mode: ExploreMode,
+    /// Free exploration time (s), default 20.
+    pub explore_s: f64,
+    /// Excitation / data box for inputs (default: u_min/u_max).
+    pub explore_u_min: Vec<f64>,
+    /// Excitation / data box for inputs.
+    pub explore_u_max: Vec<f64>,
+    /// Ns, default 10.
+    pub trials: usize,
+    /// Ts (s), default 2.
+    pub trial_s: f64,
+    /// Box of random initial states for the trials (default [-1, 1]^n).
+    pub trial_x_min: Vec<f64>,
+    /// Box of random initial states for the trials.
+    pub trial_x_max: Vec<f64>,
+}
+
+/// Offline simulation settings.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    /// Final time tf (s), default 20.
+    pub tf_s: f64,
+    /// Runs, default 10.
+    pub runs: usize,
+    /// Base seed, default 1.
+    pub seed: u64,
+}
+
+/// A validated configuration.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// Where it came from.
+    pub source: PathBuf,
+    /// Plant.
+    pub plant: PlantConfig,
+    /// Controller.
+    pub controller: ControllerConfig,
+    /// Koopman.
+    pub koopman: KoopmanConfig,
+    /// Simulation.
+    pub sim: SimConfig,
+}
+
+impl Config {
+    /// Load and validate a file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.to_path_buf(),
+            key: "(file)".into(),
+            reason: e.to_string(),
+        })?;
+        Self::from_str(&text, path)
+    }
+
+    /// Parse and validate text; `path` names it in errors.
+    pub fn from_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        let err = |key: &str, reason: String| ConfigError {
+            file: path.to_path_buf(),
+            key: key.to_string(),
+            reason,
+        };
+        let doc: serde_yaml_ng::Value =
+            serde_yaml_ng::from_str(text).map_err(|e| err("(yaml)", e.to_string()))?;
+        let top = match doc {
+            serde_yaml_ng::Value::Mapping(m) => m,
+            serde_yaml_ng::Value::Null => return Err(err("(top)", "the file is empty".into())),
+            _ => return Err(err("(top)", "expected a mapping of node names to ros__parameters".into())),
+        };
+        let mut merged = serde_yaml_ng::Mapping::new();
+        for (node, body) in top {
+            let node_name = node.as_str().map(str::to_string).unwrap_or_else(|| format!("{node:?}"));
+            let params = match body {
+                serde_yaml_ng::Value::Mapping(mut b) => {
+                    let p = b.remove("ros__parameters");
+                    if let Some((k, _)) = b.into_iter().next() {
+                        return Err(err(
+                            &format!("{node_name}.{}", k.as_str().unwrap_or("?")),
+                            "unknown key: a node entry holds only ros__parameters".into(),
+                        ));
+                    }
+                    p.ok_or_else(|| err(&node_name, "missing ros__parameters".into()))?
+                }
+                _ => return Err(err(&node_name, "expected a mapping with ros__parameters".into())),
+            };
+            match params {
+                serde_yaml_ng::Value::Mapping(p) => deep_merge(&mut merged, p),
+                serde_yaml_ng::Value::Null => {}
+                _ => return Err(err(&format!("{node_name}.ros__parameters"), "expected a mapping".into())),
+            }
+        }
+        let raw: RawParams = serde_path_to_error::deserialize(serde_yaml_ng::Value::Mapping(merged)).map_err(|e| {
+            let key = e.path().to_string();
+            err(if key == "." { "(top)" } else { &key }, e.into_inner().to_string())
+        })?;
+        let mut config = validate(raw).map_err(|(key, reason)| err(&key, reason))?;
+        config.source = path.to_path_buf();
+        Ok(config)
+    }
+}
+
+fn deep_merge(into: &mut serde_yaml_ng::Mapping, from: serde_yaml_ng::Mapping) {
+    for (k, v) in from {
+        match (into.get_mut(&k), v) {
+            (Some(serde_yaml_ng::Value::Mapping(a)), serde_yaml_ng::Value::Mapping(b)) => deep_merge(a, b),
+            (_, v) => {
+                into.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Names of the expression language's functions (not usable as variable names).
+const FUNCTIONS: &[&str] = &[
+    "sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "atan2", "min", "max", "if",
+];
+
+type VResult<T> = Result<T, (String, String)>;
+
+fn bad<T>(key: &str, reason: impl Into<String>) -> VResult<T> {
+    Err((key.to_string(), reason.into()))
+}
+
+fn positive(key: &str, v: Option<f64>, default: f64) -> VResult<f64> {
+    let v = v.unwrap_or(default);
+    if v > 0.0 && v.is_finite() {
+        Ok(v)
+    } else {
+        bad(key, format!("must be a positive number, is {v}"))
+    }
+}
+
+fn non_negative(key: &str, v: Option<f64>, default: f64) -> VResult<f64> {
+    let v = v.unwrap_or(default);
+    if v >= 0.0 && v.is_finite() {
+        Ok(v)
+    } else {
+        bad(key, format!("must be a non-negative number, is {v}"))
+    }
+}
+
+fn vector(key: &str, v: Option<Vec<f64>>, len: usize, default: impl FnOnce() -> Vec<f64>) -> VResult<Vec<f64>> {
+    let v = v.unwrap_or_else(default);
+    if v.len() != len {
+        return bad(key, format!("needs {len} values, has {}", v.len()));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return bad(&format!("{key}[{i}]"), "must be finite");
+    }
+    Ok(v)
+}
+
+fn ordered_box(lo_key: &str, lo: &[f64], hi_key: &str, hi: &[f64], strict: bool) -> VResult<()> {
+    for i in 0..lo.len() {
+        if (strict && lo[i] >= hi[i]) || (!strict && lo[i] > hi[i]) {
+            return bad(
+                &format!("{lo_key}[{i}]"),
+                format!("must be {} {hi_key}[{i}] ({} vs {})", if strict { "below" } else { "at most" }, lo[i], hi[i]),
+            );
+        }
+    }
+    Ok(())
+}
+
+fn count(key: &str, v: Option<i64>, default: i64) -> VResult<usize> {
+    let v = v.unwrap_or(default);
+    if v >= 1 {
+        Ok(v as usize)
+    } else {
+        bad(key, format!("must be at least 1, is {v}"))
+    }
+}
+
+/// Compile expressions (each over `vars`) to check them, naming the bad one.
+fn check_exprs(key: &str, srcs: &[String], vars: &[&str]) -> VResult<()> {
+    for (i, s) in srcs.iter().enumerate() {
+        Program::compile(&[s.as_str()], vars, &[]).map_err(|e| (format!("{key}[{i}]"), format!("\"{s}\": {e}")))?;
+    }
+    Ok(())
+}
+
+fn names(key: &str, v: Vec<String>) -> VResult<Vec<String>> {
+    if v.is_empty() {
+        return bad(key, "must not be empty");
+    }
+    for (i, n) in v.iter().enumerate() {
+        let ok = n.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+            && n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !ok {
+            return bad(&format!("{key}[{i}]"), format!("\"{n}\" is not a valid variable name"));
+        }
+        if n == "t" || n == "pi" || FUNCTIONS.contains(&n.as_str()) {
+            return bad(&format!("{key}[{i}]"), format!("\"{n}\" is reserved"));
+        }
+        if v[..i].contains(n) {
+            return bad(&format!("{key}[{i}]"), format!("\"{n}\" appears twice"));
+        }
+    }
+    Ok(v)
+}
+
+fn validate(raw: RawParams) -> VResult<Config> {
+    // ---- plant
+    let p = raw.plant;
+    let model_name = p.model.clone().unwrap_or_else(|| "van_der_pol".into());
+    let mut params = p.params.clone().unwrap_or_default();
+    let mut param = |name: &str, default: f64| -> VResult<f64> {
+        let key = format!("plant.params.{name}");
+        positive(&key, params.remove(name), default)
+    };
+    let (model, states, inputs) = match model_name.as_str() {
+        "van_der_pol" => (
+            PlantModel::VanDerPol { mu: param("mu", 1.0)? },
+            vec!["x1".to_string(), "x2".into()],
+            vec!["u1".to_string()],
+        ),
+        "overhead_crane" => (
+            PlantModel::OverheadCrane {
+                big_m: param("M", 6.5)?,
+                m: param("m", 0.5)?,
+                l: param("l", 0.75)?,
+                g: param("g", 9.81)?,
+            },
+            vec!["x".to_string(), "xdot".into(), "theta".into(), "thetadot".into()],
+            vec!["F".to_string()],
+        ),
+        "diff_drive" => (
+            PlantModel::DiffDrive {
+                rho: param("rho", 0.1)?,
+                d: param("D", 0.4)?,
+            },
+            vec!["x".to_string(), "y".into(), "theta".into()],
+            vec!["wL".to_string(), "wR".into()],
+        ),
+        "ode" => {
+            let states = names("plant.states", p.states.clone().unwrap_or_default())?;
+            let inputs = names("plant.inputs", p.inputs.clone().unwrap_or_default())?;
+            if let Some(dup) = inputs.iter().find(|i| states.contains(i)) {
+                return bad("plant.inputs", format!("\"{dup}\" is also a state name"));
+            }
+            let dynamics = p.dynamics.clone().ok_or(("plant.dynamics".to_string(), "required for model: ode".to_string()))?;
+            if dynamics.len() != states.len() {
+                return bad(
+                    "plant.dynamics",
+                    format!("needs one expression per state ({}), has {}", states.len(), dynamics.len()),
+                );
+            }
+            let vars: Vec<&str> = states.iter().chain(&inputs).map(String::as_str).collect();
+            check_exprs("plant.dynamics", &dynamics, &vars)?;
+            (PlantModel::Ode { dynamics }, states, inputs)
+        }
+        other => {
+            return bad(
+                "plant.model",
+                format!("unknown model \"{other}\" (known: van_der_pol, overhead_crane, diff_drive, ode)"),
+            )
+        }
+    };
+    if let Some(k) = params.keys().next() {
+        return bad(&format!("plant.params.{k}"), format!("unknown parameter for model {model_name}"));
+    }
+    if model_name != "ode" {
+        for (k, v) in [("states", p.states.is_some()), ("inputs", p.inputs.is_some()), ("dynamics", p.dynamics.is_some())] {
+            if v {
+                return bad(&format!("plant.{k}"), format!("only for model: ode (built-in {model_name} has fixed names)"));
+            }
+        }
+    }
+    let (n, m) = (states.len(), inputs.len());
+    let plant = PlantConfig {
+        initial_state: vector("plant.initial_state", p.initial_state, n, || vec![0.0; n])?,
+        rate_hz: positive("plant.rate_hz", p.rate_hz, 100.0)?,
+        substeps: count("plant.substeps", p.substeps, 4)?,
+        model,
+        states,
+        inputs,
+    };
+    let svars: Vec<&str> = plant.states.iter().map(String::as_str).collect();
+    let xuvars: Vec<&str> = plant.states.iter().chain(&plant.inputs).map(String::as_str).collect();
+
+    // ---- controller
+    let c = raw.controller;
+    let outputs = c.outputs.unwrap_or_else(|| vec![plant.states[0].clone()]);
+    if outputs.is_empty() {
+        return bad("controller.outputs", "must not be empty");
+    }
+    check_exprs("controller.outputs", &outputs, &svars)?;
+    if let Some(r) = &c.reference {
+        if r.len() != outputs.len() {
+            return bad(
+                "controller.reference",
+                format!("needs one expression per output ({}), has {}", outputs.len(), r.len()),
+            );
+        }
+        check_exprs("controller.reference", r, &["t"])?;
+    }
+    let u_min = vector("controller.u_min", c.u_min, m, || vec![-1e6; m])?;
+    let u_max = vector("controller.u_max", c.u_max, m, || vec![1e6; m])?;
+    ordered_box("controller.u_min", &u_min, "controller.u_max", &u_max, true)?;
+    let nr_derivative = match c.nr_derivative.as_deref().unwrap_or("finite_difference") {
+        "finite_difference" => Derivative::FiniteDifference,
+        "sensitivity" => Derivative::Sensitivity,
+        o => return bad("controller.nr_derivative", format!("\"{o}\" is not one of finite_difference, sensitivity")),
+    };
+    let controller = ControllerConfig {
+        rate_hz: positive("controller.rate_hz", c.rate_hz, 100.0)?,
+        horizon_s: positive("controller.horizon_s", c.horizon_s, 0.15)?,
+        alpha: positive("controller.alpha", c.alpha, 20.0)?,
+        state_timeout_s: positive("controller.state_timeout_s", c.state_timeout_s, 0.5)?,
+        damping: positive("controller.damping", c.damping, 1e-3)?,
+        settle_s: non_negative("controller.settle_s", c.settle_s, 2.0)?,
+        outputs,
+        reference: c.reference,
+        u_min,
+        u_max,
+        nr_derivative,
+    };
+
+    // ---- koopman
+    let k = raw.koopman;
+    let basis = k.basis.unwrap_or_else(|| plant.states.clone());
+    check_exprs("koopman.basis", &basis, &xuvars)?;
+    Basis::new(&basis, &plant.states, &plant.inputs).map_err(|e| ("koopman.basis".to_string(), e.to_string()))?;
+    let variant = match k.variant.as_deref().unwrap_or("discrete") {
+        "discrete" => HorizonVariant::Discrete,
+        "continuous" => HorizonVariant::Continuous,
+        o => return bad("koopman.variant", format!("\"{o}\" is not one of discrete, continuous")),
+    };
+    let explore_mode = match k.explore_mode.as_deref().unwrap_or("free") {
+        "free" => ExploreMode::Free,
+        "trials" => ExploreMode::Trials,
+        o => return bad("koopman.explore_mode", format!("\"{o}\" is not one of free, trials")),
+    };
+    let explore_u_min = vector("koopman.explore_u_min", k.explore_u_min, m, || controller.u_min.clone())?;
+    let explore_u_max = vector("koopman.explore_u_max", k.explore_u_max, m, || controller.u_max.clone())?;
+    ordered_box("koopman.explore_u_min", &explore_u_min, "koopman.explore_u_max", &explore_u_max, true)?;
+    let trial_x_min = vector("koopman.trial_x_min", k.trial_x_min, n, || vec![-1.0; n])?;
+    let trial_x_max = vector("koopman.trial_x_max", k.trial_x_max, n, || vec![1.0; n])?;
+    ordered_box("koopman.trial_x_min", &trial_x_min, "koopman.trial_x_max", &trial_x_max, false)?;
+    let koopman = KoopmanConfig {
+        ridge: non_negative("koopman.ridge", k.ridge, 1e-8)?,
+        window_s: positive("koopman.window_s", k.window_s, 20.0)?,
+        refit_period_s: positive("koopman.refit_period_s", k.refit_period_s, 1.0)?,
+        explore_s: non_negative("koopman.explore_s", k.explore_s, 20.0)?,
+        trials: count("koopman.trials", k.trials, 10)?,
+        trial_s: positive("koopman.trial_s", k.trial_s, 2.0)?,
+        basis,
+        variant,
+        explore_mode,
+        explore_u_min,
+        explore_u_max,
+        trial_x_min,
+        trial_x_max,
+    };
+
+    // ---- sim
+    let s = raw.sim;
+    let seed = s.seed.unwrap_or(1);
+    if seed < 0 {
+        return bad("sim.seed", format!("must be non-negative, is {seed}"));
+    }
+    let sim = SimConfig {
+        tf_s: positive("sim.tf_s", s.tf_s, 20.0)?,
+        runs: count("sim.runs", s.runs, 10)?,
+        seed: seed as u64,
+    };
+    Ok(Config {
+        source: PathBuf::new(),
+        plant,
+        controller,
+        koopman,
+        sim,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> Result<Config, ConfigError> {
+        Config::from_str(text, Path::new("test.yaml"))
+    }
+
+    #[test]
+    fn minimal_file_gets_defaults() {
+        let c = load("/**:\n  ros__parameters:\n    plant:\n      model: van_der_pol\n").unwrap();
+        assert_eq!(c.plant.states, vec!["x1", "x2"]);
+        assert_eq!(c.controller.alpha, 20.0);
+        assert_eq!(c.koopman.basis, vec!["x1", "x2"]);
+        assert_eq!(c.sim.runs, 10);
+    }
+
+    #[test]
+    fn node_entries_merge_in_order() {
+        let c = load(
+            "/**:\n  ros__parameters:\n    controller: {alpha: 10.0, horizon_s: 0.2}\nknr_controller:\n  ros__parameters:\n    controller: {alpha: 15}\n",
+        )
+        .unwrap();
+        assert_eq!(c.controller.alpha, 15.0);
+        assert_eq!(c.controller.horizon_s, 0.2);
+    }
+}

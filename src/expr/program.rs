@@ -1,0 +1,461 @@
+//! Compilation of expression trees to flat postfix tapes, and allocation-free evaluation.
+
+use super::ast::{Ast, BinOp, Func1, Func2};
+use super::parse::{check_vars, parse_spanned};
+use super::ExprError;
+
+/// Size of the fixed evaluation stack; a tape needing more slots is rejected at compile time
+/// with [`ExprError::TooDeep`].
+pub const MAX_STACK: usize = 64;
+
+/// One tape instruction. Operands are popped from / results pushed onto the evaluation stack.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Op {
+    Const(f64),
+    Var(u32),
+    Add,
+    Sub,
+    Mul,
+    Div,
+    Neg,
+    Square,
+    PowI(i32),
+    Powf,
+    Sqrt,
+    Sin,
+    Cos,
+    Tan,
+    Exp,
+    Log,
+    Abs,
+    Tanh,
+    Atan2,
+    Min,
+    Max,
+    Lt,
+    Le,
+    Gt,
+    Ge,
+    /// `[c, a, b] -> if c != 0 { a } else { b }`
+    Select,
+}
+
+impl Op {
+    /// Net change of the stack pointer.
+    fn stack_effect(self) -> isize {
+        match self {
+            Op::Const(_) | Op::Var(_) => 1,
+            Op::Neg
+            | Op::Square
+            | Op::PowI(_)
+            | Op::Sqrt
+            | Op::Sin
+            | Op::Cos
+            | Op::Tan
+            | Op::Exp
+            | Op::Log
+            | Op::Abs
+            | Op::Tanh => 0,
+            Op::Select => -2,
+            _ => -1,
+        }
+    }
+}
+
+/// How one output (or one Jacobian entry) is produced.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Slot {
+    /// Identically zero (structural zero of the Jacobian).
+    Zero,
+    /// A constant.
+    Const(f64),
+    /// A copy of `vars[k]`.
+    Var(u32),
+    /// Run `ops[start..end]`.
+    Tape(u32, u32),
+}
+
+/// A compiled set of expressions over a fixed variable list, optionally with exact partial
+/// derivatives with respect to a subset of the variables.
+///
+/// Immutable, `Send + Sync`, cheap to clone. Evaluation never allocates and never fails
+/// (domain errors such as `log(-1)` yield NaN like the corresponding `f64` methods).
+#[derive(Clone, Debug)]
+pub struct Program {
+    sources: Vec<String>,
+    vars: Vec<String>,
+    diff_vars: Vec<String>,
+    /// Simplified tree of each output.
+    asts: Vec<Ast>,
+    ops: Vec<Op>,
+    outputs: Vec<Slot>,
+    /// Row-major `n_outputs x n_diff`.
+    jac: Vec<Slot>,
+}
+
+impl Program {
+    /// Parses and compiles `sources` over the variables `vars` (in the order of the slice later
+    /// given to [`eval`](Self::eval)), with partial derivatives w.r.t. `diff_vars` (a subset of
+    /// `vars`, possibly empty).
+    ///
+    /// Errors are wrapped in [`ExprError::InExpression`] naming the failing expression.
+    pub fn compile(
+        sources: &[&str],
+        vars: &[&str],
+        diff_vars: &[&str],
+    ) -> Result<Program, ExprError> {
+        check_var_lists(vars, diff_vars)?;
+        let mut asts = Vec::with_capacity(sources.len());
+        for (index, src) in sources.iter().enumerate() {
+            let wrap = |e| in_expr(index, src, e);
+            let (ast, used) = parse_spanned(src).map_err(wrap)?;
+            check_vars(&used, vars).map_err(wrap)?;
+            asts.push(ast);
+        }
+        let texts = sources.iter().map(|s| s.to_string()).collect();
+        Self::build(&asts, texts, vars, diff_vars)
+    }
+
+    /// Like [`compile`](Self::compile) for already parsed trees. Unknown variables are reported
+    /// with `pos: 0`; [`sources`](Self::sources) holds the trees' `Display` forms.
+    pub fn from_asts(
+        asts: &[Ast],
+        vars: &[&str],
+        diff_vars: &[&str],
+    ) -> Result<Program, ExprError> {
+        check_var_lists(vars, diff_vars)?;
+        let texts: Vec<String> = asts.iter().map(|a| a.to_string()).collect();
+        for (index, ast) in asts.iter().enumerate() {
+            let mut used = Vec::new();
+            ast.visit_vars(&mut |n| used.push((n.to_string(), 0)));
+            check_vars(&used, vars).map_err(|e| in_expr(index, &texts[index], e))?;
+        }
+        Self::build(asts, texts, vars, diff_vars)
+    }
+
+    fn build(
+        asts: &[Ast],
+        sources: Vec<String>,
+        vars: &[&str],
+        diff_vars: &[&str],
+    ) -> Result<Program, ExprError> {
+        let mut p = Program {
+            sources,
+            vars: vars.iter().map(|s| s.to_string()).collect(),
+            diff_vars: diff_vars.iter().map(|s| s.to_string()).collect(),
+            asts: Vec::with_capacity(asts.len()),
+            ops: Vec::new(),
+            outputs: Vec::with_capacity(asts.len()),
+            jac: Vec::with_capacity(asts.len() * diff_vars.len()),
+        };
+        for (index, ast) in asts.iter().enumerate() {
+            let text = p.sources[index].clone();
+            let wrap = |e| in_expr(index, &text, e);
+            let simplified = ast.simplify();
+            let slot = p.add(&simplified).map_err(wrap)?;
+            p.outputs.push(slot);
+            for name in diff_vars {
+                let d = simplified.derivative(name);
+                let slot = p.add(&d).map_err(wrap)?;
+                p.jac.push(slot);
+            }
+            p.asts.push(simplified);
+        }
+        Ok(p)
+    }
+
+    /// Compiles one simplified tree into a slot (appending to the tape if needed).
+    fn add(&mut self, ast: &Ast) -> Result<Slot, ExprError> {
+        match ast {
+            Ast::Num(v) if *v == 0.0 => return Ok(Slot::Zero),
+            Ast::Num(v) => return Ok(Slot::Const(*v)),
+            Ast::Var(name) => return Ok(Slot::Var(self.var_index(name)?)),
+            _ => {}
+        }
+        let start = self.ops.len();
+        let mut ops = std::mem::take(&mut self.ops);
+        let res = self.emit(ast, &mut ops);
+        self.ops = ops;
+        if let Err(e) = res {
+            self.ops.truncate(start);
+            return Err(e);
+        }
+        let (mut sp, mut max) = (0isize, 0isize);
+        for op in &self.ops[start..] {
+            sp += op.stack_effect();
+            max = max.max(sp);
+        }
+        if max > MAX_STACK as isize || self.ops.len() > u32::MAX as usize {
+            self.ops.truncate(start);
+            return Err(ExprError::TooDeep { max: MAX_STACK });
+        }
+        Ok(Slot::Tape(start as u32, self.ops.len() as u32))
+    }
+
+    fn var_index(&self, name: &str) -> Result<u32, ExprError> {
+        self.vars
+            .iter()
+            .position(|v| v == name)
+            .map(|k| k as u32)
+            .ok_or_else(|| ExprError::UnknownVariable {
+                name: name.to_string(),
+                pos: 0,
+                known: self.vars.clone(),
+            })
+    }
+
+    fn emit(&self, ast: &Ast, ops: &mut Vec<Op>) -> Result<(), ExprError> {
+        match ast {
+            Ast::Num(v) => ops.push(Op::Const(*v)),
+            Ast::Var(name) => ops.push(Op::Var(self.var_index(name)?)),
+            Ast::Neg(a) => {
+                self.emit(a, ops)?;
+                ops.push(Op::Neg);
+            }
+            Ast::Bin(BinOp::Pow, a, b) => {
+                self.emit(a, ops)?;
+                match **b {
+                    Ast::Num(2.0) => ops.push(Op::Square),
+                    Ast::Num(0.5) => ops.push(Op::Sqrt),
+                    Ast::Num(n) if n.fract() == 0.0 && n.abs() <= 1024.0 => {
+                        ops.push(Op::PowI(n as i32))
+                    }
+                    _ => {
+                        self.emit(b, ops)?;
+                        ops.push(Op::Powf);
+                    }
+                }
+            }
+            Ast::Bin(op, a, b) => {
+                self.emit(a, ops)?;
+                self.emit(b, ops)?;
+                ops.push(match op {
+                    BinOp::Add => Op::Add,
+                    BinOp::Sub => Op::Sub,
+                    BinOp::Mul => Op::Mul,
+                    BinOp::Div => Op::Div,
+                    BinOp::Pow => Op::Powf,
+                    BinOp::Lt => Op::Lt,
+                    BinOp::Le => Op::Le,
+                    BinOp::Gt => Op::Gt,
+                    BinOp::Ge => Op::Ge,
+                });
+            }
+            Ast::Call1(f, a) => {
+                self.emit(a, ops)?;
+                ops.push(match f {
+                    Func1::Sin => Op::Sin,
+                    Func1::Cos => Op::Cos,
+                    Func1::Tan => Op::Tan,
+                    Func1::Exp => Op::Exp,
+                    Func1::Log => Op::Log,
+                    Func1::Sqrt => Op::Sqrt,
+                    Func1::Abs => Op::Abs,
+                    Func1::Tanh => Op::Tanh,
+                });
+            }
+            Ast::Call2(f, a, b) => {
+                self.emit(a, ops)?;
+                self.emit(b, ops)?;
+                ops.push(match f {
+                    Func2::Atan2 => Op::Atan2,
+                    Func2::Min => Op::Min,
+                    Func2::Max => Op::Max,
+                });
+            }
+            Ast::If(c, a, b) => {
+                self.emit(c, ops)?;
+                self.emit(a, ops)?;
+                self.emit(b, ops)?;
+                ops.push(Op::Select);
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of expressions (outputs).
+    pub fn n_outputs(&self) -> usize {
+        self.outputs.len()
+    }
+
+    /// Number of variables expected by [`eval`](Self::eval).
+    pub fn n_vars(&self) -> usize {
+        self.vars.len()
+    }
+
+    /// Number of differentiation variables (Jacobian columns).
+    pub fn n_diff(&self) -> usize {
+        self.diff_vars.len()
+    }
+
+    /// The variable names, in evaluation order.
+    pub fn vars(&self) -> &[String] {
+        &self.vars
+    }
+
+    /// The differentiation variable names, in Jacobian column order.
+    pub fn diff_vars(&self) -> &[String] {
+        &self.diff_vars
+    }
+
+    /// The original text of each output.
+    pub fn sources(&self) -> &[String] {
+        &self.sources
+    }
+
+    /// The simplified tree actually compiled for output `i`.
+    pub fn ast(&self, i: usize) -> &Ast {
+        &self.asts[i]
+    }
+
+    /// Evaluates all outputs. `vars.len() == n_vars()`, `out.len() == n_outputs()`.
+    /// Never allocates.
+    #[inline]
+    pub fn eval(&self, vars: &[f64], out: &mut [f64]) {
+        debug_assert_eq!(vars.len(), self.vars.len(), "wrong number of variables");
+        debug_assert_eq!(out.len(), self.outputs.len(), "wrong number of outputs");
+        let mut st = [0.0f64; MAX_STACK];
+        for (o, slot) in out.iter_mut().zip(&self.outputs) {
+            *o = self.eval_slot(*slot, vars, &mut st);
+        }
+    }
+
+    /// Evaluates all outputs and the Jacobian, row-major:
+    /// `jac[i * n_diff + j] = ∂out_i/∂diff_vars[j]`, `jac.len() == n_outputs * n_diff`.
+    /// Structurally zero entries are written as 0 without evaluating anything. Never allocates.
+    #[inline]
+    pub fn eval_with_jacobian(&self, vars: &[f64], out: &mut [f64], jac: &mut [f64]) {
+        self.eval(vars, out);
+        debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
+        let mut st = [0.0f64; MAX_STACK];
+        for (d, slot) in jac.iter_mut().zip(&self.jac) {
+            *d = self.eval_slot(*slot, vars, &mut st);
+        }
+    }
+
+    /// True if `∂out_i/∂diff_vars[j]` is identically zero (structural sparsity).
+    /// Panics if `i` or `j` is out of range.
+    pub fn jacobian_is_zero(&self, i: usize, j: usize) -> bool {
+        assert!(j < self.diff_vars.len(), "diff var index out of range");
+        self.jac[i * self.diff_vars.len() + j] == Slot::Zero
+    }
+
+    /// `Some(k)` if output `i` is exactly the bare variable `vars[k]` (after simplification).
+    /// Panics if `i` is out of range.
+    pub fn output_is_variable(&self, i: usize) -> Option<usize> {
+        match self.outputs[i] {
+            Slot::Var(k) => Some(k as usize),
+            _ => None,
+        }
+    }
+
+    #[inline(always)]
+    fn eval_slot(&self, slot: Slot, vars: &[f64], st: &mut [f64; MAX_STACK]) -> f64 {
+        match slot {
+            Slot::Zero => 0.0,
+            Slot::Const(c) => c,
+            Slot::Var(k) => vars[k as usize],
+            Slot::Tape(s, e) => run(&self.ops[s as usize..e as usize], vars, st),
+        }
+    }
+}
+
+/// Runs one tape on the caller's fixed stack (shared by all tapes of one evaluation, so it is
+/// zeroed once per call rather than once per tape). The compiler guarantees the stack never
+/// exceeds [`MAX_STACK`] and every operator finds its operands, so the indexing cannot fail.
+#[inline]
+fn run(ops: &[Op], vars: &[f64], st: &mut [f64; MAX_STACK]) -> f64 {
+    // `sp` is the number of live values; the top is st[sp - 1].
+    let mut sp = 0usize;
+    macro_rules! un {
+        ($f:expr) => {{
+            let x = st[sp - 1];
+            st[sp - 1] = $f(x);
+        }};
+    }
+    macro_rules! bi {
+        ($f:expr) => {{
+            sp -= 1;
+            let (a, b) = (st[sp - 1], st[sp]);
+            st[sp - 1] = $f(a, b);
+        }};
+    }
+    for op in ops {
+        match *op {
+            Op::Const(c) => {
+                st[sp] = c;
+                sp += 1;
+            }
+            Op::Var(k) => {
+                st[sp] = vars[k as usize];
+                sp += 1;
+            }
+            Op::Add => bi!(|a, b| a + b),
+            Op::Sub => bi!(|a, b| a - b),
+            Op::Mul => bi!(|a, b| a * b),
+            Op::Div => bi!(|a, b| a / b),
+            Op::Neg => un!(|x: f64| -x),
+            Op::Square => un!(|x: f64| x * x),
+            Op::PowI(n) => un!(|x: f64| x.powi(n)),
+            Op::Powf => bi!(f64::powf),
+            Op::Sqrt => un!(f64::sqrt),
+            Op::Sin => un!(f64::sin),
+            Op::Cos => un!(f64::cos),
+            Op::Tan => un!(f64::tan),
+            Op::Exp => un!(f64::exp),
+            Op::Log => un!(f64::ln),
+            Op::Abs => un!(f64::abs),
+            Op::Tanh => un!(f64::tanh),
+            Op::Atan2 => bi!(f64::atan2),
+            Op::Min => bi!(f64::min),
+            Op::Max => bi!(f64::max),
+            Op::Lt => bi!(|a, b| BinOp::Lt.apply(a, b)),
+            Op::Le => bi!(|a, b| BinOp::Le.apply(a, b)),
+            Op::Gt => bi!(|a, b| BinOp::Gt.apply(a, b)),
+            Op::Ge => bi!(|a, b| BinOp::Ge.apply(a, b)),
+            Op::Select => {
+                sp -= 2;
+                let (c, a, b) = (st[sp - 1], st[sp], st[sp + 1]);
+                st[sp - 1] = if c != 0.0 { a } else { b };
+            }
+        }
+    }
+    st[0]
+}
+
+fn in_expr(index: usize, text: &str, e: ExprError) -> ExprError {
+    ExprError::InExpression {
+        index,
+        text: text.to_string(),
+        error: Box::new(e),
+    }
+}
+
+fn check_var_lists(vars: &[&str], diff_vars: &[&str]) -> Result<(), ExprError> {
+    let bad = |name: &str, reason: &str| ExprError::BadVariableList {
+        name: name.to_string(),
+        reason: reason.to_string(),
+    };
+    for (i, v) in vars.iter().enumerate() {
+        if vars[..i].contains(v) {
+            return Err(bad(v, "listed twice in the variables"));
+        }
+    }
+    for (i, v) in diff_vars.iter().enumerate() {
+        if !vars.contains(v) {
+            return Err(bad(
+                v,
+                "differentiation variable is not one of the variables",
+            ));
+        }
+        if diff_vars[..i].contains(v) {
+            return Err(bad(v, "listed twice in the differentiation variables"));
+        }
+    }
+    Ok(())
+}
+
+/// Convenience: compiles one expression over `vars`, without derivatives.
+pub fn compile_one(src: &str, vars: &[&str]) -> Result<Program, ExprError> {
+    Program::compile(&[src], vars, &[])
+}

@@ -1,0 +1,496 @@
+//! Plants: continuous-time dynamics `x' = f(x, u)` with exact Jacobians, and a fixed-step RK4
+//! integrator.
+//!
+//! Why a trait with Jacobians: the classical NR baseline needs `dg/du`, either by finite
+//! differences of look-ahead simulations or by integrating the sensitivity ODE
+//! `S' = f_x S + f_u` beside the state (paper, Sec. II, method 2). The built-in plants are written
+//! out by hand (they are on the hot path of the NR baseline, thousands of evaluations per tick);
+//! the expression-defined [`OdePlant`] gets its Jacobians by symbolic differentiation.
+//!
+//! Plants are autonomous (no explicit time) and never allocate in `f` / `jacobians`.
+
+use crate::expr::{ExprError, Program};
+
+/// A continuous-time plant `x' = f(x, u)`.
+pub trait Plant: Send + Sync {
+    /// State names in order (used as variable names in expressions).
+    fn state_names(&self) -> &[String];
+    /// Input names in order.
+    fn input_names(&self) -> &[String];
+    /// Number of states n.
+    fn n_states(&self) -> usize {
+        self.state_names().len()
+    }
+    /// Number of inputs m.
+    fn n_inputs(&self) -> usize {
+        self.input_names().len()
+    }
+    /// `dx = f(x, u)`.
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]);
+    /// `fx = df/dx` (n x n, row-major) and `fu = df/du` (n x m, row-major).
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]);
+}
+
+fn names(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+/// Van der Pol oscillator with input on the velocity: `x1' = x2`,
+/// `x2' = -x1 + mu (1 - x1^2) x2 + u1` (paper Example 1 has mu = 1).
+#[derive(Clone, Debug)]
+pub struct VanDerPol {
+    /// Damping parameter mu (dimensionless), default 1.
+    pub mu: f64,
+    states: Vec<String>,
+    inputs: Vec<String>,
+}
+
+impl VanDerPol {
+    /// New oscillator with parameter `mu`.
+    pub fn new(mu: f64) -> Self {
+        Self {
+            mu,
+            states: names(&["x1", "x2"]),
+            inputs: names(&["u1"]),
+        }
+    }
+}
+
+impl Default for VanDerPol {
+    fn default() -> Self {
+        Self::new(1.0)
+    }
+}
+
+impl Plant for VanDerPol {
+    fn state_names(&self) -> &[String] {
+        &self.states
+    }
+    fn input_names(&self) -> &[String] {
+        &self.inputs
+    }
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        dx[0] = x[1];
+        dx[1] = -x[0] + self.mu * (1.0 - x[0] * x[0]) * x[1] + u[0];
+    }
+    fn jacobians(&self, x: &[f64], _u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        fx[0] = 0.0;
+        fx[1] = 1.0;
+        fx[2] = -1.0 - 2.0 * self.mu * x[0] * x[1];
+        fx[3] = self.mu * (1.0 - x[0] * x[0]);
+        fu[0] = 0.0;
+        fu[1] = 1.0;
+    }
+}
+
+/// Planar overhead crane (paper Example 2): trolley of mass `M` driven by force `F`, payload `m`
+/// on a rigid rod of length `l`. States `[x, xdot, theta, thetadot]` (m, m/s, rad, rad/s),
+/// input `[F]` (N). From
+/// `(M+m) x'' + m l th'' cos th - m l th'^2 sin th = F` and
+/// `m l^2 th'' + m l cos th x'' + m g l sin th = 0`:
+/// `x'' = (F + m sin th (l th'^2 + g cos th)) / (M + m sin^2 th)`, `th'' = -(cos th x'' + g sin th) / l`.
+#[derive(Clone, Debug)]
+pub struct OverheadCrane {
+    /// Trolley mass (kg), default 6.5.
+    pub big_m: f64,
+    /// Payload mass (kg), default 0.5.
+    pub m: f64,
+    /// Rod length (m), default 0.75.
+    pub l: f64,
+    /// Gravity (m/s^2), default 9.81.
+    pub g: f64,
+    states: Vec<String>,
+    inputs: Vec<String>,
+}
+
+impl OverheadCrane {
+    /// New crane with the given parameters.
+    pub fn new(big_m: f64, m: f64, l: f64, g: f64) -> Self {
+        Self {
+            big_m,
+            m,
+            l,
+            g,
+            states: names(&["x", "xdot", "theta", "thetadot"]),
+            inputs: names(&["F"]),
+        }
+    }
+}
+
+impl Default for OverheadCrane {
+    fn default() -> Self {
+        Self::new(6.5, 0.5, 0.75, 9.81)
+    }
+}
+
+impl Plant for OverheadCrane {
+    fn state_names(&self) -> &[String] {
+        &self.states
+    }
+    fn input_names(&self) -> &[String] {
+        &self.inputs
+    }
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        let (s, c) = x[2].sin_cos();
+        let w = x[3];
+        let den = self.big_m + self.m * s * s;
+        let xdd = (u[0] + self.m * s * (self.l * w * w + self.g * c)) / den;
+        dx[0] = x[1];
+        dx[1] = xdd;
+        dx[2] = w;
+        dx[3] = -(c * xdd + self.g * s) / self.l;
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        let (s, c) = x[2].sin_cos();
+        let w = x[3];
+        let (mm, l, g) = (self.m, self.l, self.g);
+        let den = self.big_m + mm * s * s;
+        let num = u[0] + mm * s * (l * w * w + g * c);
+        let xdd = num / den;
+        // d xdd / d theta, d thetadot, d F
+        let dnum_dth = mm * c * (l * w * w + g * c) - mm * s * g * s;
+        let dden_dth = 2.0 * mm * s * c;
+        let xdd_th = dnum_dth / den - num * dden_dth / (den * den);
+        let xdd_w = mm * s * 2.0 * l * w / den;
+        let xdd_f = 1.0 / den;
+        fx.fill(0.0);
+        fx[1] = 1.0; // x' = xdot
+        fx[4 + 2] = xdd_th;
+        fx[4 + 3] = xdd_w;
+        fx[8 + 3] = 1.0; // theta' = thetadot
+        fx[12 + 2] = -(-s * xdd + c * xdd_th + g * c) / l;
+        fx[12 + 3] = -(c * xdd_w) / l;
+        fu[0] = 0.0;
+        fu[1] = xdd_f;
+        fu[2] = 0.0;
+        fu[3] = -c * xdd_f / l;
+    }
+}
+
+/// Differentially driven car (paper Example 3): states `[x, y, theta]` (m, m, rad), inputs
+/// `[wL, wR]` wheel speeds (rad/s); wheel radius `rho` (m, default 0.1), track width `D`
+/// (m, default 0.4).
+#[derive(Clone, Debug)]
+pub struct DiffDrive {
+    /// Wheel radius (m).
+    pub rho: f64,
+    /// Distance between the wheels (m).
+    pub d: f64,
+    states: Vec<String>,
+    inputs: Vec<String>,
+}
+
+impl DiffDrive {
+    /// New car.
+    pub fn new(rho: f64, d: f64) -> Self {
+        Self {
+            rho,
+            d,
+            states: names(&["x", "y", "theta"]),
+            inputs: names(&["wL", "wR"]),
+        }
+    }
+}
+
+impl Default for DiffDrive {
+    fn default() -> Self {
+        Self::new(0.1, 0.4)
+    }
+}
+
+impl Plant for DiffDrive {
+    fn state_names(&self) -> &[String] {
+        &self.states
+    }
+    fn input_names(&self) -> &[String] {
+        &self.inputs
+    }
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        let (s, c) = x[2].sin_cos();
+        let v = 0.5 * self.rho * (u[0] + u[1]);
+        dx[0] = v * c;
+        dx[1] = v * s;
+        dx[2] = self.rho / self.d * (u[1] - u[0]);
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        let (s, c) = x[2].sin_cos();
+        let v = 0.5 * self.rho * (u[0] + u[1]);
+        fx.fill(0.0);
+        fx[2] = -v * s;
+        fx[3 + 2] = v * c;
+        let k = 0.5 * self.rho;
+        fu[0] = k * c;
+        fu[1] = k * c;
+        fu[2] = k * s;
+        fu[3] = k * s;
+        fu[4] = -self.rho / self.d;
+        fu[5] = self.rho / self.d;
+    }
+}
+
+/// A plant defined entirely by expressions: `dynamics[i]` is `dx_i/dt` as a function of the
+/// named states and inputs. Jacobians are exact (symbolic).
+#[derive(Clone, Debug)]
+pub struct OdePlant {
+    states: Vec<String>,
+    inputs: Vec<String>,
+    program: Program,
+}
+
+impl OdePlant {
+    /// Compile the right-hand side. `dynamics.len()` must equal `states.len()`.
+    pub fn new(states: &[String], inputs: &[String], dynamics: &[String]) -> Result<Self, ExprError> {
+        let vars: Vec<&str> = states.iter().chain(inputs).map(String::as_str).collect();
+        let srcs: Vec<&str> = dynamics.iter().map(String::as_str).collect();
+        let program = Program::compile(&srcs, &vars, &vars)?;
+        Ok(Self {
+            states: states.to_vec(),
+            inputs: inputs.to_vec(),
+            program,
+        })
+    }
+}
+
+/// Largest n + m an [`OdePlant`] evaluates without allocating (stack scratch).
+pub const ODE_MAX_VARS: usize = 64;
+
+impl OdePlant {
+    fn with_vars<R>(&self, x: &[f64], u: &[f64], f: impl FnOnce(&[f64]) -> R) -> R {
+        let n = x.len();
+        let k = n + u.len();
+        if k <= ODE_MAX_VARS {
+            let mut buf = [0.0; ODE_MAX_VARS];
+            buf[..n].copy_from_slice(x);
+            buf[n..k].copy_from_slice(u);
+            f(&buf[..k])
+        } else {
+            let v: Vec<f64> = x.iter().chain(u).copied().collect();
+            f(&v)
+        }
+    }
+}
+
+impl Plant for OdePlant {
+    fn state_names(&self) -> &[String] {
+        &self.states
+    }
+    fn input_names(&self) -> &[String] {
+        &self.inputs
+    }
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        self.with_vars(x, u, |v| self.program.eval(v, dx));
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        let n = self.states.len();
+        let m = self.inputs.len();
+        let k = n + m;
+        // Full Jacobian is n x (n+m); split it into fx and fu.
+        let mut dx = [0.0; ODE_MAX_VARS];
+        let mut jac_small = [0.0; ODE_MAX_VARS * 8];
+        let mut jac_big: Vec<f64>;
+        let jac: &mut [f64] = if n * k <= jac_small.len() && n <= ODE_MAX_VARS {
+            &mut jac_small[..n * k]
+        } else {
+            jac_big = vec![0.0; n * k];
+            &mut jac_big
+        };
+        let mut dx_big: Vec<f64>;
+        let dxs: &mut [f64] = if n <= ODE_MAX_VARS {
+            &mut dx[..n]
+        } else {
+            dx_big = vec![0.0; n];
+            &mut dx_big
+        };
+        self.with_vars(x, u, |v| self.program.eval_with_jacobian(v, dxs, jac));
+        for i in 0..n {
+            fx[i * n..(i + 1) * n].copy_from_slice(&jac[i * k..i * k + n]);
+            fu[i * m..(i + 1) * m].copy_from_slice(&jac[i * k + n..(i + 1) * k]);
+        }
+    }
+}
+
+/// Preallocated scratch for classical fixed-step RK4 on a state of fixed dimension.
+#[derive(Clone, Debug)]
+pub struct Rk4 {
+    k1: Vec<f64>,
+    k2: Vec<f64>,
+    k3: Vec<f64>,
+    k4: Vec<f64>,
+    tmp: Vec<f64>,
+}
+
+impl Rk4 {
+    /// Scratch for dimension `dim`.
+    pub fn new(dim: usize) -> Self {
+        Self {
+            k1: vec![0.0; dim],
+            k2: vec![0.0; dim],
+            k3: vec![0.0; dim],
+            k4: vec![0.0; dim],
+            tmp: vec![0.0; dim],
+        }
+    }
+
+    /// Dimension this scratch was made for.
+    pub fn dim(&self) -> usize {
+        self.k1.len()
+    }
+
+    /// One RK4 step of size `h` of the autonomous ODE `y' = rhs(y)`, in place.
+    pub fn step(&mut self, y: &mut [f64], h: f64, mut rhs: impl FnMut(&[f64], &mut [f64])) {
+        let d = y.len();
+        debug_assert_eq!(d, self.k1.len());
+        rhs(y, &mut self.k1);
+        for i in 0..d {
+            self.tmp[i] = y[i] + 0.5 * h * self.k1[i];
+        }
+        rhs(&self.tmp, &mut self.k2);
+        for i in 0..d {
+            self.tmp[i] = y[i] + 0.5 * h * self.k2[i];
+        }
+        rhs(&self.tmp, &mut self.k3);
+        for i in 0..d {
+            self.tmp[i] = y[i] + h * self.k3[i];
+        }
+        rhs(&self.tmp, &mut self.k4);
+        let h6 = h / 6.0;
+        for i in 0..d {
+            y[i] += h6 * (self.k1[i] + 2.0 * (self.k2[i] + self.k3[i]) + self.k4[i]);
+        }
+    }
+
+    /// Advance the plant by `duration` seconds with input `u` held, in `substeps` equal RK4 steps.
+    pub fn advance(&mut self, plant: &dyn Plant, x: &mut [f64], u: &[f64], duration: f64, substeps: usize) {
+        let steps = substeps.max(1);
+        let h = duration / steps as f64;
+        for _ in 0..steps {
+            self.step(x, h, |y, dy| plant.f(y, u, dy));
+        }
+    }
+}
+
+/// Central finite-difference Jacobians of a plant, for tests and diagnostics.
+pub fn finite_difference_jacobians(plant: &dyn Plant, x: &[f64], u: &[f64], eps: f64) -> (Vec<f64>, Vec<f64>) {
+    let n = plant.n_states();
+    let m = plant.n_inputs();
+    let mut fx = vec![0.0; n * n];
+    let mut fu = vec![0.0; n * m];
+    let mut fp = vec![0.0; n];
+    let mut fm = vec![0.0; n];
+    let mut xp = x.to_vec();
+    for j in 0..n {
+        let h = eps * x[j].abs().max(1.0);
+        xp[j] = x[j] + h;
+        plant.f(&xp, u, &mut fp);
+        xp[j] = x[j] - h;
+        plant.f(&xp, u, &mut fm);
+        xp[j] = x[j];
+        for i in 0..n {
+            fx[i * n + j] = (fp[i] - fm[i]) / (2.0 * h);
+        }
+    }
+    let mut up = u.to_vec();
+    for j in 0..m {
+        let h = eps * u[j].abs().max(1.0);
+        up[j] = u[j] + h;
+        plant.f(x, &up, &mut fp);
+        up[j] = u[j] - h;
+        plant.f(x, &up, &mut fm);
+        up[j] = u[j];
+        for i in 0..n {
+            fu[i * m + j] = (fp[i] - fm[i]) / (2.0 * h);
+        }
+    }
+    (fx, fu)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn check_jacobians(plant: &dyn Plant, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = plant.n_states();
+        let m = plant.n_inputs();
+        for _ in 0..200 {
+            let x: Vec<f64> = (0..n).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let u: Vec<f64> = (0..m).map(|_| rng.random_range(-5.0..5.0)).collect();
+            let mut fx = vec![0.0; n * n];
+            let mut fu = vec![0.0; n * m];
+            plant.jacobians(&x, &u, &mut fx, &mut fu);
+            let (nfx, nfu) = finite_difference_jacobians(plant, &x, &u, 1e-6);
+            for (a, b) in fx.iter().zip(&nfx).chain(fu.iter().zip(&nfu)) {
+                assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "{a} vs {b} at x={x:?} u={u:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn builtin_jacobians_match_finite_differences() {
+        check_jacobians(&VanDerPol::default(), 1);
+        check_jacobians(&OverheadCrane::default(), 2);
+        check_jacobians(&DiffDrive::default(), 3);
+    }
+
+    #[test]
+    fn ode_plant_matches_builtin() {
+        let s = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let ode = OdePlant::new(
+            &s(&["x1", "x2"]),
+            &s(&["u1"]),
+            &s(&["x2", "-x1 + (1 - x1^2)*x2 + u1"]),
+        )
+        .unwrap();
+        let vdp = VanDerPol::default();
+        let (x, u) = ([0.3, -1.2], [0.7]);
+        let (mut a, mut b) = ([0.0; 2], [0.0; 2]);
+        ode.f(&x, &u, &mut a);
+        vdp.f(&x, &u, &mut b);
+        assert_eq!(a, b);
+        check_jacobians(&ode, 4);
+    }
+
+    /// RK4 on y' = A y (a rotation with decay): halving h shrinks the global error by ~16.
+    #[test]
+    fn rk4_is_fourth_order() {
+        let a = [[-0.3, 2.0], [-2.0, -0.3]];
+        let exact = |t: f64| {
+            let e = (-0.3 * t).exp();
+            [e * (2.0 * t).cos(), -e * (2.0 * t).sin()]
+        };
+        let err = |steps: usize| {
+            let mut y = [1.0, 0.0];
+            let mut rk = Rk4::new(2);
+            let h = 2.0 / steps as f64;
+            for _ in 0..steps {
+                rk.step(&mut y, h, |y, dy| {
+                    dy[0] = a[0][0] * y[0] + a[0][1] * y[1];
+                    dy[1] = a[1][0] * y[0] + a[1][1] * y[1];
+                });
+            }
+            let e = exact(2.0);
+            ((y[0] - e[0]).powi(2) + (y[1] - e[1]).powi(2)).sqrt()
+        };
+        let mut prev = err(10);
+        for k in 1..5 {
+            let e = err(10 << k);
+            let order = (prev / e).log2();
+            assert!((order - 4.0).abs() < 0.15, "observed order {order}");
+            prev = e;
+        }
+    }
+
+    #[test]
+    fn crane_hangs_still_and_car_drives_straight() {
+        let crane = OverheadCrane::default();
+        let mut x = [0.0; 4];
+        Rk4::new(4).advance(&crane, &mut x, &[0.0], 1.0, 100);
+        assert!(x.iter().all(|v| v.abs() < 1e-15));
+        let car = DiffDrive::default();
+        let mut x = [0.0, 3.0, 0.0];
+        Rk4::new(3).advance(&car, &mut x, &[2.0, 2.0], 1.0, 10);
+        assert!((x[0] - 0.2).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-15 && x[2] == 0.0);
+    }
+}

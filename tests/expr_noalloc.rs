@@ -1,0 +1,74 @@
+//! `Program::eval` and `Program::eval_with_jacobian` must not touch the heap.
+//!
+//! A counting global allocator is process-wide, hence this separate integration test binary.
+//! Allocations are counted per thread so the test harness's own threads cannot interfere.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use knr::expr::Program;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; only adds a thread-local counter increment.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as our caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as our caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as our caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocs() -> usize {
+    ALLOCS.with(|c| c.get())
+}
+
+#[test]
+fn eval_and_jacobian_do_not_allocate() {
+    let p = Program::compile(
+        &[
+            "x1",
+            "x2",
+            "x1^2*x2",
+            "-x1 + (1 - x1^2)*x2 + u1",
+            "u1*cos(x3)/(6.5 + 0.5*sin(x3)^2)",
+            "atan2(x2, x1) + if(x1 < 0, min(x1, u1), max(x2, abs(u1)))",
+            "sqrt(1 + x1^2)^1.5 + tanh(x3) + exp(-x2) + log(2 + x1^2)",
+        ],
+        &["x1", "x2", "x3", "u1"],
+        &["u1", "x3"],
+    )
+    .expect("compiles");
+    let vars = [0.3, -0.7, 1.1, 0.25];
+    let mut out = [0.0; 7];
+    let mut jac = [0.0; 14];
+    let before = allocs();
+    for k in 0..1000 {
+        let v = [vars[0] + k as f64 * 1e-3, vars[1], vars[2], vars[3]];
+        p.eval(&v, &mut out);
+        p.eval_with_jacobian(&v, &mut out, &mut jac);
+    }
+    let after = allocs();
+    assert_eq!(after - before, 0, "evaluation allocated");
+    assert!(out.iter().chain(&jac).all(|v| v.is_finite()));
+    // sanity: the counter does work
+    let v: Vec<u8> = Vec::with_capacity(std::hint::black_box(16));
+    assert!(allocs() > after);
+    drop(v);
+}
