@@ -26,7 +26,10 @@ fn ticks(c: &mut Criterion) {
         let m = cfg.plant.m();
         // a non-degenerate operating point: inputs at a quarter of the data box
         let u: Vec<f64> = (0..m)
-            .map(|j| cfg.koopman.explore_u_min[j] + 0.25 * (cfg.koopman.explore_u_max[j] - cfg.koopman.explore_u_min[j]))
+            .map(|j| {
+                cfg.koopman.explore_u_min[j]
+                    + 0.25 * (cfg.koopman.explore_u_max[j] - cfg.koopman.explore_u_min[j])
+            })
             .collect();
         let mut out = vec![0.0; m];
         c.bench_function(&format!("knr_tick/{name}"), |b| {
@@ -45,12 +48,22 @@ fn edmd(c: &mut Criterion) {
         // 10 trials x 2 s at 100 Hz = 2000 snapshot pairs
         let data = sim::collect_trials(&cfg, &*plant, &mut sim::run_rng(1, 0));
         assert_eq!(data.len(), 2000);
-        let basis = Basis::new(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs).expect("basis");
-        let settings = FitSettings { ridge: cfg.koopman.ridge };
+        let basis =
+            Basis::new(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs).expect("basis");
+        let settings = FitSettings {
+            ridge: cfg.koopman.ridge,
+        };
         c.bench_function(&format!("edmd_fit_2000/{name}"), |b| {
             b.iter(|| {
-                koopman::fit(&basis, black_box(&data), 0.01, &cfg.plant.states, &cfg.plant.inputs, &settings)
-                    .expect("fit")
+                koopman::fit(
+                    &basis,
+                    black_box(&data),
+                    0.01,
+                    &cfg.plant.states,
+                    &cfg.plant.inputs,
+                    &settings,
+                )
+                .expect("fit")
             })
         });
     }

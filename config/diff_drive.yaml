@@ -23,8 +23,9 @@
       ridge: 1.0e-8
       explore_mode: trials
       # forward-biased wheel speeds: a symmetric box gives a model with no steering authority
-      explore_u_min: [-2.0, -2.0]
-      explore_u_max: [8.0, 8.0]
+      # (closed-loop speeds are 0-5 rad/s after the first seconds; [-2, 8] gives 5.8e-5, [0, 6] 2.9e-5)
+      explore_u_min: [0.0, 0.0]
+      explore_u_max: [6.0, 6.0]
       trials: 10
       trial_s: 2.0
       trial_x_min: [-6.0, -4.0, -3.14159]

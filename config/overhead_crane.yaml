@@ -17,8 +17,9 @@
       u_max: [500.0]
       nr_derivative: finite_difference
     koopman:
-      # the paper's basis plus F*cos(theta): the force enters thetadot through cos(theta)
-      basis: ["x", "xdot", "theta", "thetadot", "sin(theta)", "cos(theta)", "F*cos(theta)"]
+      # the paper's basis plus F*cos(theta) (the force enters thetadot through cos(theta))
+      # and the two couplings of the trolley acceleration: gravity sin*cos and centripetal thetadot^2 sin
+      basis: ["x", "xdot", "theta", "thetadot", "sin(theta)", "cos(theta)", "F*cos(theta)", "sin(theta)*cos(theta)", "thetadot^2*sin(theta)"]
       ridge: 1.0e-8
       explore_mode: trials
       explore_u_min: [-150.0]

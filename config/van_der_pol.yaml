@@ -14,8 +14,8 @@
       alpha: 20.0
       outputs: ["x1"]
       reference: ["pi/8*sin(t) + pi/6"]
-      u_min: [-20.0]
-      u_max: [20.0]
+      u_min: [-100.0]   # wide enough never to saturate here: the paper has no input limits
+      u_max: [100.0]
       state_timeout_s: 0.5
       nr_derivative: finite_difference   # paper: FDM for Ex. 1
     koopman:

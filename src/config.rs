@@ -162,7 +162,9 @@ impl PlantConfig {
     pub fn build(&self) -> Arc<dyn Plant> {
         match &self.model {
             PlantModel::VanDerPol { mu } => Arc::new(VanDerPol::new(*mu)),
-            PlantModel::OverheadCrane { big_m, m, l, g } => Arc::new(OverheadCrane::new(*big_m, *m, *l, *g)),
+            PlantModel::OverheadCrane { big_m, m, l, g } => {
+                Arc::new(OverheadCrane::new(*big_m, *m, *l, *g))
+            }
             PlantModel::DiffDrive { rho, d } => Arc::new(DiffDrive::new(*rho, *d)),
             PlantModel::Ode { dynamics } => Arc::new(
                 OdePlant::new(&self.states, &self.inputs, dynamics).expect("validated at load"),
@@ -302,11 +304,19 @@ impl Config {
         let top = match doc {
             serde_yaml_ng::Value::Mapping(m) => m,
             serde_yaml_ng::Value::Null => return Err(err("(top)", "the file is empty".into())),
-            _ => return Err(err("(top)", "expected a mapping of node names to ros__parameters".into())),
+            _ => {
+                return Err(err(
+                    "(top)",
+                    "expected a mapping of node names to ros__parameters".into(),
+                ))
+            }
         };
         let mut merged = serde_yaml_ng::Mapping::new();
         for (node, body) in top {
-            let node_name = node.as_str().map(str::to_string).unwrap_or_else(|| format!("{node:?}"));
+            let node_name = node
+                .as_str()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("{node:?}"));
             let params = match body {
                 serde_yaml_ng::Value::Mapping(mut b) => {
                     let p = b.remove("ros__parameters");
@@ -318,17 +328,33 @@ impl Config {
                     }
                     p.ok_or_else(|| err(&node_name, "missing ros__parameters".into()))?
                 }
-                _ => return Err(err(&node_name, "expected a mapping with ros__parameters".into())),
+                _ => {
+                    return Err(err(
+                        &node_name,
+                        "expected a mapping with ros__parameters".into(),
+                    ))
+                }
             };
             match params {
                 serde_yaml_ng::Value::Mapping(p) => deep_merge(&mut merged, p),
                 serde_yaml_ng::Value::Null => {}
-                _ => return Err(err(&format!("{node_name}.ros__parameters"), "expected a mapping".into())),
+                _ => {
+                    return Err(err(
+                        &format!("{node_name}.ros__parameters"),
+                        "expected a mapping".into(),
+                    ))
+                }
             }
         }
-        let raw: RawParams = serde_path_to_error::deserialize(serde_yaml_ng::Value::Mapping(merged)).map_err(|e| {
+        let raw: RawParams = serde_path_to_error::deserialize(serde_yaml_ng::Value::Mapping(
+            merged,
+        ))
+        .map_err(|e| {
             let key = e.path().to_string();
-            err(if key == "." { "(top)" } else { &key }, e.into_inner().to_string())
+            err(
+                if key == "." { "(top)" } else { &key },
+                e.into_inner().to_string(),
+            )
         })?;
         let mut config = validate(raw).map_err(|(key, reason)| err(&key, reason))?;
         config.source = path.to_path_buf();
@@ -339,7 +365,9 @@ impl Config {
 fn deep_merge(into: &mut serde_yaml_ng::Mapping, from: serde_yaml_ng::Mapping) {
     for (k, v) in from {
         match (into.get_mut(&k), v) {
-            (Some(serde_yaml_ng::Value::Mapping(a)), serde_yaml_ng::Value::Mapping(b)) => deep_merge(a, b),
+            (Some(serde_yaml_ng::Value::Mapping(a)), serde_yaml_ng::Value::Mapping(b)) => {
+                deep_merge(a, b)
+            }
             (_, v) => {
                 into.insert(k, v);
             }
@@ -376,7 +404,12 @@ fn non_negative(key: &str, v: Option<f64>, default: f64) -> VResult<f64> {
     }
 }
 
-fn vector(key: &str, v: Option<Vec<f64>>, len: usize, default: impl FnOnce() -> Vec<f64>) -> VResult<Vec<f64>> {
+fn vector(
+    key: &str,
+    v: Option<Vec<f64>>,
+    len: usize,
+    default: impl FnOnce() -> Vec<f64>,
+) -> VResult<Vec<f64>> {
     let v = v.unwrap_or_else(default);
     if v.len() != len {
         return bad(key, format!("needs {len} values, has {}", v.len()));
@@ -392,7 +425,12 @@ fn ordered_box(lo_key: &str, lo: &[f64], hi_key: &str, hi: &[f64], strict: bool)
         if (strict && lo[i] >= hi[i]) || (!strict && lo[i] > hi[i]) {
             return bad(
                 &format!("{lo_key}[{i}]"),
-                format!("must be {} {hi_key}[{i}] ({} vs {})", if strict { "below" } else { "at most" }, lo[i], hi[i]),
+                format!(
+                    "must be {} {hi_key}[{i}] ({} vs {})",
+                    if strict { "below" } else { "at most" },
+                    lo[i],
+                    hi[i]
+                ),
             );
         }
     }
@@ -411,7 +449,8 @@ fn count(key: &str, v: Option<i64>, default: i64) -> VResult<usize> {
 /// Compile expressions (each over `vars`) to check them, naming the bad one.
 fn check_exprs(key: &str, srcs: &[String], vars: &[&str]) -> VResult<()> {
     for (i, s) in srcs.iter().enumerate() {
-        Program::compile(&[s.as_str()], vars, &[]).map_err(|e| (format!("{key}[{i}]"), format!("\"{s}\": {e}")))?;
+        Program::compile(&[s.as_str()], vars, &[])
+            .map_err(|e| (format!("{key}[{i}]"), format!("\"{s}\": {e}")))?;
     }
     Ok(())
 }
@@ -421,10 +460,16 @@ fn names(key: &str, v: Vec<String>) -> VResult<Vec<String>> {
         return bad(key, "must not be empty");
     }
     for (i, n) in v.iter().enumerate() {
-        let ok = n.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        let ok = n
+            .chars()
+            .next()
+            .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
             && n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
         if !ok {
-            return bad(&format!("{key}[{i}]"), format!("\"{n}\" is not a valid variable name"));
+            return bad(
+                &format!("{key}[{i}]"),
+                format!("\"{n}\" is not a valid variable name"),
+            );
         }
         if n == "t" || n == "pi" || FUNCTIONS.contains(&n.as_str()) {
             return bad(&format!("{key}[{i}]"), format!("\"{n}\" is reserved"));
@@ -447,7 +492,9 @@ fn validate(raw: RawParams) -> VResult<Config> {
     };
     let (model, states, inputs) = match model_name.as_str() {
         "van_der_pol" => (
-            PlantModel::VanDerPol { mu: param("mu", 1.0)? },
+            PlantModel::VanDerPol {
+                mu: param("mu", 1.0)?,
+            },
             vec!["x1".to_string(), "x2".into()],
             vec!["u1".to_string()],
         ),
@@ -458,7 +505,12 @@ fn validate(raw: RawParams) -> VResult<Config> {
                 l: param("l", 0.75)?,
                 g: param("g", 9.81)?,
             },
-            vec!["x".to_string(), "xdot".into(), "theta".into(), "thetadot".into()],
+            vec![
+                "x".to_string(),
+                "xdot".into(),
+                "theta".into(),
+                "thetadot".into(),
+            ],
             vec!["F".to_string()],
         ),
         "diff_drive" => (
@@ -475,31 +527,48 @@ fn validate(raw: RawParams) -> VResult<Config> {
             if let Some(dup) = inputs.iter().find(|i| states.contains(i)) {
                 return bad("plant.inputs", format!("\"{dup}\" is also a state name"));
             }
-            let dynamics = p.dynamics.clone().ok_or(("plant.dynamics".to_string(), "required for model: ode".to_string()))?;
+            let dynamics = p.dynamics.clone().ok_or((
+                "plant.dynamics".to_string(),
+                "required for model: ode".to_string(),
+            ))?;
             if dynamics.len() != states.len() {
                 return bad(
                     "plant.dynamics",
-                    format!("needs one expression per state ({}), has {}", states.len(), dynamics.len()),
+                    format!(
+                        "needs one expression per state ({}), has {}",
+                        states.len(),
+                        dynamics.len()
+                    ),
                 );
             }
             let vars: Vec<&str> = states.iter().chain(&inputs).map(String::as_str).collect();
             check_exprs("plant.dynamics", &dynamics, &vars)?;
             (PlantModel::Ode { dynamics }, states, inputs)
         }
-        other => {
-            return bad(
-                "plant.model",
-                format!("unknown model \"{other}\" (known: van_der_pol, overhead_crane, diff_drive, ode)"),
-            )
-        }
+        other => return bad(
+            "plant.model",
+            format!(
+                "unknown model \"{other}\" (known: van_der_pol, overhead_crane, diff_drive, ode)"
+            ),
+        ),
     };
     if let Some(k) = params.keys().next() {
-        return bad(&format!("plant.params.{k}"), format!("unknown parameter for model {model_name}"));
+        return bad(
+            &format!("plant.params.{k}"),
+            format!("unknown parameter for model {model_name}"),
+        );
     }
     if model_name != "ode" {
-        for (k, v) in [("states", p.states.is_some()), ("inputs", p.inputs.is_some()), ("dynamics", p.dynamics.is_some())] {
+        for (k, v) in [
+            ("states", p.states.is_some()),
+            ("inputs", p.inputs.is_some()),
+            ("dynamics", p.dynamics.is_some()),
+        ] {
             if v {
-                return bad(&format!("plant.{k}"), format!("only for model: ode (built-in {model_name} has fixed names)"));
+                return bad(
+                    &format!("plant.{k}"),
+                    format!("only for model: ode (built-in {model_name} has fixed names)"),
+                );
             }
         }
     }
@@ -513,7 +582,12 @@ fn validate(raw: RawParams) -> VResult<Config> {
         inputs,
     };
     let svars: Vec<&str> = plant.states.iter().map(String::as_str).collect();
-    let xuvars: Vec<&str> = plant.states.iter().chain(&plant.inputs).map(String::as_str).collect();
+    let xuvars: Vec<&str> = plant
+        .states
+        .iter()
+        .chain(&plant.inputs)
+        .map(String::as_str)
+        .collect();
 
     // ---- controller
     let c = raw.controller;
@@ -526,7 +600,11 @@ fn validate(raw: RawParams) -> VResult<Config> {
         if r.len() != outputs.len() {
             return bad(
                 "controller.reference",
-                format!("needs one expression per output ({}), has {}", outputs.len(), r.len()),
+                format!(
+                    "needs one expression per output ({}), has {}",
+                    outputs.len(),
+                    r.len()
+                ),
             );
         }
         check_exprs("controller.reference", r, &["t"])?;
@@ -537,7 +615,12 @@ fn validate(raw: RawParams) -> VResult<Config> {
     let nr_derivative = match c.nr_derivative.as_deref().unwrap_or("finite_difference") {
         "finite_difference" => Derivative::FiniteDifference,
         "sensitivity" => Derivative::Sensitivity,
-        o => return bad("controller.nr_derivative", format!("\"{o}\" is not one of finite_difference, sensitivity")),
+        o => {
+            return bad(
+                "controller.nr_derivative",
+                format!("\"{o}\" is not one of finite_difference, sensitivity"),
+            )
+        }
     };
     let controller = ControllerConfig {
         rate_hz: positive("controller.rate_hz", c.rate_hz, 100.0)?,
@@ -557,23 +640,50 @@ fn validate(raw: RawParams) -> VResult<Config> {
     let k = raw.koopman;
     let basis = k.basis.unwrap_or_else(|| plant.states.clone());
     check_exprs("koopman.basis", &basis, &xuvars)?;
-    Basis::new(&basis, &plant.states, &plant.inputs).map_err(|e| ("koopman.basis".to_string(), e.to_string()))?;
+    Basis::new(&basis, &plant.states, &plant.inputs)
+        .map_err(|e| ("koopman.basis".to_string(), e.to_string()))?;
     let variant = match k.variant.as_deref().unwrap_or("discrete") {
         "discrete" => HorizonVariant::Discrete,
         "continuous" => HorizonVariant::Continuous,
-        o => return bad("koopman.variant", format!("\"{o}\" is not one of discrete, continuous")),
+        o => {
+            return bad(
+                "koopman.variant",
+                format!("\"{o}\" is not one of discrete, continuous"),
+            )
+        }
     };
     let explore_mode = match k.explore_mode.as_deref().unwrap_or("free") {
         "free" => ExploreMode::Free,
         "trials" => ExploreMode::Trials,
-        o => return bad("koopman.explore_mode", format!("\"{o}\" is not one of free, trials")),
+        o => {
+            return bad(
+                "koopman.explore_mode",
+                format!("\"{o}\" is not one of free, trials"),
+            )
+        }
     };
-    let explore_u_min = vector("koopman.explore_u_min", k.explore_u_min, m, || controller.u_min.clone())?;
-    let explore_u_max = vector("koopman.explore_u_max", k.explore_u_max, m, || controller.u_max.clone())?;
-    ordered_box("koopman.explore_u_min", &explore_u_min, "koopman.explore_u_max", &explore_u_max, true)?;
+    let explore_u_min = vector("koopman.explore_u_min", k.explore_u_min, m, || {
+        controller.u_min.clone()
+    })?;
+    let explore_u_max = vector("koopman.explore_u_max", k.explore_u_max, m, || {
+        controller.u_max.clone()
+    })?;
+    ordered_box(
+        "koopman.explore_u_min",
+        &explore_u_min,
+        "koopman.explore_u_max",
+        &explore_u_max,
+        true,
+    )?;
     let trial_x_min = vector("koopman.trial_x_min", k.trial_x_min, n, || vec![-1.0; n])?;
     let trial_x_max = vector("koopman.trial_x_max", k.trial_x_max, n, || vec![1.0; n])?;
-    ordered_box("koopman.trial_x_min", &trial_x_min, "koopman.trial_x_max", &trial_x_max, false)?;
+    ordered_box(
+        "koopman.trial_x_min",
+        &trial_x_min,
+        "koopman.trial_x_max",
+        &trial_x_max,
+        false,
+    )?;
     let koopman = KoopmanConfig {
         ridge: non_negative("koopman.ridge", k.ridge, 1e-8)?,
         window_s: positive("koopman.window_s", k.window_s, 20.0)?,

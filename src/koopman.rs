@@ -80,7 +80,11 @@ pub struct Basis {
 
 impl Basis {
     /// Compile `functions` over `states` then `inputs`.
-    pub fn new(functions: &[String], states: &[String], inputs: &[String]) -> Result<Self, KoopmanError> {
+    pub fn new(
+        functions: &[String],
+        states: &[String],
+        inputs: &[String],
+    ) -> Result<Self, KoopmanError> {
         let vars: Vec<&str> = states.iter().chain(inputs).map(String::as_str).collect();
         let du: Vec<&str> = inputs.iter().map(String::as_str).collect();
         let srcs: Vec<&str> = functions.iter().map(String::as_str).collect();
@@ -97,7 +101,8 @@ impl Basis {
             }
         }
         let m = inputs.len();
-        let depends_on_u = (0..program.n_outputs()).any(|i| (0..m).any(|j| !program.jacobian_is_zero(i, j)));
+        let depends_on_u =
+            (0..program.n_outputs()).any(|i| (0..m).any(|j| !program.jacobian_is_zero(i, j)));
         Ok(Self {
             program,
             n,
@@ -187,7 +192,10 @@ impl Dataset {
 
     /// Number of snapshot pairs.
     pub fn len(&self) -> usize {
-        self.segments.iter().map(|s| s.u.len() / self.m.max(1)).sum()
+        self.segments
+            .iter()
+            .map(|s| s.u.len() / self.m.max(1))
+            .sum()
     }
     /// Whether there are no pairs.
     pub fn is_empty(&self) -> bool {
@@ -202,7 +210,13 @@ impl Dataset {
         let (n, m) = (self.n, self.m);
         self.segments.iter().flat_map(move |s| {
             let l = s.u.len() / m.max(1);
-            (0..l).map(move |k| (&s.x[k * n..(k + 1) * n], &s.u[k * m..(k + 1) * m], &s.x[(k + 1) * n..(k + 2) * n]))
+            (0..l).map(move |k| {
+                (
+                    &s.x[k * n..(k + 1) * n],
+                    &s.u[k * m..(k + 1) * m],
+                    &s.x[(k + 1) * n..(k + 2) * n],
+                )
+            })
         })
     }
 }
@@ -397,7 +411,11 @@ fn solve_normal_equations(
     let hs = DMatrix::from_fn(nn, p, |i, j| h[i * p + j] / (kf * scale[j]));
     let eig = gs.symmetric_eigen();
     let lmax = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
-    let lmin = eig.eigenvalues.iter().cloned().fold(f64::INFINITY, f64::min);
+    let lmin = eig
+        .eigenvalues
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
     let tol = 1e-13 * lmax;
     let mut rank = 0;
     let inv: Vec<f64> = eig
@@ -445,7 +463,11 @@ fn solve_normal_equations(
     let a = theta.columns(0, nn).into_owned();
     let b = theta.columns(nn, m).into_owned();
     let spectral_radius = spectral_radius(&a);
-    let condition_number = if lmin > 0.0 { lmax / lmin } else { f64::INFINITY };
+    let condition_number = if lmin > 0.0 {
+        lmax / lmin
+    } else {
+        f64::INFINITY
+    };
     Ok((
         a,
         b,
@@ -461,7 +483,10 @@ fn solve_normal_equations(
 
 /// Largest eigenvalue modulus.
 pub fn spectral_radius(a: &DMatrix<f64>) -> f64 {
-    a.complex_eigenvalues().iter().map(|c| c.norm()).fold(0.0, f64::max)
+    a.complex_eigenvalues()
+        .iter()
+        .map(|c| c.norm())
+        .fold(0.0, f64::max)
 }
 
 impl KoopmanModel {
@@ -471,7 +496,11 @@ impl KoopmanModel {
     }
 
     /// Horizon maps for `horizon_s` seconds (`M = round(horizon_s / dt)`, at least 1).
-    pub fn horizon(&self, horizon_s: f64, variant: HorizonVariant) -> Result<HorizonMaps, KoopmanError> {
+    pub fn horizon(
+        &self,
+        horizon_s: f64,
+        variant: HorizonVariant,
+    ) -> Result<HorizonMaps, KoopmanError> {
         let steps = ((horizon_s / self.dt).round() as usize).max(1);
         let nn = self.dim();
         let m = self.b.ncols();
@@ -491,7 +520,9 @@ impl KoopmanModel {
                 u.view_mut((0, 0), (nn, nn)).copy_from(&self.a);
                 u.view_mut((0, nn), (nn, m)).copy_from(&self.b);
                 let l = logm(&u).ok_or_else(|| {
-                    KoopmanError::Continuous("the one-step operator has no real principal logarithm".into())
+                    KoopmanError::Continuous(
+                        "the one-step operator has no real principal logarithm".into(),
+                    )
                 })? / self.dt;
                 let ac = l.view((0, 0), (nn, nn)).into_owned();
                 let bc = l.view((0, nn), (nn, m)).into_owned();
@@ -533,12 +564,14 @@ impl KoopmanModel {
 
     /// Serialise as YAML.
     pub fn to_yaml(&self) -> Result<String, KoopmanError> {
-        serde_yaml_ng::to_string(&ModelFile::from(self)).map_err(|e| KoopmanError::File(e.to_string()))
+        serde_yaml_ng::to_string(&ModelFile::from(self))
+            .map_err(|e| KoopmanError::File(e.to_string()))
     }
 
     /// Parse from YAML (as written by [`Self::to_yaml`]); checks shapes.
     pub fn from_yaml(text: &str) -> Result<Self, KoopmanError> {
-        let f: ModelFile = serde_yaml_ng::from_str(text).map_err(|e| KoopmanError::File(e.to_string()))?;
+        let f: ModelFile =
+            serde_yaml_ng::from_str(text).map_err(|e| KoopmanError::File(e.to_string()))?;
         f.into_model()
     }
 }
@@ -560,7 +593,9 @@ struct ModelFile {
 const MODEL_FORMAT: &str = "knr-koopman-v1";
 
 fn rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
-    (0..m.nrows()).map(|i| m.row(i).iter().copied().collect()).collect()
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().copied().collect())
+        .collect()
 }
 
 impl From<&KoopmanModel> for ModelFile {
@@ -582,12 +617,17 @@ impl ModelFile {
     fn into_model(self) -> Result<KoopmanModel, KoopmanError> {
         let bad = |s: String| Err(KoopmanError::File(s));
         if self.format != MODEL_FORMAT {
-            return bad(format!("format is \"{}\", expected \"{MODEL_FORMAT}\"", self.format));
+            return bad(format!(
+                "format is \"{}\", expected \"{MODEL_FORMAT}\"",
+                self.format
+            ));
         }
         let nn = self.basis.len();
         let m = self.inputs.len();
         if self.a.len() != nn || self.a.iter().any(|r| r.len() != nn) {
-            return bad(format!("a must be {nn} x {nn} (one row per basis function)"));
+            return bad(format!(
+                "a must be {nn} x {nn} (one row per basis function)"
+            ));
         }
         if self.b.len() != nn || self.b.iter().any(|r| r.len() != m) {
             return bad(format!("b must be {nn} x {m}"));
@@ -595,7 +635,9 @@ impl ModelFile {
         if !(self.dt > 0.0 && self.dt.is_finite()) {
             return bad(format!("dt must be positive, is {}", self.dt));
         }
-        let flat = |v: &[Vec<f64>], c: usize| DMatrix::from_row_iterator(v.len(), c, v.iter().flatten().copied());
+        let flat = |v: &[Vec<f64>], c: usize| {
+            DMatrix::from_row_iterator(v.len(), c, v.iter().flatten().copied())
+        };
         let a = flat(&self.a, nn);
         let b = flat(&self.b, m);
         if !a.iter().chain(b.iter()).all(|v| v.is_finite()) {
@@ -643,8 +685,16 @@ mod tests {
         let inp = s(&["u1", "u2"]);
         let basis = Basis::new(&st, &st, &inp).unwrap();
         let model = fit(&basis, &data, 0.01, &st, &inp, &FitSettings { ridge: 0.0 }).unwrap();
-        assert!((&model.a - &a).amax() < 1e-9, "A error {}", (&model.a - &a).amax());
-        assert!((&model.b - &b).amax() < 1e-9, "B error {}", (&model.b - &b).amax());
+        assert!(
+            (&model.a - &a).amax() < 1e-9,
+            "A error {}",
+            (&model.a - &a).amax()
+        );
+        assert!(
+            (&model.b - &b).amax() < 1e-9,
+            "B error {}",
+            (&model.b - &b).amax()
+        );
         assert_eq!(model.stats.snapshots, 2000);
         assert_eq!(model.stats.rank, 5);
         assert!(model.stats.residual_rms.iter().all(|r| *r < 1e-6));

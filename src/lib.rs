@@ -34,6 +34,9 @@
 //! ROS or async runtimes; `tests/core_purity.rs` checks that. [`plot`] renders figures and the
 //! binary in `src/main.rs` is thin glue over these modules.
 
+// Index loops mirror the matrix formulas in the docs; iterator chains would hide them.
+#![allow(clippy::needless_range_loop)]
+
 pub mod config;
 pub mod expr;
 pub mod koopman;

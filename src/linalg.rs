@@ -73,7 +73,7 @@ pub fn cholesky_solve_in_place(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
         for k in 0..j {
             d -= a[j * n + k] * a[j * n + k];
         }
-        if !(d > 0.0) || !d.is_finite() {
+        if d <= 0.0 || !d.is_finite() {
             return false;
         }
         let d = d.sqrt();
@@ -238,7 +238,8 @@ mod tests {
 
     #[test]
     fn logm_inverts_exp() {
-        let a = DMatrix::from_row_slice(3, 3, &[-0.5, 1.0, 0.0, -1.0, -0.2, 0.3, 0.0, 0.1, -1.0]) * 0.01;
+        let a = DMatrix::from_row_slice(3, 3, &[-0.5, 1.0, 0.0, -1.0, -0.2, 0.3, 0.0, 0.1, -1.0])
+            * 0.01;
         let e = a.clone().exp();
         let l = logm(&e).unwrap();
         assert!((l - a).norm() < 1e-12);

@@ -12,7 +12,11 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
-#[command(name = "knr", version, about = "Data-driven Newton-Raphson tracking on a learned Koopman model")]
+#[command(
+    name = "knr",
+    version,
+    about = "Data-driven Newton-Raphson tracking on a learned Koopman model"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -67,8 +71,14 @@ enum Command {
 /// The shipped example configs, bundled so `knr paper` runs from any directory.
 const PAPER_EXAMPLES: &[(&str, &str)] = &[
     ("van_der_pol", include_str!("../config/van_der_pol.yaml")),
-    ("overhead_crane@paper_basis", include_str!("../config/overhead_crane_paper_basis.yaml")),
-    ("overhead_crane", include_str!("../config/overhead_crane.yaml")),
+    (
+        "overhead_crane@paper_basis",
+        include_str!("../config/overhead_crane_paper_basis.yaml"),
+    ),
+    (
+        "overhead_crane",
+        include_str!("../config/overhead_crane.yaml"),
+    ),
     ("diff_drive", include_str!("../config/diff_drive.yaml")),
 ];
 
@@ -91,7 +101,11 @@ fn run(cli: Cli) -> Result<()> {
             plot,
         } => {
             let cfg = Config::load(&config)?;
-            let name = config.file_stem().and_then(|s| s.to_str()).unwrap_or("sim").to_string();
+            let name = config
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("sim")
+                .to_string();
             let methods = methods(method);
             let runs = runs.unwrap_or(cfg.sim.runs);
             if runs == 0 {
@@ -102,12 +116,19 @@ fn run(cli: Cli) -> Result<()> {
             let mut batches = Vec::new();
             for m in methods {
                 bar.set_message(format!("{name} {}", m.name()));
-                batches.push(report::run_batch(&cfg, &name, m, runs, seed, || bar.inc(1))?);
+                batches.push(report::run_batch(&cfg, &name, m, runs, seed, || {
+                    bar.inc(1)
+                })?);
             }
             bar.finish_and_clear();
             finish(&[(name, cfg, batches)], json.as_deref(), plot.as_deref())
         }
-        Command::Paper { runs, seed, json, plot } => {
+        Command::Paper {
+            runs,
+            seed,
+            json,
+            plot,
+        } => {
             if runs == 0 {
                 bail!("--runs must be at least 1");
             }
@@ -149,19 +170,31 @@ fn progress(total: u64) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(total);
-    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {msg}  [{elapsed_precise}]") {
+    if let Ok(style) =
+        ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {msg}  [{elapsed_precise}]")
+    {
         bar.set_style(style);
     }
     bar
 }
 
-fn finish(all: &[(String, Config, Vec<Batch>)], json: Option<&Path>, plot_dir: Option<&Path>) -> Result<()> {
-    let rows: Vec<ResultRow> = all.iter().flat_map(|(_, _, b)| b.iter().map(|b| b.row.clone())).collect();
+fn finish(
+    all: &[(String, Config, Vec<Batch>)],
+    json: Option<&Path>,
+    plot_dir: Option<&Path>,
+) -> Result<()> {
+    let rows: Vec<ResultRow> = all
+        .iter()
+        .flat_map(|(_, _, b)| b.iter().map(|b| b.row.clone()))
+        .collect();
     print!("{}", report::table(&rows));
     for (name, _, batches) in all {
         for b in batches {
             if b.first.diverged {
-                println!("note: {name} {} diverged (state became non-finite)", b.row.method);
+                println!(
+                    "note: {name} {} diverged (state became non-finite)",
+                    b.row.method
+                );
             }
         }
     }
@@ -172,7 +205,10 @@ fn finish(all: &[(String, Config, Vec<Batch>)], json: Option<&Path>, plot_dir: O
     if let Some(dir) = plot_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for (name, cfg, batches) in all {
-            let labels: Vec<String> = batches.iter().map(|b| b.row.method.to_uppercase()).collect();
+            let labels: Vec<String> = batches
+                .iter()
+                .map(|b| b.row.method.to_uppercase())
+                .collect();
             let traces: Vec<Labeled> = batches
                 .iter()
                 .zip(&labels)
@@ -184,7 +220,13 @@ fn finish(all: &[(String, Config, Vec<Batch>)], json: Option<&Path>, plot_dir: O
             let stem = file_of(name);
             let title = format!("{name}: output vs reference and input (run 0)");
             let path = dir.join(format!("{stem}_tracking.png"));
-            plot::tracking_figure(&path, &title, &traces, &cfg.controller.outputs, &cfg.plant.inputs)?;
+            plot::tracking_figure(
+                &path,
+                &title,
+                &traces,
+                &cfg.controller.outputs,
+                &cfg.plant.inputs,
+            )?;
             println!("wrote {}", path.display());
             if cfg.controller.outputs.len() == 2 {
                 let path = dir.join(format!("{stem}_xy.png"));

@@ -66,7 +66,13 @@ pub struct TrueModelPredictor {
 impl TrueModelPredictor {
     /// `outputs` are expressions of the plant's states (vars = states, diff vars = states).
     /// The look-ahead integrates `horizon_s` in steps of about `step_s` (RK4).
-    pub fn new(plant: Arc<dyn Plant>, outputs: Program, horizon_s: f64, step_s: f64, derivative: Derivative) -> Self {
+    pub fn new(
+        plant: Arc<dyn Plant>,
+        outputs: Program,
+        horizon_s: f64,
+        step_s: f64,
+        derivative: Derivative,
+    ) -> Self {
         let n = plant.n_states();
         let m = plant.n_inputs();
         let k = outputs.n_outputs();
@@ -93,7 +99,8 @@ impl TrueModelPredictor {
         self.xs.copy_from_slice(x);
         let plant = &*self.plant;
         for _ in 0..self.steps {
-            self.rk.step(&mut self.xs, self.h, |y, dy| plant.f(y, u, dy));
+            self.rk
+                .step(&mut self.xs, self.h, |y, dy| plant.f(y, u, dy));
         }
     }
 }
@@ -153,7 +160,8 @@ impl Predictor for TrueModelPredictor {
                         }
                     });
                 }
-                self.outputs.eval_with_jacobian(&self.aug[..n], g, &mut self.dh);
+                self.outputs
+                    .eval_with_jacobian(&self.aug[..n], g, &mut self.dh);
                 let s = &self.aug[n..];
                 for i in 0..k {
                     for c in 0..m {
@@ -219,7 +227,9 @@ impl KoopmanPredictor {
                 maps_out.push(OutputMap::Lifted(k));
                 continue;
             }
-            let norm = crate::expr::parse(src).ok().map(|a| a.simplify().to_string());
+            let norm = crate::expr::parse(src)
+                .ok()
+                .map(|a| a.simplify().to_string());
             if let Some(j) = basis_norm.iter().position(|b| b.is_some() && *b == norm) {
                 maps_out.push(OutputMap::Lifted(j));
             } else {
@@ -317,7 +327,9 @@ impl Predictor for KoopmanPredictor {
                 OutputMap::Nonlinear(l) => {
                     g[i] = self.hval[l];
                     for j in 0..m {
-                        jac[i * m + j] = (0..n).map(|s| self.hjac[l * n + s] * self.dzhat[s * m + j]).sum();
+                        jac[i * m + j] = (0..n)
+                            .map(|s| self.hjac[l * n + s] * self.dzhat[s * m + j])
+                            .sum();
                     }
                 }
             }
@@ -361,7 +373,10 @@ impl NrSettings {
     /// Check ranges and lengths against m inputs.
     pub fn validate(&self, m: usize) -> Result<(), String> {
         if !(self.alpha > 0.0 && self.alpha.is_finite()) {
-            return Err(format!("alpha must be positive and finite, is {}", self.alpha));
+            return Err(format!(
+                "alpha must be positive and finite, is {}",
+                self.alpha
+            ));
         }
         if !(self.dt > 0.0 && self.dt.is_finite()) {
             return Err(format!("dt must be positive, is {}", self.dt));
@@ -369,7 +384,12 @@ impl NrSettings {
         if self.u_min.len() != m || self.u_max.len() != m {
             return Err(format!("u_min/u_max need {m} values"));
         }
-        if self.u_min.iter().zip(&self.u_max).any(|(a, b)| !(a < b)) {
+        if self
+            .u_min
+            .iter()
+            .zip(&self.u_max)
+            .any(|(a, b)| a.partial_cmp(b) != Some(std::cmp::Ordering::Less))
+        {
             return Err("u_min must be below u_max".into());
         }
         if !(self.damping > 0.0 && self.damping.is_finite()) {
@@ -399,7 +419,10 @@ impl<P: Predictor> NrController<P> {
         let m = predictor.n_inputs();
         settings.validate(m)?;
         if reference.dim() != k {
-            return Err(format!("reference has {} values, there are {k} outputs", reference.dim()));
+            return Err(format!(
+                "reference has {} values, there are {k} outputs",
+                reference.dim()
+            ));
         }
         let d = k.max(m);
         Ok(Self {
@@ -451,8 +474,10 @@ impl<P: Predictor> NrController<P> {
             self.hold(u_prev, u_out);
             return StepStatus::NonFinite;
         }
-        self.predictor.predict(x, u_prev, &mut self.g, &mut self.jac);
-        self.reference.eval(t + self.predictor.horizon_s(), &mut self.e);
+        self.predictor
+            .predict(x, u_prev, &mut self.g, &mut self.jac);
+        self.reference
+            .eval(t + self.predictor.horizon_s(), &mut self.e);
         for i in 0..k {
             self.e[i] -= self.g[i];
         }
@@ -487,7 +512,11 @@ impl<P: Predictor> NrController<P> {
     fn hold(&self, u_prev: &[f64], u_out: &mut [f64]) {
         let s = &self.settings;
         for j in 0..u_out.len() {
-            let u = if u_prev[j].is_finite() { u_prev[j] } else { 0.0 };
+            let u = if u_prev[j].is_finite() {
+                u_prev[j]
+            } else {
+                0.0
+            };
             u_out[j] = u.clamp(s.u_min[j], s.u_max[j]);
         }
     }
@@ -560,10 +589,6 @@ mod tests {
     use super::*;
     use crate::plant::{DiffDrive, VanDerPol};
 
-    fn s(v: &[&str]) -> Vec<String> {
-        v.iter().map(|x| x.to_string()).collect()
-    }
-
     fn settings(m: usize, lim: f64) -> NrSettings {
         NrSettings {
             alpha: 20.0,
@@ -575,11 +600,83 @@ mod tests {
         }
     }
 
+    /// A random but fixed model over a basis, for derivative checks.
+    fn random_model(basis: &[&str], states: &[&str], inputs: &[&str], seed: u64) -> KoopmanModel {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let nn = basis.len();
+        let m = inputs.len();
+        let a = nalgebra::DMatrix::from_fn(nn, nn, |i, j| {
+            (if i == j { 0.98 } else { 0.0 }) + rng.random_range(-0.05..0.05)
+        });
+        let b = nalgebra::DMatrix::from_fn(nn, m, |_, _| rng.random_range(-0.1..0.1));
+        let own = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        KoopmanModel {
+            a,
+            b,
+            dt: 0.01,
+            states: own(states),
+            inputs: own(inputs),
+            basis: own(basis),
+            stats: crate::koopman::FitStats {
+                snapshots: 0,
+                residual_rms: vec![0.0; nn],
+                condition_number: 1.0,
+                rank: nn + m,
+                spectral_radius: 1.0,
+            },
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 256,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x6B6E72),
+            failure_persistence: None,
+            ..proptest::prelude::ProptestConfig::default()
+        })]
+        /// Closed-form dg/du of the Koopman predictor equals central finite differences of g,
+        /// for an input-dependent basis and for lifted, basis-matched and nonlinear outputs.
+        #[test]
+        fn koopman_jacobian_matches_finite_differences(
+            x in proptest::collection::vec(-2.0f64..2.0, 3),
+            u in proptest::collection::vec(-3.0f64..3.0, 2),
+            seed in 0u64..1000,
+        ) {
+            let basis = ["x", "y", "theta", "wL*sin(theta)", "wL*cos(theta)", "wR*sin(theta)", "wR*cos(theta)", "wL*wR"];
+            let model = random_model(&basis, &["x", "y", "theta"], &["wL", "wR"], seed);
+            let outputs: Vec<String> = ["x", "y", "x^2 + sin(theta)*y"].iter().map(|s| s.to_string()).collect();
+            let mut p = KoopmanPredictor::new(&model, &outputs, 0.2, HorizonVariant::Discrete).unwrap();
+            let (mut g, mut jac) = ([0.0; 3], [0.0; 6]);
+            p.predict(&x, &u, &mut g, &mut jac);
+            let h = 1e-6;
+            for j in 0..2 {
+                let (mut up, mut um) = (u.clone(), u.clone());
+                up[j] += h;
+                um[j] -= h;
+                let (mut gp, mut gm, mut scratch) = ([0.0; 3], [0.0; 3], [0.0; 6]);
+                p.predict(&x, &up, &mut gp, &mut scratch);
+                p.predict(&x, &um, &mut gm, &mut scratch);
+                for i in 0..3 {
+                    let fd = (gp[i] - gm[i]) / (2.0 * h);
+                    proptest::prop_assert!((fd - jac[i * 2 + j]).abs() <= 1e-6 * (1.0 + fd.abs()),
+                        "output {} input {}: closed form {} vs fd {}", i, j, jac[i * 2 + j], fd);
+                }
+            }
+        }
+    }
+
     #[test]
     fn finite_difference_and_sensitivity_agree() {
         let plant: Arc<dyn Plant> = Arc::new(VanDerPol::default());
         let out = Program::compile(&["x1", "x1*x2"], &["x1", "x2"], &["x1", "x2"]).unwrap();
-        let mut fd = TrueModelPredictor::new(plant.clone(), out.clone(), 0.15, 0.01, Derivative::FiniteDifference);
+        let mut fd = TrueModelPredictor::new(
+            plant.clone(),
+            out.clone(),
+            0.15,
+            0.01,
+            Derivative::FiniteDifference,
+        );
         let mut se = TrueModelPredictor::new(plant, out, 0.15, 0.01, Derivative::Sensitivity);
         let (mut g1, mut g2, mut j1, mut j2) = ([0.0; 2], [0.0; 2], [0.0; 2], [0.0; 2]);
         fd.predict(&[0.4, -0.3], &[1.5], &mut g1, &mut j1);
@@ -593,7 +690,8 @@ mod tests {
     #[test]
     fn car_jacobian_is_singular_at_rest_and_step_degrades_gracefully() {
         let plant: Arc<dyn Plant> = Arc::new(DiffDrive::default());
-        let out = Program::compile(&["x", "y"], &["x", "y", "theta"], &["x", "y", "theta"]).unwrap();
+        let out =
+            Program::compile(&["x", "y"], &["x", "y", "theta"], &["x", "y", "theta"]).unwrap();
         let pred = TrueModelPredictor::new(plant, out, 0.5, 0.01, Derivative::Sensitivity);
         let r = Reference::Setpoint(vec![1.0, 3.5]);
         let mut c = NrController::new(pred, r, settings(2, 10.0)).unwrap();
@@ -609,13 +707,23 @@ mod tests {
         let plant: Arc<dyn Plant> = Arc::new(VanDerPol::default());
         let out = Program::compile(&["x1"], &["x1", "x2"], &["x1", "x2"]).unwrap();
         let pred = TrueModelPredictor::new(plant, out, 0.15, 0.01, Derivative::FiniteDifference);
-        let mut c = NrController::new(pred, Reference::Setpoint(vec![0.5]), settings(1, 2.0)).unwrap();
+        let mut c =
+            NrController::new(pred, Reference::Setpoint(vec![0.5]), settings(1, 2.0)).unwrap();
         let mut u = [0.0];
-        assert_eq!(c.step(0.0, &[f64::NAN, 0.0], &[1.0], &mut u), StepStatus::NonFinite);
+        assert_eq!(
+            c.step(0.0, &[f64::NAN, 0.0], &[1.0], &mut u),
+            StepStatus::NonFinite
+        );
         assert_eq!(u, [1.0]);
-        assert_eq!(c.step(0.0, &[0.0, 0.0], &[f64::INFINITY], &mut u), StepStatus::NonFinite);
+        assert_eq!(
+            c.step(0.0, &[0.0, 0.0], &[f64::INFINITY], &mut u),
+            StepStatus::NonFinite
+        );
         assert_eq!(u, [0.0]);
-        assert_eq!(c.step(0.0, &[0.0, 0.0], &[5.0], &mut u), StepStatus::Saturated);
+        assert_eq!(
+            c.step(0.0, &[0.0, 0.0], &[5.0], &mut u),
+            StepStatus::Saturated
+        );
         assert!(u[0] <= 2.0);
     }
 }

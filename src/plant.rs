@@ -239,7 +239,11 @@ pub struct OdePlant {
 
 impl OdePlant {
     /// Compile the right-hand side. `dynamics.len()` must equal `states.len()`.
-    pub fn new(states: &[String], inputs: &[String], dynamics: &[String]) -> Result<Self, ExprError> {
+    pub fn new(
+        states: &[String],
+        inputs: &[String],
+        dynamics: &[String],
+    ) -> Result<Self, ExprError> {
         let vars: Vec<&str> = states.iter().chain(inputs).map(String::as_str).collect();
         let srcs: Vec<&str> = dynamics.iter().map(String::as_str).collect();
         let program = Program::compile(&srcs, &vars, &vars)?;
@@ -360,7 +364,14 @@ impl Rk4 {
     }
 
     /// Advance the plant by `duration` seconds with input `u` held, in `substeps` equal RK4 steps.
-    pub fn advance(&mut self, plant: &dyn Plant, x: &mut [f64], u: &[f64], duration: f64, substeps: usize) {
+    pub fn advance(
+        &mut self,
+        plant: &dyn Plant,
+        x: &mut [f64],
+        u: &[f64],
+        duration: f64,
+        substeps: usize,
+    ) {
         let steps = substeps.max(1);
         let h = duration / steps as f64;
         for _ in 0..steps {
@@ -370,7 +381,12 @@ impl Rk4 {
 }
 
 /// Central finite-difference Jacobians of a plant, for tests and diagnostics.
-pub fn finite_difference_jacobians(plant: &dyn Plant, x: &[f64], u: &[f64], eps: f64) -> (Vec<f64>, Vec<f64>) {
+pub fn finite_difference_jacobians(
+    plant: &dyn Plant,
+    x: &[f64],
+    u: &[f64],
+    eps: f64,
+) -> (Vec<f64>, Vec<f64>) {
     let n = plant.n_states();
     let m = plant.n_inputs();
     let mut fx = vec![0.0; n * n];
@@ -422,7 +438,10 @@ mod tests {
             plant.jacobians(&x, &u, &mut fx, &mut fu);
             let (nfx, nfu) = finite_difference_jacobians(plant, &x, &u, 1e-6);
             for (a, b) in fx.iter().zip(&nfx).chain(fu.iter().zip(&nfu)) {
-                assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "{a} vs {b} at x={x:?} u={u:?}");
+                assert!(
+                    (a - b).abs() <= 1e-6 * (1.0 + b.abs()),
+                    "{a} vs {b} at x={x:?} u={u:?}"
+                );
             }
         }
     }

@@ -70,7 +70,9 @@ impl Reference {
             )));
         }
         if !times.windows(2).all(|w| w[1] > w[0]) {
-            return Err(ReferenceError::Trajectory("times must be strictly increasing".into()));
+            return Err(ReferenceError::Trajectory(
+                "times must be strictly increasing".into(),
+            ));
         }
         if !times.iter().chain(&values).all(|v| v.is_finite()) {
             return Err(ReferenceError::Trajectory("non-finite sample".into()));
@@ -153,8 +155,13 @@ mod tests {
 
     #[test]
     fn trajectory_interpolates_and_holds_ends() {
-        let r = Reference::trajectory(vec![0.0, 1.0, 3.0], vec![0.0, 10.0, 2.0, 20.0, 6.0, 0.0], 2, Interpolation::Linear)
-            .unwrap();
+        let r = Reference::trajectory(
+            vec![0.0, 1.0, 3.0],
+            vec![0.0, 10.0, 2.0, 20.0, 6.0, 0.0],
+            2,
+            Interpolation::Linear,
+        )
+        .unwrap();
         let mut out = [0.0; 2];
         r.eval(-1.0, &mut out);
         assert_eq!(out, [0.0, 10.0]);
@@ -164,11 +171,14 @@ mod tests {
         assert_eq!(out, [4.0, 10.0]);
         r.eval(9.0, &mut out);
         assert_eq!(out, [6.0, 0.0]);
-        let h = Reference::trajectory(vec![0.0, 1.0], vec![1.0, 2.0], 1, Interpolation::Hold).unwrap();
+        let h =
+            Reference::trajectory(vec![0.0, 1.0], vec![1.0, 2.0], 1, Interpolation::Hold).unwrap();
         let mut o = [0.0];
         h.eval(0.99, &mut o);
         assert_eq!(o, [1.0]);
-        assert!(Reference::trajectory(vec![0.0, 0.0], vec![1.0, 2.0], 1, Interpolation::Hold).is_err());
+        assert!(
+            Reference::trajectory(vec![0.0, 0.0], vec![1.0, 2.0], 1, Interpolation::Hold).is_err()
+        );
         assert!(Reference::trajectory(vec![0.0], vec![1.0, 2.0], 1, Interpolation::Hold).is_err());
     }
 }

@@ -107,8 +107,8 @@ struct PaperTables {
 
 /// The paper's published figures (a copy of `shared/paper/tables.json` in `config/`).
 pub fn paper_rows() -> Vec<PaperRow> {
-    let t: PaperTables =
-        serde_json::from_str(include_str!("../config/paper_tables.json")).expect("bundled paper tables parse");
+    let t: PaperTables = serde_json::from_str(include_str!("../config/paper_tables.json"))
+        .expect("bundled paper tables parse");
     t.rows
 }
 
@@ -118,13 +118,28 @@ pub fn table(rows: &[ResultRow]) -> String {
     let mut s = String::new();
     s.push_str(&format!(
         "{:<24} {:<6} {:>11} {:>11} {:>11} {:>11} {:>10} | {:>11} {:>8} {:>7}\n",
-        "example", "method", "mse", "mse_min", "mse_max", "settled", "time/run", "paper mse", "paper t", "ratio"
+        "example",
+        "method",
+        "mse",
+        "mse_min",
+        "mse_max",
+        "settled",
+        "time/run",
+        "paper mse",
+        "paper t",
+        "ratio"
     ));
     for r in rows {
         let base = r.example.split('@').next().unwrap_or(&r.example);
-        let p = paper.iter().find(|p| base.starts_with(&p.example) && p.method == r.method);
+        let p = paper
+            .iter()
+            .find(|p| base.starts_with(&p.example) && p.method == r.method);
         let (pm, pt, ratio) = match p {
-            Some(p) => (format!("{:.3e}", p.mse), format!("{:.3}s", p.time_s), format!("{:.2}", r.mse / p.mse)),
+            Some(p) => (
+                format!("{:.3e}", p.mse),
+                format!("{:.3}s", p.time_s),
+                format!("{:.2}", r.mse / p.mse),
+            ),
             None => ("-".into(), "-".into(), "-".into()),
         };
         s.push_str(&format!(

@@ -13,7 +13,9 @@
 use crate::config::Config;
 use crate::expr::Program;
 use crate::koopman::{self, Basis, Dataset, FitSettings, KoopmanError, KoopmanModel};
-use crate::newton::{KoopmanPredictor, NrController, NrSettings, Predictor, StepStatus, TrueModelPredictor};
+use crate::newton::{
+    KoopmanPredictor, NrController, NrSettings, Predictor, StepStatus, TrueModelPredictor,
+};
 use crate::plant::{Plant, Rk4};
 use crate::reference::Reference;
 use rand::{Rng, SeedableRng};
@@ -133,7 +135,11 @@ fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
 }
 
 /// Collect trial data and fit the model.
-pub fn identify(cfg: &Config, plant: &dyn Plant, rng: &mut ChaCha8Rng) -> Result<KoopmanModel, SimError> {
+pub fn identify(
+    cfg: &Config,
+    plant: &dyn Plant,
+    rng: &mut ChaCha8Rng,
+) -> Result<KoopmanModel, SimError> {
     let data = collect_trials(cfg, plant, rng);
     let basis = Basis::new(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs)?;
     Ok(koopman::fit(
@@ -142,7 +148,9 @@ pub fn identify(cfg: &Config, plant: &dyn Plant, rng: &mut ChaCha8Rng) -> Result
         cfg.controller.dt(),
         &cfg.plant.states,
         &cfg.plant.inputs,
-        &FitSettings { ridge: cfg.koopman.ridge },
+        &FitSettings {
+            ridge: cfg.koopman.ridge,
+        },
     )?)
 }
 
@@ -174,7 +182,10 @@ fn output_program(cfg: &Config) -> Result<Program, SimError> {
 }
 
 /// The model-based NR controller for a config.
-pub fn nr_controller(cfg: &Config, plant: Arc<dyn Plant>) -> Result<NrController<TrueModelPredictor>, SimError> {
+pub fn nr_controller(
+    cfg: &Config,
+    plant: Arc<dyn Plant>,
+) -> Result<NrController<TrueModelPredictor>, SimError> {
     let pred = TrueModelPredictor::new(
         plant,
         output_program(cfg)?,
@@ -186,8 +197,16 @@ pub fn nr_controller(cfg: &Config, plant: Arc<dyn Plant>) -> Result<NrController
 }
 
 /// The KNR controller for a config and a model.
-pub fn knr_controller(cfg: &Config, model: &KoopmanModel) -> Result<NrController<KoopmanPredictor>, SimError> {
-    let pred = KoopmanPredictor::new(model, &cfg.controller.outputs, cfg.controller.horizon_s, cfg.koopman.variant)?;
+pub fn knr_controller(
+    cfg: &Config,
+    model: &KoopmanModel,
+) -> Result<NrController<KoopmanPredictor>, SimError> {
+    let pred = KoopmanPredictor::new(
+        model,
+        &cfg.controller.outputs,
+        cfg.controller.horizon_s,
+        cfg.koopman.variant,
+    )?;
     NrController::new(pred, reference(cfg)?, nr_settings(cfg)).map_err(SimError::Controller)
 }
 
@@ -213,7 +232,9 @@ pub fn closed_loop<P: Predictor>(
         dims: (n, k, m),
     };
     let mut x = cfg.plant.initial_state.clone();
-    let mut u: Vec<f64> = (0..m).map(|j| 0.0f64.clamp(cfg.controller.u_min[j], cfg.controller.u_max[j])).collect();
+    let mut u: Vec<f64> = (0..m)
+        .map(|j| 0.0f64.clamp(cfg.controller.u_min[j], cfg.controller.u_max[j]))
+        .collect();
     let mut u_new = vec![0.0; m];
     let mut y = vec![0.0; k];
     let mut r = vec![0.0; k];
@@ -256,7 +277,11 @@ pub fn closed_loop<P: Predictor>(
     } else {
         (
             sum / samples.max(1) as f64,
-            if n_settled > 0 { sum_settled / n_settled as f64 } else { f64::NAN },
+            if n_settled > 0 {
+                sum_settled / n_settled as f64
+            } else {
+                f64::NAN
+            },
         )
     };
     Ok(RunOutput {
@@ -338,7 +363,12 @@ mod tests {
             max_du = max_du.max((a - b).abs());
         }
         assert!(max_du < 1e-5, "inputs differ by {max_du}");
-        assert!((nr.mse - knr.mse).abs() <= 1e-6 * nr.mse, "{} vs {}", nr.mse, knr.mse);
+        assert!(
+            (nr.mse - knr.mse).abs() <= 1e-6 * nr.mse,
+            "{} vs {}",
+            nr.mse,
+            knr.mse
+        );
         assert!(nr.mse < 1e-2);
     }
 
