@@ -323,7 +323,7 @@ impl Config {
                     if let Some((k, _)) = b.into_iter().next() {
                         return Err(err(
                             &format!("{node_name}.{}", k.as_str().unwrap_or("?")),
-                            "unknown key: a node entry holds only ros__parameters".into(),
+                            "unknown key: a node entry holds only ros__parameters (is `ros__parameters:` missing?)".into(),
                         ));
                     }
                     p.ok_or_else(|| err(&node_name, "missing ros__parameters".into()))?
@@ -353,13 +353,28 @@ impl Config {
             let key = e.path().to_string();
             err(
                 if key == "." { "(top)" } else { &key },
-                e.into_inner().to_string(),
+                readable(&e.into_inner().to_string()),
             )
         })?;
         let mut config = validate(raw).map_err(|(key, reason)| err(&key, reason))?;
         config.source = path.to_path_buf();
         Ok(config)
     }
+}
+
+/// serde's messages name our private structs and integer types; say what the user must write.
+fn readable(msg: &str) -> String {
+    let mut s = msg.to_string();
+    for raw in [
+        "RawParams",
+        "RawPlant",
+        "RawController",
+        "RawKoopman",
+        "RawSim",
+    ] {
+        s = s.replace(&format!("struct {raw}"), "a mapping");
+    }
+    s.replace("expected i64", "expected an integer")
 }
 
 fn deep_merge(into: &mut serde_yaml_ng::Mapping, from: serde_yaml_ng::Mapping) {
@@ -412,7 +427,8 @@ fn vector(
 ) -> VResult<Vec<f64>> {
     let v = v.unwrap_or_else(default);
     if v.len() != len {
-        return bad(key, format!("needs {len} values, has {}", v.len()));
+        let s = if len == 1 { "" } else { "s" };
+        return bad(key, format!("needs {len} value{s}, has {}", v.len()));
     }
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
         return bad(&format!("{key}[{i}]"), "must be finite");
@@ -450,7 +466,7 @@ fn count(key: &str, v: Option<i64>, default: i64) -> VResult<usize> {
 fn check_exprs(key: &str, srcs: &[String], vars: &[&str]) -> VResult<()> {
     for (i, s) in srcs.iter().enumerate() {
         Program::compile(&[s.as_str()], vars, &[])
-            .map_err(|e| (format!("{key}[{i}]"), format!("\"{s}\": {e}")))?;
+            .map_err(|e| (format!("{key}[{i}]"), format!("\"{s}\": {}", e.root())))?;
     }
     Ok(())
 }
@@ -545,17 +561,27 @@ fn validate(raw: RawParams) -> VResult<Config> {
             check_exprs("plant.dynamics", &dynamics, &vars)?;
             (PlantModel::Ode { dynamics }, states, inputs)
         }
-        other => return bad(
-            "plant.model",
-            format!(
+        other => {
+            return bad(
+                "plant.model",
+                format!(
                 "unknown model \"{other}\" (known: van_der_pol, overhead_crane, diff_drive, ode)"
             ),
-        ),
+            )
+        }
     };
     if let Some(k) = params.keys().next() {
         return bad(
             &format!("plant.params.{k}"),
-            format!("unknown parameter for model {model_name}"),
+            format!(
+                "unknown parameter for model {model_name} (known: {})",
+                match model_name.as_str() {
+                    "van_der_pol" => "mu",
+                    "overhead_crane" => "M, m, l, g",
+                    "diff_drive" => "rho, D",
+                    _ => "none",
+                }
+            ),
         );
     }
     if model_name != "ode" {
@@ -640,8 +666,12 @@ fn validate(raw: RawParams) -> VResult<Config> {
     let k = raw.koopman;
     let basis = k.basis.unwrap_or_else(|| plant.states.clone());
     check_exprs("koopman.basis", &basis, &xuvars)?;
-    Basis::new(&basis, &plant.states, &plant.inputs)
-        .map_err(|e| ("koopman.basis".to_string(), e.to_string()))?;
+    Basis::new(&basis, &plant.states, &plant.inputs).map_err(|e| match &e {
+        crate::koopman::KoopmanError::StatesFirst { index, .. } => {
+            (format!("koopman.basis[{index}]"), e.to_string())
+        }
+        _ => ("koopman.basis".to_string(), e.to_string()),
+    })?;
     let variant = match k.variant.as_deref().unwrap_or("discrete") {
         "discrete" => HorizonVariant::Discrete,
         "continuous" => HorizonVariant::Continuous,

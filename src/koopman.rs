@@ -30,10 +30,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, thiserror::Error)]
 pub enum KoopmanError {
     /// A basis function did not compile.
-    #[error("basis: {0}")]
+    #[error("{0}")]
     Expr(#[from] ExprError),
     /// The basis does not start with the states.
-    #[error("basis: the first {n} basis functions must be the states {states:?} in order; function {index} is \"{found}\"")]
+    #[error("the first {n} basis functions must be the states {states:?} in order; function {index} is \"{found}\"")]
     StatesFirst {
         /// number of states
         n: usize,
@@ -43,6 +43,14 @@ pub enum KoopmanError {
         index: usize,
         /// its text
         found: String,
+    },
+    /// Fewer basis functions than states.
+    #[error("has {have} function(s); the first {n} must be the states")]
+    TooShort {
+        /// number of states
+        n: usize,
+        /// basis functions given
+        have: usize,
     },
     /// Not enough data for the number of unknowns.
     #[error("need at least {needed} snapshot pairs for {unknowns} regressors, have {have}")]
@@ -90,6 +98,12 @@ impl Basis {
         let srcs: Vec<&str> = functions.iter().map(String::as_str).collect();
         let program = Program::compile(&srcs, &vars, &du)?;
         let n = states.len();
+        if program.n_outputs() < n {
+            return Err(KoopmanError::TooShort {
+                n,
+                have: program.n_outputs(),
+            });
+        }
         for i in 0..n {
             if program.output_is_variable(i) != Some(i) {
                 return Err(KoopmanError::StatesFirst {

@@ -1,0 +1,165 @@
+//! The numeric core must stay pure: no ROS / async runtime, no clocks, no printing, no file or
+//! network I/O. Only `config.rs` may read its file, and only via `std::fs::read_to_string`.
+
+use std::path::{Path, PathBuf};
+
+/// Core modules, as `src/<name>.rs` or `src/<name>/`.
+const CORE: &[&str] = &[
+    "expr",
+    "plant",
+    "koopman",
+    "newton",
+    "reference",
+    "sim",
+    "config",
+    "linalg",
+];
+
+/// Substrings no (non-comment) line of the core may contain.
+const FORBIDDEN: &[&str] = &[
+    "tokio",
+    "ros2_client",
+    "rustdds",
+    "std::time::Instant",
+    "SystemTime",
+    "println!",
+    "eprintln!",
+    "std::fs",
+    "std::net",
+];
+
+/// The single allowed use, in `config.rs` only (`Config::load`).
+const CONFIG_ALLOWED: &str = "std::fs::read_to_string";
+
+/// The offences on one line (comments after `//` ignored).
+fn offences(line: &str, is_config: bool) -> Vec<&'static str> {
+    let code = match line.find("//") {
+        Some(i) => &line[..i],
+        None => line,
+    };
+    let code = if is_config {
+        code.replace(CONFIG_ALLOWED, "")
+    } else {
+        code.to_string()
+    };
+    let mut found: Vec<&'static str> = FORBIDDEN
+        .iter()
+        .copied()
+        .filter(|f| code.contains(f))
+        .collect();
+    // Grouped imports that would slip past the plain substrings.
+    let words = || code.split(|c: char| !(c.is_alphanumeric() || c == '_'));
+    if code.contains("std::time::{") && words().any(|w| w == "Instant") {
+        found.push("std::time::Instant");
+    }
+    if code.contains("std::{") {
+        if words().any(|w| w == "fs") {
+            found.push("std::fs");
+        }
+        if words().any(|w| w == "net") {
+            found.push("std::net");
+        }
+    }
+    found
+}
+
+fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+        let p = entry.unwrap().path();
+        if p.is_dir() {
+            rs_files(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+/// All `.rs` files of one core module; panics if the module exists in neither form.
+fn module_files(src: &Path, name: &str) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    let file = src.join(format!("{name}.rs"));
+    let dir = src.join(name);
+    if file.is_file() {
+        files.push(file.clone());
+    }
+    if dir.is_dir() {
+        rs_files(&dir, &mut files);
+    }
+    assert!(
+        !files.is_empty(),
+        "core module {name}: neither {} nor {}/ exists (or it holds no .rs files)",
+        file.display(),
+        dir.display()
+    );
+    files.sort();
+    files
+}
+
+#[test]
+fn core_modules_are_pure() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let src = root.join("src");
+    let mut violations = Vec::new();
+    let mut scanned = 0;
+    for name in CORE {
+        for path in module_files(&src, name) {
+            let is_config = path == src.join("config.rs");
+            let text = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            scanned += 1;
+            for (i, line) in text.lines().enumerate() {
+                let bad = offences(line, is_config);
+                if !bad.is_empty() {
+                    let rel = path.strip_prefix(root).unwrap_or(&path);
+                    violations.push(format!(
+                        "{}:{}: {} in `{}`",
+                        rel.display(),
+                        i + 1,
+                        bad.join(", "),
+                        line.trim()
+                    ));
+                }
+            }
+        }
+    }
+    assert!(scanned >= CORE.len());
+    assert!(
+        violations.is_empty(),
+        "the pure core uses I/O, clocks, printing or ROS:\n{}",
+        violations.join("\n")
+    );
+}
+
+#[test]
+fn the_scanner_itself() {
+    assert!(
+        offences("    let t = std::time::Instant::now();", false).contains(&"std::time::Instant")
+    );
+    assert!(offences("use std::time::{Duration, Instant};", false).contains(&"std::time::Instant"));
+    assert!(offences("use std::{fs, io};", false).contains(&"std::fs"));
+    assert!(
+        offences("use std::{collections::HashMap, net::TcpStream};", false).contains(&"std::net")
+    );
+    assert!(offences("println!(\"x\");", false).contains(&"println!"));
+    assert!(offences("eprintln!(\"x\");", false).contains(&"eprintln!"));
+    assert!(offences("let now = SystemTime::now();", false).contains(&"SystemTime"));
+    assert!(offences("use tokio::sync::mpsc;", false).contains(&"tokio"));
+    assert!(offences("use ros2_client::Node; use rustdds::*;", false).len() == 2);
+    // comments are ignored
+    assert!(offences(
+        "    /// Instantiate the plant; println! in docs is fine",
+        false
+    )
+    .is_empty());
+    assert!(offences("let x = 1; // std::fs would be bad", false).is_empty());
+    assert!(offences("use std::time::Duration;", false).is_empty());
+    // read_to_string: allowed in config.rs only, and nothing else from std::fs
+    assert!(offences("let s = std::fs::read_to_string(path)?;", true).is_empty());
+    assert!(offences("let s = std::fs::read_to_string(path)?;", false).contains(&"std::fs"));
+    assert!(offences("std::fs::write(path, s)?;", true).contains(&"std::fs"));
+    assert!(offences(
+        "let s = std::fs::read_to_string(p)?; std::fs::remove_file(p)?;",
+        true
+    )
+    .contains(&"std::fs"));
+}

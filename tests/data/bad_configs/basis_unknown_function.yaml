@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    koopman:
+      basis: ["x1", "x2", "sinh(x1)"]

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    controller:
+      alpha: -20.0

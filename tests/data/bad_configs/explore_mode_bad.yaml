@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    koopman:
+      explore_mode: random

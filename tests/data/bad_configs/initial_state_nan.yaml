@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    plant:
+      initial_state: [0.0, .nan]

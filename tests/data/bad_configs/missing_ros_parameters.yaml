@@ -1,0 +1,2 @@
+# node entry without ros__parameters
+/**: {}

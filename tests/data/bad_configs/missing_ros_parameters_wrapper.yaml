@@ -1,0 +1,4 @@
+# sections written directly under the node name
+/**:
+  plant:
+    model: van_der_pol

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    controller:
+      nr_derivative: analytic

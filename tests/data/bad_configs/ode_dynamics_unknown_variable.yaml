@@ -1,0 +1,7 @@
+/**:
+  ros__parameters:
+    plant:
+      model: ode
+      states: [p, v]
+      inputs: [f]
+      dynamics: ["v", "f - k*v"]

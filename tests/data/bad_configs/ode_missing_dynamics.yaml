@@ -1,0 +1,6 @@
+/**:
+  ros__parameters:
+    plant:
+      model: ode
+      states: [p, v]
+      inputs: [f]

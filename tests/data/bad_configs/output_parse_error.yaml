@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    controller:
+      outputs: ["x1 * * x2"]

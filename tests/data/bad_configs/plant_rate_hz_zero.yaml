@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    plant:
+      rate_hz: 0

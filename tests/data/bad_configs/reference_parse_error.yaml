@@ -1,0 +1,5 @@
+# missing ")"
+/**:
+  ros__parameters:
+    controller:
+      reference: ["pi/8*sin(t + pi/6"]

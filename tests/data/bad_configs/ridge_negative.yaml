@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    koopman:
+      ridge: -1.0e-8

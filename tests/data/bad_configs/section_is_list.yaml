@@ -1,0 +1,3 @@
+/**:
+  ros__parameters:
+    controller: [1, 2]

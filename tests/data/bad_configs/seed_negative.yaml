@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    sim:
+      seed: -3

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    plant:
+      substeps: 0

@@ -1,0 +1,1 @@
+- plant: {model: van_der_pol}

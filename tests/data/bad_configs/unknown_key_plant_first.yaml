@@ -1,0 +1,5 @@
+# unknown key as the very first key of a section
+/**:
+  ros__parameters:
+    plant:
+      modle: van_der_pol

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    koopman:
+      variant: euler

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    sim:
+      runs: 2.5

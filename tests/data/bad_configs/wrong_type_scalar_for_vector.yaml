@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    controller:
+      u_min: -5.0

@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    controller:
+      alpha: "fast"
