@@ -1,4 +1,5 @@
-//! `Program::eval` and `Program::eval_with_jacobian` must not touch the heap.
+//! The per-tick hot path must not touch the heap: `Program::eval` / `eval_with_jacobian`,
+//! and whole NR controller steps (KNR and model-based NR) on the shipped examples.
 //!
 //! A counting global allocator is process-wide, hence this separate integration test binary.
 //! Allocations are counted per thread so the test harness's own threads cannot interfere.
@@ -71,4 +72,34 @@ fn eval_and_jacobian_do_not_allocate() {
     let v: Vec<u8> = Vec::with_capacity(std::hint::black_box(16));
     assert!(allocs() > after);
     drop(v);
+}
+
+#[test]
+fn controller_ticks_do_not_allocate() {
+    use knr::config::Config;
+    use knr::plant::Rk4;
+    use knr::sim;
+    for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
+        let cfg = Config::load(std::path::Path::new(&path)).expect("config");
+        let plant = cfg.plant.build();
+        let model = sim::identify(&cfg, &*plant, &mut sim::run_rng(1, 0)).expect("fit");
+        let mut knr = sim::knr_controller(&cfg, &model).expect("knr");
+        let mut nr = sim::nr_controller(&cfg, plant.clone()).expect("nr");
+        let mut x = cfg.plant.initial_state.clone();
+        let m = cfg.plant.m();
+        let mut u = vec![0.5; m];
+        let mut out = vec![0.0; m];
+        let mut rk = Rk4::new(x.len());
+        let before = allocs();
+        for k in 0..200 {
+            let t = k as f64 * 0.01;
+            knr.step(t, &x, &u, &mut out);
+            nr.step(t, &x, &u, &mut out);
+            u.copy_from_slice(&out);
+            rk.advance(&*plant, &mut x, &u, 0.01, cfg.plant.substeps);
+        }
+        assert_eq!(allocs() - before, 0, "{name}: ticks allocated");
+        assert!(x.iter().all(|v| v.is_finite()));
+    }
 }
