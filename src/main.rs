@@ -199,6 +199,10 @@ fn finish(
         }
     }
     if let Some(path) = json {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
         let text = serde_json::to_string_pretty(&Results { results: rows })?;
         std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
     }

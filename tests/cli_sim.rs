@@ -163,7 +163,8 @@ fn sim_writes_plots_and_paper_prints_table() {
         assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000, "{f}");
     }
 
-    let json = dir.path().join("paper.json");
+    // the JSON directory need not exist yet
+    let json = dir.path().join("new/sub/paper.json");
     let out = knr()
         .args(["paper", "--runs", "1", "--json"])
         .arg(&json)
