@@ -255,22 +255,15 @@ impl OdePlant {
     }
 }
 
-/// Largest n + m an [`OdePlant`] evaluates without allocating (stack scratch).
-pub const ODE_MAX_VARS: usize = 64;
-
-impl OdePlant {
-    fn with_vars<R>(&self, x: &[f64], u: &[f64], f: impl FnOnce(&[f64]) -> R) -> R {
-        let n = x.len();
-        let k = n + u.len();
-        if k <= ODE_MAX_VARS {
-            let mut buf = [0.0; ODE_MAX_VARS];
-            buf[..n].copy_from_slice(x);
-            buf[n..k].copy_from_slice(u);
-            f(&buf[..k])
-        } else {
-            let v: Vec<f64> = x.iter().chain(u).copied().collect();
-            f(&v)
-        }
+/// Run `f` on a zeroed scratch buffer of `len` values: on the stack (`N` values) when it fits,
+/// else on the heap. An [`OdePlant`] uses 64 values for `f` (n + m <= 64) and 1024 for the
+/// Jacobians (`(n + m) + n + n (n + m)` values, i.e. n + m up to about 30) without allocating.
+fn with_scratch<const N: usize, R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
+    if len <= N {
+        let mut stack = [0.0; N];
+        f(&mut stack[..len])
+    } else {
+        f(&mut vec![0.0; len])
     }
 }
 
@@ -282,34 +275,28 @@ impl Plant for OdePlant {
         &self.inputs
     }
     fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        self.with_vars(x, u, |v| self.program.eval(v, dx));
+        let n = x.len();
+        with_scratch::<64, _>(n + u.len(), |vars| {
+            vars[..n].copy_from_slice(x);
+            vars[n..].copy_from_slice(u);
+            self.program.eval(vars, dx);
+        });
     }
     fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
-        let n = self.states.len();
-        let m = self.inputs.len();
+        let (n, m) = (x.len(), u.len());
         let k = n + m;
-        // Full Jacobian is n x (n+m); split it into fx and fu.
-        let mut dx = [0.0; ODE_MAX_VARS];
-        let mut jac_small = [0.0; ODE_MAX_VARS * 8];
-        let mut jac_big: Vec<f64>;
-        let jac: &mut [f64] = if n * k <= jac_small.len() && n <= ODE_MAX_VARS {
-            &mut jac_small[..n * k]
-        } else {
-            jac_big = vec![0.0; n * k];
-            &mut jac_big
-        };
-        let mut dx_big: Vec<f64>;
-        let dxs: &mut [f64] = if n <= ODE_MAX_VARS {
-            &mut dx[..n]
-        } else {
-            dx_big = vec![0.0; n];
-            &mut dx_big
-        };
-        self.with_vars(x, u, |v| self.program.eval_with_jacobian(v, dxs, jac));
-        for i in 0..n {
-            fx[i * n..(i + 1) * n].copy_from_slice(&jac[i * k..i * k + n]);
-            fu[i * m..(i + 1) * m].copy_from_slice(&jac[i * k + n..(i + 1) * k]);
-        }
+        // [x, u] | values (n) | full Jacobian n x (n + m), split into fx and fu below
+        with_scratch::<1024, _>(k + n + n * k, |buf| {
+            let (vars, rest) = buf.split_at_mut(k);
+            let (values, jac) = rest.split_at_mut(n);
+            vars[..n].copy_from_slice(x);
+            vars[n..].copy_from_slice(u);
+            self.program.eval_with_jacobian(vars, values, jac);
+            for i in 0..n {
+                fx[i * n..(i + 1) * n].copy_from_slice(&jac[i * k..i * k + n]);
+                fu[i * m..(i + 1) * m].copy_from_slice(&jac[i * k + n..(i + 1) * k]);
+            }
+        });
     }
 }
 
