@@ -50,6 +50,27 @@ struct RawParams {
     koopman: RawKoopman,
     #[serde(default)]
     sim: RawSim,
+    #[serde(default)]
+    qos: RawQos,
+}
+
+#[derive(Deserialize, Default, Debug)]
+#[serde(deny_unknown_fields)]
+struct RawQos {
+    state: Option<RawQosEntry>,
+    reference: Option<RawQosEntry>,
+    command: Option<RawQosEntry>,
+    status: Option<RawQosEntry>,
+    model: Option<RawQosEntry>,
+    diagnostics: Option<RawQosEntry>,
+}
+
+#[derive(Deserialize, Default, Debug, Clone)]
+#[serde(deny_unknown_fields)]
+struct RawQosEntry {
+    reliability: Option<String>,
+    durability: Option<String>,
+    depth: Option<i64>,
 }
 
 #[derive(Deserialize, Default, Debug)]
@@ -63,6 +84,8 @@ struct RawPlant {
     initial_state: Option<Vec<f64>>,
     rate_hz: Option<f64>,
     substeps: Option<i64>,
+    noise_std: Option<Vec<f64>>,
+    noise_seed: Option<i64>,
 }
 
 #[derive(Deserialize, Default, Debug)]
@@ -79,6 +102,11 @@ struct RawController {
     damping: Option<f64>,
     nr_derivative: Option<String>,
     settle_s: Option<f64>,
+    trigger: Option<String>,
+    safe_command: Option<String>,
+    status_decimation: Option<i64>,
+    reset_service: Option<String>,
+    service_mapping: Option<String>,
 }
 
 #[derive(Deserialize, Default, Debug)]
@@ -97,6 +125,12 @@ struct RawKoopman {
     trial_s: Option<f64>,
     trial_x_min: Option<Vec<f64>>,
     trial_x_max: Option<Vec<f64>>,
+    explore_hold_min_s: Option<f64>,
+    explore_hold_max_s: Option<f64>,
+    validation_s: Option<f64>,
+    gate_max_condition: Option<f64>,
+    gate_margin: Option<f64>,
+    seed: Option<i64>,
 }
 
 #[derive(Deserialize, Default, Debug)]
@@ -155,6 +189,11 @@ pub struct PlantConfig {
     pub rate_hz: f64,
     /// RK4 sub-steps per period, default 4.
     pub substeps: usize,
+    /// Standard deviation of the Gaussian measurement noise added to the published state, per
+    /// state (state units), default zeros. The noise never enters the integrated state.
+    pub noise_std: Vec<f64>,
+    /// Seed of the measurement noise, default 1.
+    pub noise_seed: u64,
 }
 
 impl PlantConfig {
@@ -206,6 +245,96 @@ pub struct ControllerConfig {
     pub nr_derivative: Derivative,
     /// Settling time excluded from the settled MSE (s), default 2.
     pub settle_s: f64,
+    /// What starts a tick, default [`Trigger::Timer`].
+    pub trigger: Trigger,
+    /// Command published while the state is stale, default [`SafeCommand::Zero`].
+    pub safe_command: SafeCommand,
+    /// Publish `status` every this many ticks, default 1.
+    pub status_decimation: usize,
+    /// The plant's reset service, relative to the controller's namespace, default
+    /// `plant/reset_state` (the `~/reset_state` of a plant node named `plant`).
+    pub reset_service: String,
+    /// Request/reply mapping of services on DDS, default [`ServiceMapping::Enhanced`].
+    pub service_mapping: ServiceMapping,
+}
+
+/// What starts a control tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trigger {
+    /// A fixed-rate timer on the steady clock; each tick uses the newest state.
+    Timer,
+    /// Each new state starts a tick at once (at most `rate_hz`); the timer stays as a watchdog.
+    State,
+}
+
+/// The command published while the state is stale or missing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafeCommand {
+    /// Zero, clipped into `[u_min, u_max]`.
+    Zero,
+    /// The last command published before the state went stale.
+    Hold,
+}
+
+/// How ROS 2 services map onto DDS topics (see ros2-client's `ServiceMapping`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ServiceMapping {
+    /// RPC over DDS "enhanced": rmw_fastrtps and ros2-client peers.
+    Enhanced,
+    /// rmw_cyclonedds' mapping.
+    Cyclone,
+    /// RPC over DDS "basic".
+    Basic,
+}
+
+/// Reliability of a topic's QoS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reliability {
+    /// Reliable.
+    Reliable,
+    /// Best effort.
+    BestEffort,
+}
+
+/// Durability of a topic's QoS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Durability {
+    /// Volatile.
+    Volatile,
+    /// Transient local ("latched").
+    TransientLocal,
+}
+
+/// Overrides of one topic's QoS from the config's `qos.<topic>` map; unset fields keep the
+/// defaults of DESIGN.md section 5 (built in `knr::ros::qos`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct QosOverride {
+    /// `reliable` or `best_effort`.
+    pub reliability: Option<Reliability>,
+    /// `volatile` or `transient_local`.
+    pub durability: Option<Durability>,
+    /// Keep-last depth, >= 1.
+    pub depth: Option<usize>,
+}
+
+/// QoS overrides per topic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct QosConfig {
+    /// `state` subscription (controller) and publisher (plant).
+    pub state: QosOverride,
+    /// `reference` subscription.
+    pub reference: QosOverride,
+    /// `command` publisher (controller) and subscription (plant).
+    pub command: QosOverride,
+    /// `status` publisher.
+    pub status: QosOverride,
+    /// `model` publisher.
+    pub model: QosOverride,
+    /// `/diagnostics` publisher.
+    pub diagnostics: QosOverride,
 }
 
 impl ControllerConfig {
@@ -253,6 +382,22 @@ pub struct KoopmanConfig {
     pub trial_x_min: Vec<f64>,
     /// Box of random initial states for the trials.
     pub trial_x_max: Vec<f64>,
+    /// Free exploration: each random input step is held for a uniform time in
+    /// `[explore_hold_min_s, explore_hold_max_s]` (s), defaults 0.1 and 0.5.
+    pub explore_hold_min_s: f64,
+    /// See `explore_hold_min_s`.
+    pub explore_hold_max_s: f64,
+    /// Online refits: the newest this many seconds of the window are held out to validate the
+    /// new model against the current one (s), default 2.
+    pub validation_s: f64,
+    /// Health gate: reject a model whose normalised Gram condition number exceeds this,
+    /// default 1e12.
+    pub gate_max_condition: f64,
+    /// Health gate: accept a refit only if its held-out multi-step error is at most
+    /// `gate_margin` times the current model's, default 1.0 (no worse).
+    pub gate_margin: f64,
+    /// Seed of the online exploration (excitation and trial states), default 1.
+    pub seed: u64,
 }
 
 /// Offline simulation settings.
@@ -279,6 +424,8 @@ pub struct Config {
     pub koopman: KoopmanConfig,
     /// Simulation.
     pub sim: SimConfig,
+    /// QoS overrides.
+    pub qos: QosConfig,
 }
 
 impl Config {
@@ -371,6 +518,8 @@ fn readable(msg: &str) -> String {
         "RawController",
         "RawKoopman",
         "RawSim",
+        "RawQos",
+        "RawQosEntry",
     ] {
         s = s.replace(&format!("struct {raw}"), "a mapping");
     }
@@ -603,6 +752,8 @@ fn validate(raw: RawParams) -> VResult<Config> {
         initial_state: vector("plant.initial_state", p.initial_state, n, || vec![0.0; n])?,
         rate_hz: positive("plant.rate_hz", p.rate_hz, 100.0)?,
         substeps: count("plant.substeps", p.substeps, 4)?,
+        noise_std: vector("plant.noise_std", p.noise_std, n, || vec![0.0; n])?,
+        noise_seed: seed_value("plant.noise_seed", p.noise_seed)?,
         model,
         states,
         inputs,
@@ -648,7 +799,58 @@ fn validate(raw: RawParams) -> VResult<Config> {
             )
         }
     };
+    let trigger = match c.trigger.as_deref().unwrap_or("timer") {
+        "timer" => Trigger::Timer,
+        "state" => Trigger::State,
+        o => {
+            return bad(
+                "controller.trigger",
+                format!("\"{o}\" is not one of timer, state"),
+            )
+        }
+    };
+    let safe_command = match c.safe_command.as_deref().unwrap_or("zero") {
+        "zero" => SafeCommand::Zero,
+        "hold" => SafeCommand::Hold,
+        o => {
+            return bad(
+                "controller.safe_command",
+                format!("\"{o}\" is not one of zero, hold"),
+            )
+        }
+    };
+    let service_mapping = match c.service_mapping.as_deref().unwrap_or("enhanced") {
+        "enhanced" => ServiceMapping::Enhanced,
+        "cyclone" => ServiceMapping::Cyclone,
+        "basic" => ServiceMapping::Basic,
+        o => {
+            return bad(
+                "controller.service_mapping",
+                format!("\"{o}\" is not one of enhanced, cyclone, basic"),
+            )
+        }
+    };
+    let reset_service = c
+        .reset_service
+        .unwrap_or_else(|| "plant/reset_state".to_string());
+    if reset_service.is_empty()
+        || reset_service.ends_with('/')
+        || reset_service.contains("//")
+        || !reset_service
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '/')
+    {
+        return bad(
+            "controller.reset_service",
+            format!("\"{reset_service}\" is not a valid ROS 2 service name"),
+        );
+    }
     let controller = ControllerConfig {
+        trigger,
+        safe_command,
+        status_decimation: count("controller.status_decimation", c.status_decimation, 1)?,
+        reset_service,
+        service_mapping,
         rate_hz: positive("controller.rate_hz", c.rate_hz, 100.0)?,
         horizon_s: positive("controller.horizon_s", c.horizon_s, 0.15)?,
         alpha: positive("controller.alpha", c.alpha, 20.0)?,
@@ -714,7 +916,22 @@ fn validate(raw: RawParams) -> VResult<Config> {
         &trial_x_max,
         false,
     )?;
+    let explore_hold_min_s = positive("koopman.explore_hold_min_s", k.explore_hold_min_s, 0.1)?;
+    let explore_hold_max_s = positive("koopman.explore_hold_max_s", k.explore_hold_max_s, 0.5)?;
+    if explore_hold_max_s < explore_hold_min_s {
+        return bad(
+            "koopman.explore_hold_max_s",
+            format!("must be at least explore_hold_min_s ({explore_hold_min_s}), is {explore_hold_max_s}"),
+        );
+    }
+    let gate_margin = positive("koopman.gate_margin", k.gate_margin, 1.0)?;
     let koopman = KoopmanConfig {
+        explore_hold_min_s,
+        explore_hold_max_s,
+        validation_s: positive("koopman.validation_s", k.validation_s, 2.0)?,
+        gate_max_condition: positive("koopman.gate_max_condition", k.gate_max_condition, 1e12)?,
+        gate_margin,
+        seed: seed_value("koopman.seed", k.seed)?,
         ridge: non_negative("koopman.ridge", k.ridge, 1e-8)?,
         window_s: positive("koopman.window_s", k.window_s, 20.0)?,
         refit_period_s: positive("koopman.refit_period_s", k.refit_period_s, 1.0)?,
@@ -741,12 +958,73 @@ fn validate(raw: RawParams) -> VResult<Config> {
         runs: count("sim.runs", s.runs, 10)?,
         seed: seed as u64,
     };
+    let q = raw.qos;
+    let qos = QosConfig {
+        state: qos_entry("qos.state", q.state)?,
+        reference: qos_entry("qos.reference", q.reference)?,
+        command: qos_entry("qos.command", q.command)?,
+        status: qos_entry("qos.status", q.status)?,
+        model: qos_entry("qos.model", q.model)?,
+        diagnostics: qos_entry("qos.diagnostics", q.diagnostics)?,
+    };
     Ok(Config {
         source: PathBuf::new(),
         plant,
         controller,
         koopman,
         sim,
+        qos,
+    })
+}
+
+fn seed_value(key: &str, v: Option<i64>) -> VResult<u64> {
+    match v {
+        None => Ok(1),
+        Some(s) if s >= 0 => Ok(s as u64),
+        Some(s) => bad(key, format!("must be non-negative, is {s}")),
+    }
+}
+
+fn qos_entry(key: &str, e: Option<RawQosEntry>) -> VResult<QosOverride> {
+    let Some(e) = e else {
+        return Ok(QosOverride::default());
+    };
+    let reliability = match e.reliability.as_deref() {
+        None => None,
+        Some("reliable") => Some(Reliability::Reliable),
+        Some("best_effort") => Some(Reliability::BestEffort),
+        Some(o) => {
+            return bad(
+                &format!("{key}.reliability"),
+                format!("\"{o}\" is not one of reliable, best_effort"),
+            )
+        }
+    };
+    let durability = match e.durability.as_deref() {
+        None => None,
+        Some("volatile") => Some(Durability::Volatile),
+        Some("transient_local") => Some(Durability::TransientLocal),
+        Some(o) => {
+            return bad(
+                &format!("{key}.durability"),
+                format!("\"{o}\" is not one of volatile, transient_local"),
+            )
+        }
+    };
+    let depth = match e.depth {
+        None => None,
+        Some(d) if (1..=10_000).contains(&d) => Some(d as usize),
+        Some(d) => {
+            return bad(
+                &format!("{key}.depth"),
+                format!("must be in 1..=10000, is {d}"),
+            )
+        }
+    };
+    Ok(QosOverride {
+        reliability,
+        durability,
+        depth,
     })
 }
 

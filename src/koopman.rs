@@ -219,6 +219,12 @@ impl Dataset {
     pub fn segments(&self) -> usize {
         self.segments.len()
     }
+    /// Iterate over segments as `(states, inputs)`: `L+1` states and `L` inputs, row-major.
+    pub fn segment_slices(&self) -> impl Iterator<Item = (&[f64], &[f64])> + '_ {
+        self.segments
+            .iter()
+            .map(|s| (s.x.as_slice(), s.u.as_slice()))
+    }
     /// Iterate over pairs `(x_k, u_k, x_{k+1})`.
     pub fn pairs(&self) -> impl Iterator<Item = (&[f64], &[f64], &[f64])> + '_ {
         let (n, m) = (self.n, self.m);
@@ -574,6 +580,64 @@ impl KoopmanModel {
             count += 1;
         }
         (sum / (count.max(1) * n) as f64).sqrt()
+    }
+
+    /// Multi-step prediction error over `data`: from every state `x_k` with `steps` recorded
+    /// inputs after it in its segment, lift `phi(x_k, u_k)`, run `z <- A z + B u_{k+j}` for
+    /// `steps` steps and compare `C z` with `x_{k+steps}`. Returns the mean over windows of the
+    /// squared error with state `i` divided by `scale[i]` (so units do not weigh), or `None`
+    /// when `data` has no window of that length. Used by the online refit's validation gate.
+    pub fn multi_step_error(
+        &self,
+        basis: &Basis,
+        data: &Dataset,
+        steps: usize,
+        scale: &[f64],
+    ) -> Option<f64> {
+        let (n, m, nn) = (basis.n_states(), basis.n_inputs(), basis.dim());
+        let steps = steps.max(1);
+        let mut xu = vec![0.0; n + m];
+        let mut z = vec![0.0; nn];
+        let mut zn = vec![0.0; nn];
+        let (mut sum, mut windows) = (0.0, 0usize);
+        for (xs, us) in data.segment_slices() {
+            let len = us.len() / m.max(1);
+            if len < steps {
+                continue;
+            }
+            for k in 0..=(len - steps) {
+                xu[..n].copy_from_slice(&xs[k * n..(k + 1) * n]);
+                xu[n..].copy_from_slice(&us[k * m..(k + 1) * m]);
+                basis.lift(&xu, &mut z);
+                for j in 0..steps {
+                    let u = &us[(k + j) * m..(k + j + 1) * m];
+                    for r in 0..nn {
+                        let mut acc = 0.0;
+                        for c in 0..nn {
+                            acc += self.a[(r, c)] * z[c];
+                        }
+                        for c in 0..m {
+                            acc += self.b[(r, c)] * u[c];
+                        }
+                        zn[r] = acc;
+                    }
+                    std::mem::swap(&mut z, &mut zn);
+                }
+                let target = &xs[(k + steps) * n..(k + steps + 1) * n];
+                let mut e = 0.0;
+                for i in 0..n {
+                    let s = if scale[i] > 0.0 { scale[i] } else { 1.0 };
+                    e += ((z[i] - target[i]) / s).powi(2);
+                }
+                sum += e;
+                windows += 1;
+            }
+        }
+        if windows == 0 {
+            None
+        } else {
+            Some(sum / windows as f64)
+        }
     }
 
     /// Serialise as YAML.

@@ -1,0 +1,209 @@
+//! In-process closed loops of the online protocol (no DDS, no clock: time is simulated).
+
+use super::*;
+use crate::plant::Rk4;
+
+fn config(name: &str, edits: &str) -> Config {
+    let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
+    let mut text = std::fs::read_to_string(&path).unwrap();
+    text.push_str(edits);
+    Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+}
+
+/// Runs the protocol: the plant publishes every `dt`; the tick follows `delay_ticks` state
+/// periods later (0: state trigger); fit jobs run synchronously. Resets are applied at once.
+fn run(
+    cfg: &Config,
+    seconds: f64,
+    delay_s: f64,
+    mut corrupt: impl FnMut(usize, &mut Vec<f64>),
+) -> OnlineController {
+    let plant = cfg.plant.build();
+    let dt = cfg.controller.dt();
+    let mut oc = OnlineController::new(cfg, None).unwrap();
+    let mut x = cfg.plant.initial_state.clone();
+    let mut u = vec![0.0; cfg.plant.m()];
+    let mut rk = Rk4::new(cfg.plant.n());
+    let steps = (seconds / dt).round() as usize;
+    for k in 0..steps {
+        let t = k as f64 * dt;
+        let mut msg = x.clone();
+        corrupt(k, &mut msg);
+        let _ = oc.on_state(t, &msg);
+        let tick_t = t + delay_s;
+        let rep = oc.tick(tick_t);
+        let u_new = rep.u.clone();
+        if let Some(x0) = oc.take_reset_request() {
+            x.copy_from_slice(&x0);
+            oc.reset_done(tick_t, true);
+            u = u_new;
+            continue;
+        }
+        if let Some(job) = oc.take_fit_job(tick_t) {
+            let out = run_fit_job(&job);
+            oc.finish_fit(tick_t, out);
+        }
+        // ZOH: old input until the tick, the new one after
+        rk.advance(
+            plant.as_ref(),
+            &mut x,
+            &u,
+            delay_s,
+            1.max((cfg.plant.substeps as f64 * delay_s / dt).ceil() as usize),
+        );
+        u = u_new;
+        rk.advance(plant.as_ref(), &mut x, &u, dt - delay_s, cfg.plant.substeps);
+    }
+    oc
+}
+
+#[test]
+fn van_der_pol_free_mode_learns_and_tracks() {
+    let cfg = config("van_der_pol", "");
+    let oc = run(&cfg, 45.0, 0.0, |_, _| {});
+    assert_eq!(oc.phase(), Phase::Track);
+    let settled = oc.tracking.mse_settled().unwrap();
+    eprintln!(
+        "vdp free: settled {settled:.3e} whole {:.3e} fits {:?}",
+        oc.tracking.mse().unwrap(),
+        oc.counters
+    );
+    assert!(settled < 5e-5, "settled MSE {settled:e}");
+    assert!(oc.counters.fits_accepted >= 1);
+    assert!(oc.buffer_len() <= oc.buffer_capacity());
+}
+
+#[test]
+fn bad_states_are_counted_and_never_buffered() {
+    let cfg = config("van_der_pol", "");
+    let oc = run(&cfg, 30.0, 0.0, |k, msg| match k % 50 {
+        7 => msg[0] = f64::NAN,
+        19 => msg.push(1.0),
+        31 => msg.clear(),
+        43 => msg[1] = f64::INFINITY,
+        _ => {}
+    });
+    let expected = 4 * (3000 / 50) as u64;
+    assert_eq!(oc.counters.rejected_messages, expected);
+    // every stored value is finite
+    let data = oc.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
+    for (x, u, xn) in data.pairs() {
+        assert!(x.iter().chain(u).chain(xn).all(|v| v.is_finite()));
+    }
+    assert_eq!(oc.phase(), Phase::Track);
+}
+
+#[test]
+fn stale_state_gives_safe_command_and_resumes() {
+    let mut cfg = config("van_der_pol", "");
+    cfg.koopman.explore_s = 2.0;
+    let mut oc = OnlineController::new(&cfg, None).unwrap();
+    // no state yet
+    let r = oc.tick(0.0);
+    assert_eq!(r.phase, Phase::Safe);
+    assert_eq!(r.u, vec![0.0]);
+    oc.on_state(0.01, &[0.1, 0.0]).unwrap();
+    let r = oc.tick(0.011);
+    assert_eq!(r.phase, Phase::Explore);
+    // the state stops: stale after state_timeout_s
+    let t_stale = 0.01 + cfg.controller.state_timeout_s + 0.001;
+    let r = oc.tick(t_stale - 0.002);
+    assert_eq!(r.phase, Phase::Explore);
+    let r = oc.tick(t_stale);
+    assert_eq!(r.phase, Phase::Safe);
+    assert_eq!(r.u, vec![0.0]);
+    assert_eq!(oc.counters.state_timeouts, 1);
+    oc.on_state(t_stale + 0.1, &[0.1, 0.0]).unwrap();
+    let r = oc.tick(t_stale + 0.1);
+    assert_eq!(r.phase, Phase::Explore);
+}
+
+#[test]
+fn hold_safe_command_keeps_the_last_command() {
+    let mut cfg = config("van_der_pol", "");
+    cfg.controller.safe_command = SafeCommand::Hold;
+    let mut oc = OnlineController::new(&cfg, None).unwrap();
+    oc.on_state(0.0, &[0.1, 0.0]).unwrap();
+    let u = oc.tick(0.0).u.clone();
+    assert_eq!(oc.tick(5.0).phase, Phase::Safe);
+    assert_eq!(oc.tick(5.0).u, u);
+}
+
+#[test]
+fn rolling_buffer_is_bounded_and_splits_segments() {
+    let mut b = RollingBuffer::new(1, 1, 5);
+    for i in 0..12 {
+        b.push(i as f64, &[i as f64], &[0.5], i == 9);
+    }
+    assert_eq!(b.len(), 5);
+    assert_eq!(b.oldest_t(), Some(7.0));
+    let d = b.dataset(f64::NEG_INFINITY, f64::INFINITY);
+    // samples 7,8 | 9,10,11 -> pairs 7-8, 9-10, 10-11
+    assert_eq!(d.len(), 3);
+    assert_eq!(d.segments(), 2);
+    b.trim_before(10.0);
+    assert_eq!(b.len(), 2);
+}
+
+#[test]
+fn gate_rejects_a_model_worse_on_held_out_data() {
+    let cfg = config("van_der_pol", "");
+    let oc = run(&cfg, 25.0, 0.0, |_, _| {});
+    let good = oc.model().unwrap().clone();
+    // training data from another plant (mu = 3): a well-posed fit of the wrong dynamics
+    let other = crate::plant::VanDerPol::new(3.0);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut train = Dataset::new(2, 1);
+    let mut rk = Rk4::new(2);
+    for _ in 0..10 {
+        let mut x = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+        train.begin_segment(&x);
+        for _ in 0..200 {
+            let u = [rng.random_range(-5.0..5.0)];
+            rk.advance(&other, &mut x, &u, 0.01, 4);
+            train.push(&u, &x);
+        }
+    }
+    let valid = oc.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
+    let job = FitJob {
+        id: 99,
+        train,
+        valid,
+        current: Some(good),
+        basis: cfg.koopman.basis.clone(),
+        states: cfg.plant.states.clone(),
+        inputs: cfg.plant.inputs.clone(),
+        outputs: cfg.controller.outputs.clone(),
+        dt: cfg.controller.dt(),
+        horizon_s: cfg.controller.horizon_s,
+        variant: cfg.koopman.variant,
+        ridge: cfg.koopman.ridge,
+        gates: GateSettings {
+            max_condition: 1e12,
+            margin: 1.0,
+        },
+        scale: vec![1.0, 1.0],
+    };
+    let out = run_fit_job(&job);
+    assert!(
+        matches!(out.verdict, Verdict::Rejected(_)),
+        "{:?}",
+        out.verdict
+    );
+    assert!(out.err_new.unwrap() > out.err_current.unwrap());
+}
+
+#[test]
+fn trials_mode_resets_the_plant_and_tracks() {
+    let cfg = config("diff_drive", "");
+    let oc = run(&cfg, 60.0, 0.0, |_, _| {});
+    assert_eq!(oc.phase(), Phase::Track);
+    // the trials, then one reset to the initial state
+    assert_eq!(oc.counters.resets, cfg.koopman.trials as u64 + 1);
+    let settled = oc.tracking.mse_settled().unwrap();
+    eprintln!(
+        "car trials: settled {settled:.3e} counters {:?}",
+        oc.counters
+    );
+    assert!(settled < 1e-3, "{settled:e}");
+}
