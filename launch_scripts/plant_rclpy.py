@@ -177,9 +177,11 @@ class PlantNode(Node):
             self.rejected += 1
             why = (f"{len(u)} values, expected {N_INPUTS}" if len(u) != N_INPUTS
                    else f"non-finite values {u}")
-            self.get_logger().warning(
-                f"rejected command ({why}); keeping u={self.model.u}",
-                throttle_duration_sec=1.0)
+            # first 10 rejections each, then every 100th, so a bad peer cannot flood stderr
+            if self.rejected <= 10 or self.rejected % 100 == 0:
+                self.get_logger().warning(
+                    f"rejected command ({why}); keeping u={self.model.u} "
+                    f"(rejected so far: {self.rejected})")
             return
         self.advance_to(tau)  # old input up to the arrival
         self.model.u = u

@@ -47,5 +47,6 @@ pub mod plant;
 pub mod plot;
 pub mod reference;
 pub mod report;
+pub mod ros;
 pub mod sim;
 pub mod stats;

@@ -66,6 +66,55 @@ enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// The controller daemon: learns the plant online and tracks over ROS 2 / DDS.
+    Controller {
+        /// ROS 2 params file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Start in track with this saved model (YAML, knr-koopman-v1).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Write summary.json (DESIGN.md section 7) here at exit.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the per-tick trace (JSON) here at exit.
+        #[arg(long)]
+        trace: Option<PathBuf>,
+        /// Print a progress line every second.
+        #[arg(long)]
+        progress: bool,
+        /// ROS 2 arguments: `-r __ns:=/ns`, `-r __node:=name`.
+        #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
+        ros_args: Vec<String>,
+    },
+    /// The companion plant simulator node.
+    Plant {
+        /// ROS 2 params file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// ROS 2 arguments: `-r __ns:=/ns`, `-r __node:=name`.
+        #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
+        ros_args: Vec<String>,
+    },
+    /// The main job: plant and controller as two processes over DDS; prints progress, writes
+    /// DIR/summary.json and DIR/tracking.png.
+    Demo {
+        /// van_der_pol, overhead_crane or diff_drive.
+        #[arg(default_value = "van_der_pol")]
+        example: String,
+        /// Seconds the controller runs.
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// Output directory.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+    },
 }
 
 /// The shipped example configs, bundled so `knr paper` runs from any directory.
@@ -84,6 +133,7 @@ const PAPER_EXAMPLES: &[(&str, &str)] = &[
 
 fn main() {
     let cli = Cli::parse();
+    init_logging();
     if let Err(e) = run(cli) {
         eprintln!("knr: error: {e:#}");
         std::process::exit(1);
@@ -147,7 +197,340 @@ fn run(cli: Cli) -> Result<()> {
             bar.finish_and_clear();
             finish(&all, json.as_deref(), plot.as_deref())
         }
+        Command::Controller {
+            config,
+            model,
+            duration,
+            summary,
+            trace,
+            progress,
+            ros_args,
+        } => run_controller(
+            &config,
+            model.as_deref(),
+            duration,
+            summary.as_deref(),
+            trace.as_deref(),
+            progress,
+            &ros_args,
+        ),
+        Command::Plant {
+            config,
+            duration,
+            ros_args,
+        } => run_plant(&config, duration, &ros_args),
+        Command::Demo {
+            example,
+            duration,
+            out,
+        } => run_demo(&example, duration, &out),
     }
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("KNR_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("knr=info,warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+/// Namespace and node name from `--ros-args` (`-r __ns:=...`, `-r __node:=...`).
+fn ros_names(args: &[String], default_node: &str) -> Result<(String, String)> {
+    let (mut ns, mut node) = ("/knr".to_string(), default_node.to_string());
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "-r" | "--remap" => {
+                let r = it.next().context("--ros-args: -r needs from:=to")?;
+                match r.split_once(":=") {
+                    Some(("__ns", v)) => {
+                        if !v.starts_with('/') {
+                            bail!("--ros-args: __ns must be absolute, got {v}");
+                        }
+                        ns = v.to_string();
+                    }
+                    Some(("__node", v)) => node = v.to_string(),
+                    _ => {
+                        bail!("--ros-args: only __ns and __node remappings are supported, got {r}")
+                    }
+                }
+            }
+            "--" => break,
+            o => bail!("--ros-args: unsupported argument {o}"),
+        }
+    }
+    Ok((ns, node))
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?)
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = match signal(SignalKind::terminate()) {
+        Ok(s) => s,
+        Err(_) => return std::future::pending().await,
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}
+
+fn duration(d: Option<f64>) -> Result<Option<std::time::Duration>> {
+    match d {
+        None => Ok(None),
+        Some(s) if s.is_finite() && s > 0.0 => Ok(Some(std::time::Duration::from_secs_f64(s))),
+        Some(s) => bail!("--duration must be positive, got {s}"),
+    }
+}
+
+fn write_file(path: &Path, text: &str) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct TraceFile {
+    outputs: Vec<String>,
+    inputs: Vec<String>,
+    track_began: Option<f64>,
+    rows: Vec<knr::ros::controller::TraceRow>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_controller(
+    config: &Path,
+    model: Option<&Path>,
+    dur: Option<f64>,
+    summary: Option<&Path>,
+    trace: Option<&Path>,
+    progress: bool,
+    ros_args: &[String],
+) -> Result<()> {
+    use knr::ros::controller::{ControllerNode, ControllerOptions};
+    let cfg = Config::load(config)?;
+    let model = match model {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            Some(
+                knr::koopman::KoopmanModel::from_yaml(&text)
+                    .with_context(|| format!("{}", p.display()))?,
+            )
+        }
+        None => None,
+    };
+    let (namespace, node_name) = ros_names(ros_args, "controller")?;
+    let opts = ControllerOptions {
+        namespace,
+        node_name,
+        model,
+        duration: duration(dur)?,
+        progress,
+        trace: trace.is_some(),
+    };
+    let rt = runtime()?;
+    let ctx = knr::ros::context()?;
+    let node = ControllerNode::new(&ctx, &cfg, opts)?;
+    let run = rt.block_on(node.run(shutdown_signal()));
+    let text = serde_json::to_string_pretty(&run.summary)? + "\n";
+    if let Some(p) = summary {
+        write_file(p, &text)?;
+    }
+    if let Some(p) = trace {
+        let tf = TraceFile {
+            outputs: cfg.controller.outputs.clone(),
+            inputs: cfg.plant.inputs.clone(),
+            track_began: run.track_began,
+            rows: run.trace,
+        };
+        write_file(p, &serde_json::to_string(&tf)?)?;
+    }
+    if progress {
+        print!("{text}");
+    }
+    Ok(())
+}
+
+fn run_plant(config: &Path, dur: Option<f64>, ros_args: &[String]) -> Result<()> {
+    use knr::ros::plant::{PlantNode, PlantOptions};
+    let cfg = Config::load(config)?;
+    let (namespace, node_name) = ros_names(ros_args, "plant")?;
+    let opts = PlantOptions {
+        namespace,
+        node_name,
+        duration: duration(dur)?,
+    };
+    let rt = runtime()?;
+    let ctx = knr::ros::context()?;
+    let node = PlantNode::new(&ctx, &cfg, opts)?;
+    rt.block_on(node.run(shutdown_signal()));
+    Ok(())
+}
+
+const DEMO_EXAMPLES: &[(&str, &str)] = &[
+    ("van_der_pol", include_str!("../config/van_der_pol.yaml")),
+    (
+        "overhead_crane",
+        include_str!("../config/overhead_crane.yaml"),
+    ),
+    ("diff_drive", include_str!("../config/diff_drive.yaml")),
+];
+
+fn run_demo(example: &str, dur: f64, out: &Path) -> Result<()> {
+    let Some((_, text)) = DEMO_EXAMPLES.iter().find(|(n, _)| *n == example) else {
+        bail!(
+            "unknown example {example} (known: {})",
+            DEMO_EXAMPLES
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    };
+    if !(dur.is_finite() && dur > 0.0) {
+        bail!("--duration must be positive, got {dur}");
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let config = out.join("config.yaml");
+    std::fs::write(&config, text).with_context(|| format!("writing {}", config.display()))?;
+    let cfg = Config::load(&config)?;
+    let exe = std::env::current_exe()?;
+    let summary = out.join("summary.json");
+    let trace = out.join("trace.json");
+    let _ = std::fs::remove_file(&summary);
+    println!(
+        "knr demo {example}: plant + controller over DDS for {dur} s (outputs in {})",
+        out.display()
+    );
+    let mut plant = std::process::Command::new(&exe)
+        .args(["plant", "--config"])
+        .arg(&config)
+        .args(["--duration", &format!("{}", dur + 5.0)])
+        .spawn()
+        .context("starting knr plant")?;
+    let status = std::process::Command::new(&exe)
+        .args(["controller", "--progress", "--config"])
+        .arg(&config)
+        .args(["--duration", &format!("{dur}")])
+        .arg("--summary")
+        .arg(&summary)
+        .arg("--trace")
+        .arg(&trace)
+        .status()
+        .context("starting knr controller");
+    // stop the plant (SIGTERM, then wait)
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &plant.id().to_string()])
+        .status();
+    let _ = plant.wait();
+    let status = status?;
+    if !status.success() {
+        bail!("knr controller exited with {status}");
+    }
+    let tf: TraceFile = serde_json::from_str(
+        &std::fs::read_to_string(&trace).with_context(|| format!("reading {}", trace.display()))?,
+    )?;
+    let png = out.join("tracking.png");
+    trace_figure(&png, &format!("knr demo {example} over DDS"), &tf)?;
+    let _ = cfg;
+    println!("wrote {}, {}", summary.display(), png.display());
+    Ok(())
+}
+
+fn trace_figure(path: &Path, title: &str, tf: &TraceFile) -> Result<()> {
+    use knr::plot::{Panel, Series, Shade};
+    let t: Vec<f64> = tf.rows.iter().map(|r| r.t).collect();
+    let mut out_series = Vec::new();
+    for (i, name) in tf.outputs.iter().enumerate() {
+        out_series.push(Series {
+            label: name.clone(),
+            t: &t,
+            v: tf
+                .rows
+                .iter()
+                .map(|r| r.y.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+            dashed: false,
+        });
+        out_series.push(Series {
+            label: format!("r: {name}"),
+            t: &t,
+            v: tf
+                .rows
+                .iter()
+                .map(|r| r.r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+            dashed: true,
+        });
+    }
+    let in_series: Vec<Series> = tf
+        .inputs
+        .iter()
+        .enumerate()
+        .map(|(j, name)| Series {
+            label: name.clone(),
+            t: &t,
+            v: tf
+                .rows
+                .iter()
+                .map(|r| r.u.get(j).copied().unwrap_or(f64::NAN))
+                .collect(),
+            dashed: false,
+        })
+        .collect();
+    // phases as shaded intervals
+    let mut shades = Vec::new();
+    let mut i = 0;
+    while i < tf.rows.len() {
+        let p = tf.rows[i].phase;
+        let mut j = i;
+        while j + 1 < tf.rows.len() && tf.rows[j + 1].phase == p {
+            j += 1;
+        }
+        let label = match p {
+            0 => Some("explore"),
+            2 => Some("safe"),
+            _ => None,
+        };
+        if let Some(l) = label {
+            shades.push(Shade {
+                t0: tf.rows[i].t,
+                t1: tf.rows[j].t,
+                label: l.into(),
+            });
+        }
+        i = j + 1;
+    }
+    let marks: Vec<f64> = tf.track_began.into_iter().collect();
+    knr::plot::panels_figure(
+        path,
+        title,
+        &[
+            Panel {
+                y_label: "output / reference",
+                series: out_series,
+            },
+            Panel {
+                y_label: "input",
+                series: in_series,
+            },
+        ],
+        &shades,
+        &marks,
+    )?;
+    Ok(())
 }
 
 fn file_of(example: &str) -> String {

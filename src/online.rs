@@ -329,7 +329,7 @@ pub fn run_fit_job(job: &FitJob) -> FitOutcome {
         return reject("non-finite A or B".into(), None, None);
     }
     let cond = model.stats.condition_number;
-    if !(cond <= job.gates.max_condition) {
+    if cond.is_nan() || cond > job.gates.max_condition {
         return reject(
             format!(
                 "condition number {cond:.3e} above {:.3e}",
@@ -437,6 +437,10 @@ pub struct TickReport {
     pub reference: Vec<f64>,
     /// Prediction g(x, u) when tracking (k values).
     pub prediction: Vec<f64>,
+    /// Output y = h(x) of the state used (k values).
+    pub output: Vec<f64>,
+    /// Reference at the tick's own time, r(t), when tracking (k values; NaN otherwise).
+    pub reference_now: Vec<f64>,
     /// Whether this tick used a state no earlier tick used.
     pub fresh_state: bool,
     /// Why the phase is what it is.
@@ -621,6 +625,8 @@ impl OnlineController {
                 t_track: 0.0,
                 reference: vec![0.0; k],
                 prediction: vec![0.0; k],
+                output: vec![f64::NAN; k],
+                reference_now: vec![f64::NAN; k],
                 fresh_state: false,
                 message: "no state received yet",
             },
@@ -885,6 +891,20 @@ impl OnlineController {
             }
         }
         self.x_used_seq = self.x_seq;
+        if self.x_t.is_some() {
+            self.outputs.eval(&self.x, &mut self.report.output);
+        }
+        match (&mut self.nr, self.phase) {
+            (Some(nr), Phase::Track) => match nr.reference_mut() {
+                Reference::Setpoint(v) => self.report.reference_now.copy_from_slice(v),
+                other => other.eval(now - self.track_start, &mut self.report.reference_now),
+            },
+            _ => self
+                .report
+                .reference_now
+                .iter_mut()
+                .for_each(|v| *v = f64::NAN),
+        }
         // never publish a non-finite or out-of-box command
         let c = &self.cfg.controller;
         for j in 0..self.m {
@@ -1212,6 +1232,11 @@ impl OnlineController {
             Explorer::Trials { trial, .. } => Some((*trial, self.cfg.koopman.trials)),
             _ => None,
         }
+    }
+
+    /// What the last tick produced.
+    pub fn last_report(&self) -> &TickReport {
+        &self.report
     }
 
     /// The state used by the last tick.

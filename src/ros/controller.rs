@@ -1,0 +1,705 @@
+//! The controller node: [`OnlineController`] wired to DDS, a steady-clock timer and a fit
+//! worker thread.
+//!
+//! One event loop (one `tokio::select!`) per node serves the timer, the state and reference
+//! subscriptions, fit results and the reset-service reply; nothing else touches the core, so
+//! no locks are needed. Fits run on a worker thread of their own; the loop only hands out a
+//! job and later swaps in the verdict, so a tick never waits for a fit. A controller is a
+//! value: create as many as you like on one [`Context`] (one DDS participant) and run them
+//! side by side.
+
+use super::convert::{self, now_stamp};
+use super::msgs::{self, *};
+use super::qos;
+use super::ticker::Ticker;
+use super::{topic_name, RosError};
+use crate::config::{Config, Trigger};
+use crate::koopman::KoopmanModel;
+use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
+use crate::stats::{LoopStats, Summary};
+use futures::StreamExt;
+use ros2_client::{
+    Client, Context, Name, Node, NodeName, NodeOptions, Publisher, ServiceMapping, Subscription,
+};
+use std::future::Future;
+use std::pin::Pin;
+use std::time::Duration;
+use std::time::Instant;
+use tracing::{debug, info, warn};
+
+/// How a controller node is named and run.
+#[derive(Clone, Debug)]
+pub struct ControllerOptions {
+    /// Namespace, default `/knr`.
+    pub namespace: String,
+    /// Node name, default `controller`.
+    pub node_name: String,
+    /// Start in track with this model.
+    pub model: Option<KoopmanModel>,
+    /// Stop by itself after this long.
+    pub duration: Option<Duration>,
+    /// Print a progress line every second to stdout.
+    pub progress: bool,
+    /// Keep a per-tick trace (for `knr demo`'s figure).
+    pub trace: bool,
+}
+
+impl Default for ControllerOptions {
+    fn default() -> Self {
+        Self {
+            namespace: "/knr".into(),
+            node_name: "controller".into(),
+            model: None,
+            duration: None,
+            progress: false,
+            trace: false,
+        }
+    }
+}
+
+/// One row of the per-tick trace.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TraceRow {
+    /// Seconds since the node started.
+    pub t: f64,
+    /// Phase.
+    pub phase: u8,
+    /// Output y = h(x) (NaN before the first state).
+    #[serde(deserialize_with = "nan_as_null")]
+    pub y: Vec<f64>,
+    /// Reference r(t) (NaN outside track; `null` in JSON).
+    #[serde(deserialize_with = "nan_as_null")]
+    pub r: Vec<f64>,
+    /// Command.
+    pub u: Vec<f64>,
+}
+
+fn nan_as_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    let v: Vec<Option<f64>> = serde::Deserialize::deserialize(d)?;
+    Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+}
+
+/// What a run returns.
+#[derive(Clone, Debug)]
+pub struct ControllerRun {
+    /// The summary of DESIGN.md section 7.
+    pub summary: Summary,
+    /// The trace, if asked for.
+    pub trace: Vec<TraceRow>,
+    /// Seconds (since start) when the track phase began.
+    pub track_began: Option<f64>,
+}
+
+/// A controller node ready to run.
+pub struct ControllerNode {
+    node: Node,
+    core: OnlineController,
+    cfg: Config,
+    opts: ControllerOptions,
+    state_sub: Subscription<Float64MultiArray>,
+    reference_sub: Subscription<Float64MultiArray>,
+    command_pub: Publisher<Float64MultiArray>,
+    status_pub: Publisher<ControllerStatus>,
+    model_pub: Publisher<KoopmanModelMsg>,
+    diagnostics_pub: Publisher<DiagnosticArray>,
+    reset_client: Option<Client<ResetStateRequest, ResetStateResponse>>,
+}
+
+pub(crate) fn mapping(m: crate::config::ServiceMapping) -> ServiceMapping {
+    match m {
+        crate::config::ServiceMapping::Enhanced => ServiceMapping::Enhanced,
+        crate::config::ServiceMapping::Cyclone => ServiceMapping::Cyclone,
+        crate::config::ServiceMapping::Basic => ServiceMapping::Basic,
+    }
+}
+
+impl ControllerNode {
+    /// Create the node and its endpoints on `ctx`.
+    pub fn new(ctx: &Context, cfg: &Config, opts: ControllerOptions) -> Result<Self, RosError> {
+        let core = OnlineController::new(cfg, opts.model.clone())?;
+        let mut node = ctx.new_node(
+            NodeName::new(&opts.namespace, &opts.node_name)?,
+            NodeOptions::new().enable_rosout(true),
+        )?;
+        let q = &cfg.qos;
+        let arr = msgs::types::float64_multi_array();
+        let state_qos = qos::state_subscription(&q.state);
+        let t = node.create_topic(
+            &topic_name(&opts.namespace, "state")?,
+            arr.clone(),
+            &state_qos,
+        )?;
+        let state_sub = node.create_subscription(&t, Some(state_qos))?;
+        let ref_qos = qos::reference_subscription(&q.reference);
+        let t = node.create_topic(
+            &topic_name(&opts.namespace, "reference")?,
+            arr.clone(),
+            &ref_qos,
+        )?;
+        let reference_sub = node.create_subscription(&t, Some(ref_qos))?;
+        let cmd_qos = qos::command_publisher(&q.command);
+        let t = node.create_topic(&topic_name(&opts.namespace, "command")?, arr, &cmd_qos)?;
+        let command_pub = node.create_publisher(&t, Some(cmd_qos))?;
+        let sq = qos::status_publisher(&q.status);
+        let t = node.create_topic(
+            &topic_name(&opts.namespace, "status")?,
+            msgs::types::controller_status(),
+            &sq,
+        )?;
+        let status_pub = node.create_publisher(&t, Some(sq))?;
+        let mq = qos::model_publisher(&q.model);
+        let t = node.create_topic(
+            &topic_name(&opts.namespace, "model")?,
+            msgs::types::koopman_model(),
+            &mq,
+        )?;
+        let model_pub = node.create_publisher(&t, Some(mq))?;
+        let dq = qos::diagnostics_publisher(&q.diagnostics);
+        let t = node.create_topic(
+            &Name::new("/", "diagnostics")?,
+            msgs::types::diagnostic_array(),
+            &dq,
+        )?;
+        let diagnostics_pub = node.create_publisher(&t, Some(dq))?;
+        let reset_client = if cfg.koopman.explore_mode == crate::config::ExploreMode::Trials
+            && opts.model.is_none()
+        {
+            Some(node.create_client(
+                mapping(cfg.controller.service_mapping),
+                &topic_name(&opts.namespace, &cfg.controller.reset_service)?,
+                &msgs::types::reset_state(),
+                qos::service(),
+                qos::service(),
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            node,
+            core,
+            cfg: cfg.clone(),
+            opts,
+            state_sub,
+            reference_sub,
+            command_pub,
+            status_pub,
+            model_pub,
+            diagnostics_pub,
+            reset_client,
+        })
+    }
+
+    /// Fully qualified node name.
+    pub fn name(&self) -> String {
+        self.node.fully_qualified_name()
+    }
+
+    /// Run until `stop` resolves or the duration is over; returns the summary.
+    pub async fn run(self, stop: impl Future<Output = ()>) -> ControllerRun {
+        let ControllerNode {
+            node,
+            core,
+            cfg,
+            opts,
+            state_sub,
+            reference_sub,
+            command_pub,
+            status_pub,
+            model_pub,
+            diagnostics_pub,
+            reset_client,
+        } = self;
+        let name = node.fully_qualified_name();
+        let period_s = cfg.controller.dt();
+        let period = Duration::from_secs_f64(period_s);
+        let start = Instant::now();
+        let mut ticker = Ticker::start(start, period);
+        let end = opts.duration.map(|d| start + d);
+
+        // fit worker: jobs in, outcomes out; it ends when the job sender is dropped
+        let (job_tx, job_rx) = std::sync::mpsc::channel::<FitJob>();
+        let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<FitOutcome>();
+        let worker = std::thread::Builder::new()
+            .name("knr-fit".into())
+            .spawn(move || {
+                while let Ok(job) = job_rx.recv() {
+                    if out_tx.send(crate::online::run_fit_job(&job)).is_err() {
+                        break;
+                    }
+                }
+            })
+            .expect("spawn the fit thread");
+
+        let mut lp = Loop {
+            core,
+            cfg: cfg.clone(),
+            opts: opts.clone(),
+            start,
+            period_s,
+            stats: LoopStats::default(),
+            command_pub,
+            status_pub,
+            diagnostics_pub,
+            name: name.clone(),
+            last_tick: None,
+            last_deadline: None,
+            last_diag: start,
+            last_progress: start,
+            state_source_ns: None,
+            cmd: Float64MultiArray::default(),
+            status: ControllerStatus::default(),
+            trace: Vec::new(),
+            last_phase: None,
+            track_began: None,
+            warn_budget: WarnBudget::default(),
+        };
+        if opts.trace {
+            let rows = opts
+                .duration
+                .map(|d| (d.as_secs_f64() / period_s) as usize + 16)
+                .unwrap_or(0)
+                .min(10_000_000);
+            lp.trace.reserve(rows);
+        }
+        lp.cmd.data = vec![0.0; cfg.plant.m()];
+        if lp.core.model().is_some() {
+            publish_model(
+                &model_pub,
+                lp.core.model().unwrap(),
+                lp.core.model_version(),
+            );
+        }
+        info!(node = %name, trigger = ?cfg.controller.trigger, rate_hz = cfg.controller.rate_hz, "controller running");
+
+        let states = state_sub.async_stream();
+        let refs = reference_sub.async_stream();
+        futures::pin_mut!(states, refs, stop);
+        type ResetFut<'a> = Pin<
+            Box<
+                dyn Future<
+                        Output = Result<
+                            ResetStateResponse,
+                            ros2_client::service::CallServiceError<()>,
+                        >,
+                    > + 'a,
+            >,
+        >;
+        let mut reset_call: Option<(ResetFut<'_>, Instant)> = None;
+        let end_sleep = tokio::time::sleep_until(tokio::time::Instant::from_std(
+            end.unwrap_or(start + Duration::from_secs(u32::MAX as u64)),
+        ));
+        futures::pin_mut!(end_sleep);
+
+        loop {
+            tokio::select! {
+                biased;
+                _ = &mut stop => { info!(node = %name, "stop requested"); break; }
+                _ = &mut end_sleep, if end.is_some() => { break; }
+                Some(deadline) = ticker.tick() => {
+                    lp.stats.missed_ticks = ticker.missed();
+                    lp.last_deadline = Some(deadline);
+                    let now = Instant::now();
+                    let due = match cfg.controller.trigger {
+                        Trigger::Timer => true,
+                        // watchdog: tick only if states stopped driving the loop
+                        Trigger::State => lp
+                            .last_tick
+                            .is_none_or(|t| (now - t).as_secs_f64() > 1.5 * period_s),
+                    };
+                    if due {
+                        lp.tick(now, &job_tx);
+                    }
+                }
+                Some(r) = states.next() => {
+                    let now = Instant::now();
+                    match r {
+                        Ok((msg, info)) => {
+                            let t = lp.secs(now);
+                            match lp.core.on_state(t, &msg.data) {
+                                Ok(()) => {
+                                    lp.state_source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                                    if cfg.controller.trigger == Trigger::State
+                                        && lp.last_tick.is_none_or(|t| (now - t).as_secs_f64() >= 0.5 * period_s)
+                                    {
+                                        lp.tick(now, &job_tx);
+                                    }
+                                }
+                                Err(e) => lp.warn_budget.warn(&name, &e.to_string()),
+                            }
+                        }
+                        Err(e) => {
+                            lp.core.count_rejected();
+                            lp.warn_budget.warn(&name, &format!("state: undecodable message: {e}"));
+                        }
+                    }
+                }
+                Some(r) = refs.next() => {
+                    match r {
+                        Ok((msg, _)) => {
+                            if cfg.controller.reference.is_some() {
+                                lp.warn_budget.warn(&name, "reference topic ignored: the config sets controller.reference");
+                            } else if let Err(e) = lp.core.on_reference(&msg.data) {
+                                lp.warn_budget.warn(&name, &e.to_string());
+                            } else {
+                                info!(node = %name, reference = ?msg.data, "new setpoint");
+                            }
+                        }
+                        Err(e) => {
+                            lp.core.count_rejected();
+                            lp.warn_budget.warn(&name, &format!("reference: undecodable message: {e}"));
+                        }
+                    }
+                }
+                Some(out) = out_rx.recv() => {
+                    let now = Instant::now();
+                    let (en, ec) = (out.err_new, out.err_current);
+                    match lp.core.finish_fit(lp.secs(now), out) {
+                        Verdict::Accepted => {
+                            let model = lp.core.model().expect("accepted").clone();
+                            debug!(node = %name, version = lp.core.model_version(), err_new = ?en, err_current = ?ec,
+                                cond = model.stats.condition_number, "model accepted");
+                            publish_model(&model_pub, &model, lp.core.model_version());
+                        }
+                        Verdict::Rejected(why) => debug!(node = %name, %why, "model rejected"),
+                    }
+                }
+                res = async { reset_call.as_mut().expect("guarded").0.as_mut().await }, if reset_call.is_some() => {
+                    reset_call = None;
+                    let now = Instant::now();
+                    let ok = match res {
+                        Ok(r) if r.success => true,
+                        Ok(r) => { warn!(node = %name, message = %r.message, "reset_state refused"); false }
+                        Err(e) => { warn!(node = %name, error = ?e, "reset_state call failed"); false }
+                    };
+                    lp.core.reset_done(lp.secs(now), ok);
+                }
+            }
+            // start a reset call if the core asks for one
+            if let Some(client) = reset_client.as_ref() {
+                if let Some((_, since)) = &reset_call {
+                    if since.elapsed() > Duration::from_secs(2) {
+                        // the core re-asks after its own timeout
+                        reset_call = None;
+                    }
+                }
+                if reset_call.is_none() {
+                    if let Some(x0) = lp.core.take_reset_request() {
+                        let fut: ResetFut<'_> =
+                            Box::pin(client.async_call_service(ResetStateRequest { state: x0 }));
+                        reset_call = Some((fut, Instant::now()));
+                    }
+                }
+            }
+        }
+
+        // leave the plant with the safe command
+        let m = cfg.plant.m();
+        let safe: Vec<f64> = (0..m)
+            .map(|j| 0.0f64.clamp(cfg.controller.u_min[j], cfg.controller.u_max[j]))
+            .collect();
+        lp.cmd.data.copy_from_slice(&safe);
+        let _ = lp.command_pub.publish(lp.cmd.clone());
+        drop(job_tx);
+        let _ = worker.join();
+        let run_s = start.elapsed().as_secs_f64();
+        let track_s = lp.track_began.map(|t| (run_s - t).max(0.0)).unwrap_or(0.0);
+        let summary = Summary::new(
+            &lp.stats,
+            &lp.core.counters,
+            &lp.core.tracking,
+            lp.core.explore_duration(),
+            match cfg.controller.trigger {
+                Trigger::Timer => "timer",
+                Trigger::State => "state",
+            },
+            cfg.controller.rate_hz,
+            run_s,
+            track_s,
+            lp.core.model_version(),
+        );
+        info!(node = %name, ticks = summary.ticks, mse_settled = ?summary.tracking_mse_settled, "controller stopped");
+        drop(node);
+        ControllerRun {
+            summary,
+            trace: lp.trace,
+            track_began: lp.track_began,
+        }
+    }
+}
+
+fn publish_model(p: &Publisher<KoopmanModelMsg>, model: &KoopmanModel, version: u32) {
+    if let Err(e) = p.publish(convert::model_msg(model, version)) {
+        warn!(error = ?e, "model publish failed");
+    }
+}
+
+/// Rate-limits repeated warnings: the first 10, then one per 100.
+#[derive(Default)]
+struct WarnBudget {
+    count: u64,
+}
+
+impl WarnBudget {
+    fn warn(&mut self, node: &str, what: &str) {
+        self.count += 1;
+        if self.count <= 10 || self.count % 100 == 0 {
+            warn!(node = %node, count = self.count, "{what}");
+        }
+    }
+}
+
+struct Loop {
+    core: OnlineController,
+    cfg: Config,
+    opts: ControllerOptions,
+    start: Instant,
+    period_s: f64,
+    stats: LoopStats,
+    command_pub: Publisher<Float64MultiArray>,
+    status_pub: Publisher<ControllerStatus>,
+    diagnostics_pub: Publisher<DiagnosticArray>,
+    name: String,
+    last_tick: Option<Instant>,
+    last_deadline: Option<Instant>,
+    last_diag: Instant,
+    last_progress: Instant,
+    state_source_ns: Option<i64>,
+    cmd: Float64MultiArray,
+    status: ControllerStatus,
+    trace: Vec<TraceRow>,
+    last_phase: Option<Phase>,
+    track_began: Option<f64>,
+    warn_budget: WarnBudget,
+}
+
+impl Loop {
+    fn secs(&self, t: Instant) -> f64 {
+        (t - self.start).as_secs_f64()
+    }
+
+    fn tick(&mut self, now: Instant, jobs: &std::sync::mpsc::Sender<FitJob>) {
+        let t = self.secs(now);
+        if let Some(prev) = self.last_tick {
+            let p = (now - prev).as_secs_f64();
+            self.stats.period_jitter.record_s((p - self.period_s).abs());
+        }
+        self.last_tick = Some(now);
+        let report = self.core.tick(t);
+        self.cmd.data.copy_from_slice(&report.u);
+        // publish first: the command is the latency-critical part
+        let published = self.command_pub.publish(self.cmd.clone());
+        let compute = now.elapsed().as_secs_f64();
+        self.stats.tick_compute.record_s(compute);
+        if let Some(age) = report.state_age_s {
+            // prefer the writer's source timestamp (same host clock) over our receive time
+            let age = match self.state_source_ns {
+                Some(ns) => {
+                    let now_ns = super::system_time_ns();
+                    ((now_ns - ns) as f64 * 1e-9).max(0.0)
+                }
+                None => age,
+            };
+            self.stats.state_age.record_s(age);
+        }
+        if let Err(e) = published {
+            self.warn_budget
+                .warn(&self.name, &format!("command publish failed: {e:?}"));
+        }
+        let phase = report.phase;
+        if self.last_phase != Some(phase) {
+            info!(node = %self.name, ?phase, t, message = report.message, "phase");
+            if phase == Phase::Track && self.track_began.is_none() {
+                self.track_began = Some(t);
+            }
+            self.last_phase = Some(phase);
+        }
+        if self.opts.trace {
+            self.trace.push(TraceRow {
+                t,
+                phase: phase as u8,
+                y: report.output.clone(),
+                r: report.reference_now.clone(),
+                u: report.u.clone(),
+            });
+        }
+        let ticks = self.core.counters.ticks;
+        if ticks % self.cfg.controller.status_decimation as u64 == 0 {
+            self.publish_status(compute);
+        }
+        if (now - self.last_diag).as_secs_f64() >= 1.0 {
+            self.last_diag = now;
+            self.publish_diagnostics();
+        }
+        if self.opts.progress && (now - self.last_progress).as_secs_f64() >= 1.0 {
+            self.last_progress = now;
+            self.print_progress(t);
+        }
+        if let Some(job) = self.core.take_fit_job(t) {
+            if jobs.send(job).is_err() {
+                warn!(node = %self.name, "fit worker is gone");
+            }
+        }
+    }
+
+    fn publish_status(&mut self, compute_s: f64) {
+        let r = self.last_report_fields();
+        let core = &self.core;
+        let s = &mut self.status;
+        s.header.stamp = now_stamp();
+        s.phase = core.phase() as u8;
+        s.step_status = 0;
+        s.t_track = 0.0;
+        s.state.clear();
+        s.state.extend_from_slice(core.state());
+        s.command.clear();
+        s.command.extend_from_slice(core.command());
+        s.ticks = core.counters.ticks;
+        s.missed_ticks = self.stats.missed_ticks;
+        s.rejected_messages = core.counters.rejected_messages;
+        s.state_timeouts = core.counters.state_timeouts;
+        s.model_version = core.model_version();
+        if let Some(m) = core.model() {
+            s.model_condition_number = m.stats.condition_number;
+            s.model_spectral_radius = m.stats.spectral_radius;
+        }
+        s.tick_compute_us = compute_s * 1e6;
+        s.step_status = r.0;
+        s.t_track = r.1;
+        s.state_age_s = r.2;
+        s.reference.clear();
+        s.reference.extend_from_slice(&r.3);
+        s.prediction.clear();
+        s.prediction.extend_from_slice(&r.4);
+        s.message.clear();
+        s.message.push_str(r.5);
+        if let Err(e) = self.status_pub.publish(s.clone()) {
+            debug!(error = ?e, "status publish failed");
+        }
+    }
+
+    fn last_report_fields(&self) -> (u8, f64, f64, Vec<f64>, Vec<f64>, &'static str) {
+        let r = self.core.last_report();
+        (
+            r.step.map(|s| s as u8).unwrap_or(0),
+            r.t_track,
+            r.state_age_s.unwrap_or(f64::INFINITY),
+            r.reference.clone(),
+            r.prediction.clone(),
+            r.message,
+        )
+    }
+
+    fn publish_diagnostics(&mut self) {
+        let core = &self.core;
+        let st = &self.stats;
+        let phase = core.phase();
+        let (level, message) = match phase {
+            Phase::Safe => (
+                DiagnosticStatus::WARN,
+                core.last_report().message.to_string(),
+            ),
+            _ if st.missed_ticks > 0 => (
+                DiagnosticStatus::WARN,
+                format!("{} missed ticks", st.missed_ticks),
+            ),
+            _ => (DiagnosticStatus::OK, core.last_report().message.to_string()),
+        };
+        let kv = |k: &str, v: String| KeyValue {
+            key: k.into(),
+            value: v,
+        };
+        let mut values = vec![
+            kv("phase", format!("{phase:?}")),
+            kv("ticks", core.counters.ticks.to_string()),
+            kv("missed_ticks", st.missed_ticks.to_string()),
+            kv(
+                "period_jitter_p99_us",
+                format!("{:.1}", st.period_jitter.quantile_us(0.99)),
+            ),
+            kv(
+                "tick_compute_p99_us",
+                format!("{:.1}", st.tick_compute.quantile_us(0.99)),
+            ),
+            kv(
+                "state_age_p50_us",
+                format!("{:.1}", st.state_age.quantile_us(0.5)),
+            ),
+            kv(
+                "state_age_s",
+                core.last_report()
+                    .state_age_s
+                    .map(|a| format!("{a:.4}"))
+                    .unwrap_or_else(|| "none".into()),
+            ),
+            kv(
+                "rejected_messages",
+                core.counters.rejected_messages.to_string(),
+            ),
+            kv("state_timeouts", core.counters.state_timeouts.to_string()),
+            kv("model_version", core.model_version().to_string()),
+            kv("fits_accepted", core.counters.fits_accepted.to_string()),
+            kv("fits_rejected", core.counters.fits_rejected.to_string()),
+            kv("saturated_ticks", core.counters.step_status[1].to_string()),
+            kv("buffer_samples", core.buffer_len().to_string()),
+        ];
+        if let Some(m) = core.model() {
+            values.push(kv(
+                "model_condition_number",
+                format!("{:.3e}", m.stats.condition_number),
+            ));
+            values.push(kv(
+                "model_spectral_radius",
+                format!("{:.6}", m.stats.spectral_radius),
+            ));
+        }
+        if let Some(r) = core.last_rejection() {
+            values.push(kv("last_rejection", r.to_string()));
+        }
+        if let Some(mse) = core.tracking.mse_settled() {
+            values.push(kv("tracking_mse_settled", format!("{mse:.3e}")));
+        }
+        let msg = DiagnosticArray {
+            header: Header {
+                stamp: now_stamp(),
+                frame_id: String::new(),
+            },
+            status: vec![DiagnosticStatus {
+                level,
+                name: format!("knr: {}", self.name),
+                message,
+                hardware_id: self.name.clone(),
+                values,
+            }],
+        };
+        if let Err(e) = self.diagnostics_pub.publish(msg) {
+            debug!(error = ?e, "diagnostics publish failed");
+        }
+    }
+
+    fn print_progress(&self, t: f64) {
+        let core = &self.core;
+        let mse = core
+            .tracking
+            .mse()
+            .map(|v| format!("{v:.3e}"))
+            .unwrap_or_else(|| "-".into());
+        let settled = core
+            .tracking
+            .mse_settled()
+            .map(|v| format!("{v:.3e}"))
+            .unwrap_or_else(|| "-".into());
+        let extra = match core.trial_progress() {
+            Some((i, n)) if core.phase() == Phase::Explore => {
+                format!(" trial {}/{n}", (i + 1).min(n))
+            }
+            _ => String::new(),
+        };
+        println!(
+            "[{t:7.1} s] {:<7}{extra} model v{} ({} accepted, {} rejected)  mse {mse}  settled {settled}",
+            format!("{:?}", core.phase()).to_lowercase(),
+            core.model_version(),
+            core.counters.fits_accepted,
+            core.counters.fits_rejected,
+        );
+    }
+}

@@ -1,0 +1,59 @@
+//! Conversions between wire types and domain types.
+
+use super::msgs::{Float64MultiArray, Header, KoopmanModelMsg, Time};
+use crate::koopman::KoopmanModel;
+
+/// Wall-clock stamp for headers (ROS time = system time when not simulated).
+pub fn now_stamp() -> Time {
+    let ns = super::system_time_ns();
+    Time {
+        sec: (ns.div_euclid(1_000_000_000)) as i32,
+        nanosec: ns.rem_euclid(1_000_000_000) as u32,
+    }
+}
+
+/// A flat array message with an empty layout (what `ros2 topic pub "{data: [...]}"` sends).
+pub fn array(values: &[f64]) -> Float64MultiArray {
+    Float64MultiArray {
+        layout: Default::default(),
+        data: values.to_vec(),
+    }
+}
+
+fn row_major(m: &nalgebra::DMatrix<f64>) -> Vec<f64> {
+    let mut v = Vec::with_capacity(m.len());
+    for i in 0..m.nrows() {
+        for j in 0..m.ncols() {
+            v.push(m[(i, j)]);
+        }
+    }
+    v
+}
+
+/// The `model` message of a model.
+pub fn model_msg(model: &KoopmanModel, version: u32) -> KoopmanModelMsg {
+    let (n, nn) = (model.states.len(), model.dim());
+    let mut c = vec![0.0; n * nn];
+    for i in 0..n {
+        c[i * nn + i] = 1.0;
+    }
+    KoopmanModelMsg {
+        header: Header {
+            stamp: now_stamp(),
+            frame_id: String::new(),
+        },
+        version,
+        dt: model.dt,
+        states: model.states.clone(),
+        inputs: model.inputs.clone(),
+        basis: model.basis.clone(),
+        a: row_major(&model.a),
+        b: row_major(&model.b),
+        c,
+        snapshots: model.stats.snapshots as u64,
+        condition_number: model.stats.condition_number,
+        rank: model.stats.rank as u32,
+        spectral_radius: model.stats.spectral_radius,
+        residual_rms: model.stats.residual_rms.clone(),
+    }
+}

@@ -1,0 +1,247 @@
+//! The plant node: integrates a plant in wall time and publishes its state.
+//!
+//! Zero-order hold is done in continuous time: when a command arrives at wall time tau, the
+//! state is integrated with the old input up to tau and the input switches there; at each tick
+//! the state is integrated up to the tick and published. So a controller sees a real plant with
+//! real delays, not a lock-stepped simulation. RK4 steps are at most `period / substeps` long.
+
+use super::msgs::{self, *};
+use super::qos;
+use super::ticker::Ticker;
+use super::{topic_name, RosError};
+use crate::config::Config;
+use crate::plant::{Plant, Rk4};
+use futures::StreamExt;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Server, Subscription};
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+use std::time::Instant;
+use tracing::{info, warn};
+
+/// How a plant node is named and run.
+#[derive(Clone, Debug)]
+pub struct PlantOptions {
+    /// Namespace, default `/knr`.
+    pub namespace: String,
+    /// Node name, default `plant` (its service is `~/reset_state`).
+    pub node_name: String,
+    /// Stop by itself after this long.
+    pub duration: Option<Duration>,
+}
+
+impl Default for PlantOptions {
+    fn default() -> Self {
+        Self {
+            namespace: "/knr".into(),
+            node_name: "plant".into(),
+            duration: None,
+        }
+    }
+}
+
+/// Counts of a plant run.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct PlantRun {
+    /// States published.
+    pub published: u64,
+    /// Commands applied.
+    pub commands: u64,
+    /// Commands refused (wrong length, non-finite).
+    pub rejected_commands: u64,
+    /// Resets served.
+    pub resets: u64,
+    /// Final state.
+    pub state: Vec<f64>,
+}
+
+/// A plant node ready to run.
+pub struct PlantNode {
+    node: Node,
+    plant: Arc<dyn Plant>,
+    cfg: Config,
+    opts: PlantOptions,
+    state_pub: Publisher<Float64MultiArray>,
+    command_sub: Subscription<Float64MultiArray>,
+    reset_server: Server<ResetStateRequest, ResetStateResponse>,
+}
+
+impl PlantNode {
+    /// Create the node and its endpoints.
+    pub fn new(ctx: &Context, cfg: &Config, opts: PlantOptions) -> Result<Self, RosError> {
+        let mut node = ctx.new_node(
+            NodeName::new(&opts.namespace, &opts.node_name)?,
+            NodeOptions::new().enable_rosout(true),
+        )?;
+        let arr = msgs::types::float64_multi_array();
+        let sq = qos::state_publisher(&cfg.qos.state);
+        let t = node.create_topic(&topic_name(&opts.namespace, "state")?, arr.clone(), &sq)?;
+        let state_pub = node.create_publisher(&t, Some(sq))?;
+        let cq = qos::command_subscription(&cfg.qos.command);
+        let t = node.create_topic(&topic_name(&opts.namespace, "command")?, arr, &cq)?;
+        let command_sub = node.create_subscription(&t, Some(cq))?;
+        let service = format!(
+            "{}/{}/reset_state",
+            opts.namespace.trim_end_matches('/'),
+            opts.node_name
+        );
+        let reset_server = node.create_server(
+            super::controller::mapping(cfg.controller.service_mapping),
+            &topic_name("/", &service)?,
+            &msgs::types::reset_state(),
+            qos::service(),
+            qos::service(),
+        )?;
+        Ok(Self {
+            node,
+            plant: cfg.plant.build(),
+            cfg: cfg.clone(),
+            opts,
+            state_pub,
+            command_sub,
+            reset_server,
+        })
+    }
+
+    /// Run until `stop` resolves or the duration is over.
+    pub async fn run(self, stop: impl Future<Output = ()>) -> PlantRun {
+        let PlantNode {
+            node,
+            plant,
+            cfg,
+            opts,
+            state_pub,
+            command_sub,
+            reset_server,
+        } = self;
+        let name = node.fully_qualified_name();
+        let (n, m) = (cfg.plant.n(), cfg.plant.m());
+        let period_s = 1.0 / cfg.plant.rate_hz;
+        let period = Duration::from_secs_f64(period_s);
+        let h_max = period_s / cfg.plant.substeps as f64;
+        let start = Instant::now();
+        let mut ticker = Ticker::start(start, period);
+        let end = start
+            + opts
+                .duration
+                .unwrap_or(Duration::from_secs(u32::MAX as u64));
+        let end_sleep = tokio::time::sleep_until(tokio::time::Instant::from_std(end));
+        let mut sim = Sim {
+            plant,
+            rk: Rk4::new(n),
+            x: cfg.plant.initial_state.clone(),
+            u: vec![0.0; m],
+            t_last: start,
+            h_max,
+        };
+        let noise: Vec<Option<Normal<f64>>> = cfg
+            .plant
+            .noise_std
+            .iter()
+            .map(|&s| (s > 0.0).then(|| Normal::new(0.0, s).expect("validated std")))
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.plant.noise_seed);
+        let mut out = PlantRun::default();
+        let mut msg = Float64MultiArray {
+            layout: Default::default(),
+            data: vec![0.0; n],
+        };
+        let mut publish = |x: &[f64], out: &mut PlantRun, rng: &mut ChaCha8Rng| {
+            for i in 0..n {
+                msg.data[i] = x[i] + noise[i].map(|d| d.sample(rng)).unwrap_or(0.0);
+            }
+            if let Err(e) = state_pub.publish(msg.clone()) {
+                warn!(node = %name, error = ?e, "state publish failed");
+            } else {
+                out.published += 1;
+            }
+        };
+        let commands = command_sub.async_stream();
+        let requests = reset_server.receive_request_stream();
+        futures::pin_mut!(commands, requests, stop, end_sleep);
+        info!(node = %name, model = ?cfg.plant.model, rate_hz = cfg.plant.rate_hz, "plant running");
+        let mut warned = 0u64;
+        loop {
+            tokio::select! {
+                biased;
+                _ = &mut stop => break,
+                _ = &mut end_sleep => break,
+                Some(_) = ticker.tick() => {
+                    sim.advance_to(Instant::now());
+                    publish(&sim.x, &mut out, &mut rng);
+                }
+                Some(r) = commands.next() => {
+                    let now = Instant::now();
+                    match r {
+                        Ok((c, _)) if c.data.len() == m && c.data.iter().all(|v| v.is_finite()) => {
+                            sim.advance_to(now);
+                            sim.u.copy_from_slice(&c.data);
+                            out.commands += 1;
+                        }
+                        Ok((c, _)) => {
+                            out.rejected_commands += 1;
+                            warned += 1;
+                            if warned <= 10 || warned % 100 == 0 {
+                                warn!(node = %name, data = ?c.data, "command refused: needs {m} finite values; the old input is held");
+                            }
+                        }
+                        Err(e) => {
+                            out.rejected_commands += 1;
+                            warn!(node = %name, error = ?e, "undecodable command");
+                        }
+                    }
+                }
+                Some(r) = requests.next() => {
+                    match r {
+                        Ok((id, req)) => {
+                            let resp = if req.state.len() != n {
+                                ResetStateResponse { success: false, message: format!("needs {n} values, got {}", req.state.len()) }
+                            } else if !req.state.iter().all(|v| v.is_finite()) {
+                                ResetStateResponse { success: false, message: "non-finite state".into() }
+                            } else {
+                                sim.x.copy_from_slice(&req.state);
+                                sim.t_last = Instant::now();
+                                out.resets += 1;
+                                // the new state goes out at once, before the reply
+                                publish(&sim.x, &mut out, &mut rng);
+                                ResetStateResponse { success: true, message: "ok".into() }
+                            };
+                            if let Err(e) = reset_server.async_send_response(id, resp).await {
+                                warn!(node = %name, error = ?e, "reset_state reply failed");
+                            }
+                        }
+                        Err(e) => warn!(node = %name, error = ?e, "bad reset_state request"),
+                    }
+                }
+            }
+        }
+        out.state = sim.x.clone();
+        info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, "plant stopped");
+        out
+    }
+}
+
+struct Sim {
+    plant: Arc<dyn Plant>,
+    rk: Rk4,
+    x: Vec<f64>,
+    u: Vec<f64>,
+    t_last: Instant,
+    h_max: f64,
+}
+
+impl Sim {
+    fn advance_to(&mut self, now: Instant) {
+        if now <= self.t_last {
+            return;
+        }
+        let d = (now - self.t_last).as_secs_f64();
+        let steps = ((d / self.h_max).ceil() as usize).max(1);
+        self.rk
+            .advance(self.plant.as_ref(), &mut self.x, &self.u, d, steps);
+        self.t_last = now;
+    }
+}
