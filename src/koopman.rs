@@ -204,6 +204,12 @@ impl Dataset {
         seg.x.extend_from_slice(x_next);
     }
 
+    /// Append all segments of `other` (same n and m).
+    pub fn append(&mut self, other: &Dataset) {
+        assert_eq!((self.n, self.m), (other.n, other.m));
+        self.segments.extend(other.segments.iter().cloned());
+    }
+
     /// Number of snapshot pairs.
     pub fn len(&self) -> usize {
         self.segments

@@ -519,6 +519,8 @@ pub struct OnlineController {
     next_refit: f64,
     last_rejection: Option<String>,
     reset_request: Option<Vec<f64>>,
+    /// exploration data, kept for every refit (`koopman.keep_explore_data`)
+    anchor: Option<Dataset>,
     report: TickReport,
     /// Counters.
     pub counters: Counters,
@@ -617,6 +619,7 @@ impl OnlineController {
             next_refit: f64::INFINITY,
             last_rejection: None,
             reset_request: None,
+            anchor: None,
             report: TickReport {
                 phase: Phase::Safe,
                 u: vec![0.0; m],
@@ -1121,16 +1124,22 @@ impl OnlineController {
         let newest = self.buffer.newest_t()?;
         let oldest = self.buffer.oldest_t()?;
         let (train, valid) = if first {
-            (
-                self.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY),
-                Dataset::new(self.n, self.m),
-            )
+            let all = self.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
+            if self.cfg.koopman.keep_explore_data {
+                // the exploration data is kept aside for every refit; the window then holds
+                // closed-loop data only
+                self.anchor = Some(all.clone());
+                self.buffer.trim_before(f64::INFINITY);
+            }
+            (all, Dataset::new(self.n, self.m))
         } else {
             let split = (newest - self.cfg.koopman.validation_s).max(oldest);
-            (
-                self.buffer.dataset(f64::NEG_INFINITY, split),
-                self.buffer.dataset(split, f64::INFINITY),
-            )
+            let mut train = match &self.anchor {
+                Some(a) => a.clone(),
+                None => Dataset::new(self.n, self.m),
+            };
+            train.append(&self.buffer.dataset(f64::NEG_INFINITY, split));
+            (train, self.buffer.dataset(split, f64::INFINITY))
         };
         let id = self.next_fit_id;
         self.next_fit_id += 1;

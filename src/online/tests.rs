@@ -207,3 +207,41 @@ fn trials_mode_resets_the_plant_and_tracks() {
     );
     assert!(settled < 1e-3, "{settled:e}");
 }
+
+/// Not a test: prints the settled MSE of in-process online runs for variants of a config
+/// (`cargo test --release --lib online::tests::explore_variants -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn explore_variants() {
+    let name = std::env::var("KNR_EXAMPLE").unwrap_or_else(|_| "diff_drive".into());
+    let secs: f64 = std::env::var("KNR_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(72.0);
+    for (label, edit) in [
+        ("default", ""),
+        ("window only", "keep_explore_data: false"),
+        ("no refits", "refit_period_s: 1.0e9"),
+        ("margin 0.9", "gate_margin: 0.9"),
+        ("validation 5 s", "validation_s: 5.0"),
+        ("window 40 s", "window_s: 40.0"),
+    ] {
+        for delay in [0.0, 0.005] {
+            let mut cfg = config(&name, "");
+            if !edit.is_empty() {
+                let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
+                let text = std::fs::read_to_string(&path)
+                    .unwrap()
+                    .replace("    koopman:\n", &format!("    koopman:\n      {edit}\n"));
+                cfg = Config::from_str(&text, std::path::Path::new(&path)).unwrap();
+            }
+            let oc = run(&cfg, secs, delay, |_, _| {});
+            eprintln!(
+                "{name} {label:>16} delay {delay}: settled {:.3e} fits {}/{}",
+                oc.tracking.mse_settled().unwrap_or(f64::NAN),
+                oc.counters.fits_accepted,
+                oc.counters.fits_attempted
+            );
+        }
+    }
+}
