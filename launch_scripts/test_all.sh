@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Every check and test of knr, as CI runs it (.ci/run calls exactly this script).
-# 1. formatting and lints; 2. build everything while the package registry is reachable;
+# 0. test dependencies (launch_scripts/install_test_deps.sh); 1. formatting and lints; 2. build everything while the package registry is reachable;
 # 3. run all tests offline inside a private network namespace (launch_scripts/isolated.sh),
 #    so no test can send a packet anywhere but loopback.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+echo "== test dependencies (Python DDS peers)"
+launch_scripts/install_test_deps.sh
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy --all-targets -- -D warnings"
@@ -14,3 +16,6 @@ cargo build --release --all-targets
 echo "== tests (isolated network namespace, offline)"
 launch_scripts/isolated.sh cargo test --release --offline --all-targets
 launch_scripts/isolated.sh cargo test --release --offline --doc
+echo "== Python peer self-test and syntax of the ROS 2 scripts"
+launch_scripts/isolated.sh python3 tests/peers/selftest.py
+python3 -m py_compile launch_scripts/plant_rclpy.py launch_scripts/knr.launch.py

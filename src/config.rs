@@ -103,6 +103,7 @@ struct RawController {
     nr_derivative: Option<String>,
     settle_s: Option<f64>,
     trigger: Option<String>,
+    delay_compensation: Option<bool>,
     safe_command: Option<String>,
     status_decimation: Option<i64>,
     reset_service: Option<String>,
@@ -248,6 +249,9 @@ pub struct ControllerConfig {
     pub settle_s: f64,
     /// What starts a tick, default [`Trigger::Timer`].
     pub trigger: Trigger,
+    /// Move the state forward by its age (time since it arrived) through the model before the
+    /// NR step, default true. Matters in timer mode, where a state is up to a period old.
+    pub delay_compensation: bool,
     /// Command published while the state is stale, default [`SafeCommand::Zero`].
     pub safe_command: SafeCommand,
     /// Publish `status` every this many ticks, default 1.
@@ -853,6 +857,7 @@ fn validate(raw: RawParams) -> VResult<Config> {
     }
     let controller = ControllerConfig {
         trigger,
+        delay_compensation: c.delay_compensation.unwrap_or(true),
         safe_command,
         status_decimation: count("controller.status_decimation", c.status_decimation, 1)?,
         reset_service,

@@ -521,6 +521,13 @@ pub struct OnlineController {
     reset_request: Option<Vec<f64>>,
     /// exploration data, kept for every refit (`koopman.keep_explore_data`)
     anchor: Option<Dataset>,
+    actuation_latency: f64,
+    reply_seq: u64,
+    /// lifting of the model in use (delay compensation), with scratch
+    lift: Option<Basis>,
+    xu: Vec<f64>,
+    zbuf: Vec<f64>,
+    x_comp: Vec<f64>,
     report: TickReport,
     /// Counters.
     pub counters: Counters,
@@ -620,6 +627,12 @@ impl OnlineController {
             last_rejection: None,
             reset_request: None,
             anchor: None,
+            actuation_latency: 0.0,
+            reply_seq: 0,
+            lift: None,
+            xu: vec![0.0; n + m],
+            zbuf: vec![0.0; cfg.koopman.basis.len()],
+            x_comp: vec![0.0; n],
             report: TickReport {
                 phase: Phase::Safe,
                 u: vec![0.0; m],
@@ -697,7 +710,19 @@ impl OnlineController {
         self.x_t
     }
 
-    /// A state message arrived at `now`. Bad messages are counted and dropped.
+    /// Estimated time from publishing a command to the plant applying it (s), clamped to
+    /// `[0, dt/2]`; the data pairing switches the recorded input at `tick + latency`.
+    /// Default 0. The node sets it from the measured state transport latency.
+    pub fn set_actuation_latency(&mut self, seconds: f64) {
+        self.actuation_latency = if seconds.is_finite() {
+            seconds.clamp(0.0, 0.5 * self.dt)
+        } else {
+            0.0
+        };
+    }
+
+    /// A state message sampled at `now` (the caller subtracts the transport latency when it
+    /// knows it) arrived. Bad messages are counted and dropped.
     pub fn on_state(&mut self, now: f64, data: &[f64]) -> Result<(), InputError> {
         if let Err(e) = check("state", data, self.n) {
             self.counters.rejected_messages += 1;
@@ -818,6 +843,9 @@ impl OnlineController {
     /// The plant answered the reset request (`ok`) at `now`.
     pub fn reset_done(&mut self, now: f64, ok: bool) {
         let _ = now;
+        // states that arrived before the reply may predate the reset: the trial starts with
+        // the first state that arrives after it
+        self.reply_seq = self.x_seq;
         if let Explorer::Trials { stage, .. } = &mut self.explorer {
             if matches!(stage, TrialStage::AwaitReply(_)) {
                 *stage = if ok {
@@ -919,7 +947,8 @@ impl OnlineController {
             };
         }
         if self.recording {
-            self.accumulate(now);
+            // the plant switches to the new command one transport latency from now
+            self.accumulate(now + self.actuation_latency);
         }
         self.u.copy_from_slice(&self.u_new);
         self.u_in_effect.copy_from_slice(&self.u_new);
@@ -998,9 +1027,10 @@ impl OnlineController {
                     TrialStage::AwaitState => {
                         // the first state after the reply is the trial's initial state
                         self.u_new.copy_from_slice(&self.safe_u);
-                        if self.x_seq != self.x_used_seq && *trial >= kc.trials {
+                        let post_reset = self.x_seq > self.reply_seq;
+                        if post_reset && *trial >= kc.trials {
                             *stage = TrialStage::Done;
-                        } else if self.x_seq != self.x_used_seq {
+                        } else if post_reset {
                             self.recording = true;
                             self.break_segment = true;
                             self.pending = None;
@@ -1090,7 +1120,35 @@ impl OnlineController {
                 }
             }
         }
-        let status = nr.step(t, &self.x, &self.u, &mut self.u_new);
+        // delay compensation: move the state forward by its age through the model, with the
+        // command the plant has held since (first order between x and the one-step prediction)
+        let age = now - self.x_t.unwrap_or(now);
+        let x_used: &[f64] = match (
+            &self.model,
+            &self.lift,
+            self.cfg.controller.delay_compensation,
+        ) {
+            (Some(model), Some(basis), true) if age > 0.0 => {
+                let (n, m) = (self.n, self.m);
+                self.xu[..n].copy_from_slice(&self.x);
+                self.xu[n..].copy_from_slice(&self.u);
+                basis.lift(&self.xu, &mut self.zbuf);
+                let frac = (age / self.dt).min(1.0);
+                for i in 0..n {
+                    let mut next = 0.0;
+                    for c in 0..self.zbuf.len() {
+                        next += model.a[(i, c)] * self.zbuf[c];
+                    }
+                    for c in 0..m {
+                        next += model.b[(i, c)] * self.u[c];
+                    }
+                    self.x_comp[i] = self.x[i] + frac * (next - self.x[i]);
+                }
+                &self.x_comp
+            }
+            _ => &self.x,
+        };
+        let status = nr.step(t, x_used, &self.u, &mut self.u_new);
         self.counters.step_status[match status {
             StepStatus::Converged => 0,
             StepStatus::Saturated => 1,
@@ -1198,6 +1256,10 @@ impl OnlineController {
 
     fn install_model(&mut self, model: Arc<KoopmanModel>, pred: KoopmanPredictor, now: f64) {
         self.model_version += 1;
+        if self.lift.is_none() {
+            self.lift = Basis::new(&model.basis, &model.states, &model.inputs).ok();
+        }
+        self.zbuf.resize(model.dim(), 0.0);
         self.model = Some(model);
         match self.nr.as_mut() {
             Some(nr) => nr.set_predictor(pred),

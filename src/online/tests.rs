@@ -34,8 +34,14 @@ fn run(
         let rep = oc.tick(tick_t);
         let u_new = rep.u.clone();
         if let Some(x0) = oc.take_reset_request() {
+            // a state sampled before the reset arrives just before the reply: it must not
+            // start the trial
+            let stale = x.clone();
             x.copy_from_slice(&x0);
+            let _ = oc.on_state(tick_t, &stale);
             oc.reset_done(tick_t, true);
+            // and a timer tick comes before the next state
+            oc.tick(tick_t + 1e-4);
             u = u_new;
             continue;
         }
@@ -244,4 +250,44 @@ fn explore_variants() {
             );
         }
     }
+}
+
+#[test]
+#[ignore]
+fn delay_compensation_variants() {
+    for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        for comp in [false, true] {
+            for delay in [0.0, 0.005, 0.009] {
+                let mut cfg = config(name, "");
+                cfg.controller.delay_compensation = comp;
+                let oc = run(&cfg, 72.0, delay, |_, _| {});
+                eprintln!(
+                    "{name} compensation {comp} delay {delay}: settled {:.3e}",
+                    oc.tracking.mse_settled().unwrap_or(f64::NAN)
+                );
+            }
+        }
+    }
+}
+
+#[test]
+#[ignore]
+fn seed_spread() {
+    let name = std::env::var("KNR_EXAMPLE").unwrap_or_else(|_| "overhead_crane".into());
+    let mut v = Vec::new();
+    for seed in 1..=8u64 {
+        let mut cfg = config(&name, "");
+        cfg.koopman.seed = seed;
+        let delay: f64 = std::env::var("KNR_DELAY")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0);
+        let oc = run(&cfg, 72.0, delay, |_, _| {});
+        v.push(oc.tracking.mse_settled().unwrap_or(f64::NAN));
+    }
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    eprintln!(
+        "{name} seeds 1-8: mean {mean:.3e} {:?}",
+        v.iter().map(|x| format!("{x:.2e}")).collect::<Vec<_>>()
+    );
 }

@@ -246,6 +246,7 @@ impl ControllerNode {
             last_diag: start,
             last_progress: start,
             state_source_ns: None,
+            latency_s: 0.0,
             cmd: Float64MultiArray::default(),
             status: ControllerStatus::default(),
             trace: Vec::new(),
@@ -314,10 +315,21 @@ impl ControllerNode {
                     let now = Instant::now();
                     match r {
                         Ok((msg, info)) => {
-                            let t = lp.secs(now);
+                            // transport latency from the writer's source timestamp (same host
+                            // clock): the sample time is the receive time minus it, and the
+                            // command is assumed to take as long back
+                            let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                            let latency = source_ns
+                                .map(|ns| (super::system_time_ns() - ns) as f64 * 1e-9)
+                                .filter(|l| (0.0..0.05).contains(l));
+                            if let Some(l) = latency {
+                                lp.latency_s = 0.95 * lp.latency_s + 0.05 * l;
+                                lp.core.set_actuation_latency(lp.latency_s);
+                            }
+                            let t = lp.secs(now) - latency.map(|_| lp.latency_s).unwrap_or(0.0);
                             match lp.core.on_state(t, &msg.data) {
                                 Ok(()) => {
-                                    lp.state_source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                                    lp.state_source_ns = source_ns;
                                     if cfg.controller.trigger == Trigger::State
                                         && lp.last_tick.is_none_or(|t| (now - t).as_secs_f64() >= 0.5 * period_s)
                                     {
@@ -464,6 +476,7 @@ struct Loop {
     last_diag: Instant,
     last_progress: Instant,
     state_source_ns: Option<i64>,
+    latency_s: f64,
     cmd: Float64MultiArray,
     status: ControllerStatus,
     trace: Vec<TraceRow>,

@@ -169,8 +169,10 @@ impl PlantNode {
                 biased;
                 _ = &mut stop => break,
                 _ = &mut end_sleep => break,
-                Some(_) = ticker.tick() => {
-                    sim.advance_to(Instant::now());
+                Some(deadline) = ticker.tick() => {
+                    // the state at the tick's own time: samples on an exact grid, as from a
+                    // sensor with its own clock, whatever the wake-up latency
+                    sim.advance_to(deadline.min(Instant::now()));
                     publish(&sim.x, &mut out, &mut rng);
                 }
                 Some(r) = commands.next() => {
@@ -202,11 +204,11 @@ impl PlantNode {
                             } else if !req.state.iter().all(|v| v.is_finite()) {
                                 ResetStateResponse { success: false, message: "non-finite state".into() }
                             } else {
+                                // the next state goes out on the regular tick grid (integrated
+                                // from here), so every sampling interval stays one period
                                 sim.x.copy_from_slice(&req.state);
                                 sim.t_last = Instant::now();
                                 out.resets += 1;
-                                // the new state goes out at once, before the reply
-                                publish(&sim.x, &mut out, &mut rng);
                                 ResetStateResponse { success: true, message: "ok".into() }
                             };
                             if let Err(e) = reset_server.async_send_response(id, resp).await {

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Install what the tests need beyond the Rust toolchain: the Python packages of the peer tests
+# (cyclonedds: Eclipse Cyclone DDS, the DDS of rmw_cyclonedds; rosbags and mcap: bag checks)
+# and iproute2 (`ip`, used by isolated.sh). Idempotent; needs the package registries, so it runs
+# before the tests enter the network namespace.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if ! command -v ip >/dev/null 2>&1 || ! command -v unshare >/dev/null 2>&1; then
+  if command -v apt-get >/dev/null 2>&1; then
+    SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
+    $SUDO apt-get update -qq && $SUDO apt-get install -y -qq iproute2 util-linux
+  else
+    echo "install iproute2 (ip) and util-linux (unshare)" >&2
+    exit 1
+  fi
+fi
+PIP_ROOT_USER_ACTION=ignore python3 -m pip install --quiet --disable-pip-version-check -r launch_scripts/requirements-test.txt
+python3 -c "import cyclonedds, rosbags, mcap" && echo 'python test deps: ok'

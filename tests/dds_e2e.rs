@@ -1,0 +1,125 @@
+//! End to end over DDS: `knr plant` + `knr controller` as two processes per example, in both
+//! trigger modes, all six pairs at once (each on its own ROS domain). Runs inside the private
+//! network namespace of `launch_scripts/isolated.sh`.
+//!
+//! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:
+//! - Van der Pol (free exploration): <= 5e-5, the issue's target.
+//! - Crane and car (trials exploration over `~/reset_state`): no worse than the offline KNR
+//!   `mse_settled` of `knr sim` with the same config over the same tracking time (50 s), i.e.
+//!   online refits must not lose against the offline model.
+
+mod common;
+use common::*;
+use std::time::Duration;
+
+struct Case {
+    example: &'static str,
+    trigger: &'static str,
+    duration: f64,
+    domain: u16,
+}
+
+#[test]
+fn every_example_tracks_over_dds_in_both_trigger_modes() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("van_der_pol", "timer", 45.0),
+        ("van_der_pol", "state", 45.0),
+        ("overhead_crane", "timer", 72.0),
+        ("overhead_crane", "state", 72.0),
+        ("diff_drive", "timer", 72.0),
+        ("diff_drive", "state", 72.0),
+    ];
+    let cases: Vec<Case> = cases
+        .iter()
+        .enumerate()
+        .map(|(i, &(example, trigger, duration))| Case {
+            example,
+            trigger,
+            duration,
+            domain: 40 + i as u16,
+        })
+        .collect();
+    let mut running = Vec::new();
+    for c in &cases {
+        let text = insert_after(
+            &config_text(c.example),
+            "controller",
+            &format!("trigger: {}", c.trigger),
+        );
+        let stem = format!("{}_{}", c.example, c.trigger);
+        let cfg = write(dir.path(), &format!("{stem}.yaml"), &text);
+        let plant = Node::plant(
+            c.domain,
+            &cfg,
+            c.duration + 5.0,
+            &dir.path().join(format!("{stem}.plant.log")),
+        );
+        let summary = dir.path().join(format!("{stem}.summary.json"));
+        let ctl = Node::controller(
+            c.domain,
+            &cfg,
+            c.duration,
+            &summary,
+            &dir.path().join(format!("{stem}.controller.log")),
+        );
+        running.push((stem, plant, ctl, summary));
+    }
+    // the offline references while the loops run (one process at a time)
+    let mut offline = std::collections::BTreeMap::new();
+    for example in ["overhead_crane", "diff_drive"] {
+        let text = set_key(&config_text(example), "tf_s", "50.0");
+        let cfg = write(dir.path(), &format!("{example}_offline.yaml"), &text);
+        let json = dir.path().join(format!("{example}_offline.json"));
+        let st = std::process::Command::new(KNR)
+            .arg("sim")
+            .arg(&cfg)
+            .args(["--method", "knr", "--json"])
+            .arg(&json)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        offline.insert(example, f(&v["results"][0], "mse_settled"));
+    }
+    let mut failures = Vec::new();
+    for ((stem, plant, ctl, summary), c) in running.into_iter().zip(&cases) {
+        let ok = ctl.wait(Duration::from_secs_f64(c.duration + 60.0));
+        plant.terminate();
+        let log = dir.path().join(format!("{stem}.controller.log"));
+        assert!(ok, "{stem}: controller failed:\n{}", tail(&log));
+        let s = summary_of(&summary);
+        let settled = f(&s, "tracking_mse_settled");
+        let bound = match c.example {
+            "van_der_pol" => 5e-5,
+            e => offline[e],
+        };
+        eprintln!(
+            "{stem}: tracking_mse_settled {settled:.3e} (bound {bound:.3e}); tracking_mse {:.3e}; \
+             state_age_us p50 {} p99 {}; period_jitter_us p99 {}; identifications {}; missed {}",
+            f(&s, "tracking_mse"),
+            s["state_age_us"]["p50"],
+            s["state_age_us"]["p99"],
+            s["period_jitter_us"]["p99"],
+            s["identifications"],
+            s["missed_ticks"],
+        );
+        assert_eq!(s["rejected_messages"], 0, "{stem}");
+        assert_eq!(s["state_timeouts"], 0, "{stem}");
+        assert!(s["identifications"]["accepted"].as_u64().unwrap() >= 1);
+        if !(settled <= bound) {
+            failures.push(format!("{stem}: {settled:.3e} > {bound:.3e}"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}
+
+fn summary_of(p: &std::path::Path) -> serde_json::Value {
+    summary(p)
+}

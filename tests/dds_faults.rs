@@ -1,0 +1,259 @@
+//! Faults over DDS: the plant stops (safe command within `state_timeout_s` + one period, then
+//! recovery when it returns) and bad state messages (NaN, wrong length, empty). A ros2-client
+//! peer in the test process watches the topics. Runs inside the private network namespace.
+
+mod common;
+use common::*;
+use knr::ros::msgs::{ControllerStatus, Float64MultiArray, KoopmanModelMsg};
+use knr::ros::{msgs, topic_name};
+use ros2_client::qos::{Durability, History};
+use ros2_client::{Context, NodeName, NodeOptions, QosProfile};
+use std::time::{Duration, Instant};
+
+struct Peer {
+    _ctx: Context,
+    node: ros2_client::Node,
+}
+
+impl Peer {
+    fn new(domain: u16) -> Peer {
+        let ctx =
+            Context::with_options(ros2_client::ContextOptions::new().domain_id(domain)).unwrap();
+        let node = ctx
+            .new_node(
+                NodeName::new("/knr", "test_peer").unwrap(),
+                NodeOptions::new(),
+            )
+            .unwrap();
+        Peer { _ctx: ctx, node }
+    }
+
+    fn sub<M: 'static>(
+        &mut self,
+        topic: &str,
+        ty: ros2_client::MessageTypeName,
+        qos: QosProfile,
+    ) -> ros2_client::Subscription<M> {
+        let t = self
+            .node
+            .create_topic(&topic_name("/knr", topic).unwrap(), ty, &qos)
+            .unwrap();
+        self.node.create_subscription(&t, Some(qos)).unwrap()
+    }
+}
+
+fn best_effort() -> QosProfile {
+    QosProfile::subscription_default()
+}
+
+/// Poll `f` every millisecond until it returns Some or `limit` passes.
+fn until<T>(limit: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    None
+}
+
+#[test]
+fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 70;
+    let text = set_key(&config_text("van_der_pol"), "explore_s", "8.0");
+    let cfg_path = write(dir.path(), "vdp.yaml", &text);
+    let cfg = knr::config::Config::load(&cfg_path).unwrap();
+    let timeout = cfg.controller.state_timeout_s;
+    let period = cfg.controller.dt();
+
+    let mut peer = Peer::new(domain);
+    let states =
+        peer.sub::<Float64MultiArray>("state", msgs::types::float64_multi_array(), best_effort());
+    let status =
+        peer.sub::<ControllerStatus>("status", msgs::types::controller_status(), best_effort());
+    let commands = peer.sub::<Float64MultiArray>(
+        "command",
+        msgs::types::float64_multi_array(),
+        best_effort().history(History::KeepLast { depth: 100 }),
+    );
+
+    let plant = Node::plant(domain, &cfg_path, 60.0, &dir.path().join("plant1.log"));
+    let summary = dir.path().join("summary.json");
+    let ctl = Node::controller(
+        domain,
+        &cfg_path,
+        30.0,
+        &summary,
+        &dir.path().join("ctl.log"),
+    );
+
+    // wait for tracking
+    let tracking = until(Duration::from_secs(25), || {
+        while let Ok(Some((s, _))) = status.take() {
+            if s.phase == 1 {
+                return Some(());
+            }
+        }
+        None
+    });
+    assert!(
+        tracking.is_some(),
+        "never reached track:\n{}",
+        tail(&dir.path().join("ctl.log"))
+    );
+    // a late subscriber gets the latched model
+    let model = peer.sub::<KoopmanModelMsg>(
+        "model",
+        msgs::types::koopman_model(),
+        QosProfile::publisher_default().durability(Durability::TransientLocal),
+    );
+    let m = until(Duration::from_secs(5), || model.take().ok().flatten());
+    let (m, _) = m.expect("latched model received by a late subscriber");
+    assert!(m.version >= 1);
+    assert_eq!(m.a.len(), m.basis.len() * m.basis.len());
+    assert_eq!(m.states, vec!["x1".to_string(), "x2".into()]);
+
+    // watch the states for 2 s, then stop the plant hard (SIGKILL: no goodbye)
+    let mut last_state = None;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(2) {
+        if let Ok(Some(_)) = states.take() {
+            last_state = Some(Instant::now());
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    plant.kill();
+    let mut last_state = last_state.expect("states were flowing");
+    while let Ok(Some(_)) = commands.take() {}
+    let safe = until(Duration::from_secs(3), || {
+        if let Ok(Some(_)) = states.take() {
+            last_state = Instant::now();
+        }
+        while let Ok(Some((s, _))) = status.take() {
+            if s.phase == 2 {
+                return Some((Instant::now(), s));
+            }
+        }
+        None
+    });
+    let (t_safe, s) = safe.expect("no safe status after the plant stopped");
+    let delay = (t_safe - last_state).as_secs_f64();
+    let bound = timeout + period + 0.005;
+    eprintln!(
+        "safe status {delay:.4} s after the last state (bound: timeout {timeout} + period {period} + 5 ms transport); message: {}",
+        s.message
+    );
+    assert!(delay <= bound, "{delay} > {bound}");
+    assert!(s.message.contains("stale"), "{}", s.message);
+    // the safe command (zero) is what goes out now
+    std::thread::sleep(Duration::from_millis(100));
+    let mut last_cmd = None;
+    while let Ok(Some((c, _))) = commands.take() {
+        last_cmd = Some(c.data);
+    }
+    assert_eq!(last_cmd, Some(vec![0.0]), "safe command");
+
+    // the plant comes back: tracking resumes
+    let plant2 = Node::plant(domain, &cfg_path, 60.0, &dir.path().join("plant2.log"));
+    let resumed = until(Duration::from_secs(10), || {
+        while let Ok(Some((s, _))) = status.take() {
+            if s.phase == 1 {
+                return Some(s);
+            }
+        }
+        None
+    });
+    let s = resumed.expect("tracking did not resume");
+    assert_eq!(s.state_timeouts, 1);
+    assert!(ctl.wait(Duration::from_secs(60)));
+    plant2.terminate();
+    let sum = common::summary(&summary);
+    eprintln!(
+        "after recovery: summary state_timeouts {}, tracking_mse_settled {}",
+        sum["state_timeouts"], sum["tracking_mse_settled"]
+    );
+    assert_eq!(sum["state_timeouts"], 1);
+}
+
+#[test]
+fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 71;
+    let text = set_key(&config_text("van_der_pol"), "explore_s", "8.0");
+    let cfg_path = write(dir.path(), "vdp.yaml", &text);
+    let mut peer = Peer::new(domain);
+    let status =
+        peer.sub::<ControllerStatus>("status", msgs::types::controller_status(), best_effort());
+    let qos = QosProfile::publisher_default().history(History::KeepLast { depth: 10 });
+    let t = peer
+        .node
+        .create_topic(
+            &topic_name("/knr", "state").unwrap(),
+            msgs::types::float64_multi_array(),
+            &qos,
+        )
+        .unwrap();
+    let bad_pub = peer
+        .node
+        .create_publisher::<Float64MultiArray>(&t, Some(qos))
+        .unwrap();
+
+    let plant = Node::plant(domain, &cfg_path, 40.0, &dir.path().join("plant.log"));
+    let summary = dir.path().join("summary.json");
+    let ctl = Node::controller(
+        domain,
+        &cfg_path,
+        25.0,
+        &summary,
+        &dir.path().join("ctl.log"),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    let bad: [Vec<f64>; 5] = [
+        vec![f64::NAN, 0.0],
+        vec![0.0, f64::INFINITY],
+        vec![1.0, 2.0, 3.0],
+        vec![1.0],
+        vec![],
+    ];
+    let mut sent = 0u64;
+    // 20 Hz for 15 s, through explore and track
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(15) {
+        let data = bad[sent as usize % bad.len()].clone();
+        bad_pub
+            .publish(Float64MultiArray {
+                layout: Default::default(),
+                data,
+            })
+            .unwrap();
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut max_rejected = 0;
+    while let Ok(Some((s, _))) = status.take() {
+        max_rejected = max_rejected.max(s.rejected_messages);
+    }
+    assert!(
+        ctl.wait(Duration::from_secs(60)),
+        "controller failed:\n{}",
+        tail(&dir.path().join("ctl.log"))
+    );
+    plant.terminate();
+    let s = common::summary(&summary);
+    let rejected = s["rejected_messages"].as_u64().unwrap();
+    let settled = f(&s, "tracking_mse_settled");
+    eprintln!("bad states: sent {sent}, summary rejected_messages {rejected}, status saw {max_rejected}, settled MSE {settled:.3e}");
+    // the state reader is best effort with depth 1: a bad sample can be overwritten by a good
+    // one before the loop takes it, so allow a small loss, never an excess
+    assert!(
+        rejected <= sent && rejected as f64 >= 0.9 * sent as f64,
+        "{rejected} of {sent}"
+    );
+    assert!(max_rejected > 0, "status reports rejected messages");
+    assert!(settled <= 5e-5, "tracking suffered: {settled:e}");
+    assert_eq!(s["state_timeouts"], 0);
+}
