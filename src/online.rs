@@ -503,6 +503,9 @@ pub struct OnlineController {
     u_acc: Vec<f64>,
     u_avg: Vec<f64>,
     u_in_effect: Vec<f64>,
+    u_next: Vec<f64>,
+    t_switch: Option<f64>,
+    u_time: f64,
     t_u_change: f64,
     recording: bool,
     break_segment: bool,
@@ -611,6 +614,9 @@ impl OnlineController {
             u_acc: vec![0.0; m],
             u_avg: vec![0.0; m],
             u_in_effect: safe_u,
+            u_next: vec![0.0; m],
+            t_switch: None,
+            u_time: 0.0,
             t_u_change: 0.0,
             recording: false,
             break_segment: true,
@@ -777,9 +783,19 @@ impl OnlineController {
         };
         if let Some(p) = self.pending {
             self.accumulate(now);
-            let span = now - p.t;
+            // the average over the time actually integrated (a tick between the sample and
+            // its arrival may have integrated a little past the sample time)
+            let span = if self.u_time > 0.0 {
+                self.u_time
+            } else {
+                now - p.t
+            };
             for j in 0..self.m {
-                self.u_avg[j] = self.u_acc[j] / span;
+                self.u_avg[j] = if span > 0.0 {
+                    self.u_acc[j] / span
+                } else {
+                    self.u_in_effect[j]
+                };
             }
             self.buffer
                 .push(p.t, &self.pend_x, &self.u_avg, p.segment_start);
@@ -791,6 +807,7 @@ impl OnlineController {
         });
         self.break_segment = false;
         self.u_acc.iter_mut().for_each(|v| *v = 0.0);
+        self.u_time = 0.0;
         self.t_u_change = now;
         // the trials of the paper's protocol are kept whole for the first fit
         let keep_trials =
@@ -801,12 +818,26 @@ impl OnlineController {
         }
     }
 
+    /// Integrate the input in effect up to `now`, applying a pending switch on the way.
     fn accumulate(&mut self, now: f64) {
+        if let Some(ts) = self.t_switch {
+            if ts <= now {
+                let h = (ts - self.t_u_change).max(0.0);
+                for j in 0..self.m {
+                    self.u_acc[j] += self.u_in_effect[j] * h;
+                }
+                self.u_time += h;
+                self.t_u_change = self.t_u_change.max(ts);
+                self.u_in_effect.copy_from_slice(&self.u_next);
+                self.t_switch = None;
+            }
+        }
         let h = (now - self.t_u_change).max(0.0);
         for j in 0..self.m {
             self.u_acc[j] += self.u_in_effect[j] * h;
         }
-        self.t_u_change = now;
+        self.u_time += h;
+        self.t_u_change = self.t_u_change.max(now);
     }
 
     fn stop_recording(&mut self) {
@@ -947,11 +978,20 @@ impl OnlineController {
             };
         }
         if self.recording {
-            // the plant switches to the new command one transport latency from now
-            self.accumulate(now + self.actuation_latency);
+            self.accumulate(now);
+        }
+        // the plant switches to the new command one transport latency from now (which may be
+        // after the next state sample); a switch still pending from the last tick is due first
+        if let Some(_ts) = self.t_switch.take() {
+            self.u_in_effect.copy_from_slice(&self.u_next);
+        }
+        if self.recording && self.actuation_latency > 0.0 {
+            self.u_next.copy_from_slice(&self.u_new);
+            self.t_switch = Some(now + self.actuation_latency);
+        } else {
+            self.u_in_effect.copy_from_slice(&self.u_new);
         }
         self.u.copy_from_slice(&self.u_new);
-        self.u_in_effect.copy_from_slice(&self.u_new);
         self.report.u.copy_from_slice(&self.u_new);
         self.report.phase = self.phase;
         self.report.t_track = if self.phase == Phase::Track || self.resume == Phase::Track {

@@ -24,6 +24,12 @@ pub struct ResultRow {
     pub mse_max: f64,
     /// Mean MSE over t >= settle_s.
     pub mse_settled: f64,
+    /// Smallest run's settled MSE (extension of DESIGN.md section 7).
+    #[serde(default)]
+    pub mse_settled_min: f64,
+    /// Largest run's settled MSE (extension of DESIGN.md section 7).
+    #[serde(default)]
+    pub mse_settled_max: f64,
     /// Mean wall time of one run (s), identification included.
     pub time_s: f64,
     /// Number of runs.
@@ -71,7 +77,7 @@ pub fn run_batch(
         tick();
     }
     let (mse, mse_min, mse_max) = sim::mse_stats(&mses);
-    let (mse_settled, _, _) = sim::mse_stats(&settled);
+    let (mse_settled, mse_settled_min, mse_settled_max) = sim::mse_stats(&settled);
     Ok(Batch {
         row: ResultRow {
             example: example.to_string(),
@@ -80,6 +86,8 @@ pub fn run_batch(
             mse_min,
             mse_max,
             mse_settled,
+            mse_settled_min,
+            mse_settled_max,
             time_s: total / runs.max(1) as f64,
             runs,
         },

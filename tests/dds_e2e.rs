@@ -41,32 +41,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
             domain: 40 + i as u16,
         })
         .collect();
-    let mut running = Vec::new();
-    for c in &cases {
-        let text = insert_after(
-            &config_text(c.example),
-            "controller",
-            &format!("trigger: {}", c.trigger),
-        );
-        let stem = format!("{}_{}", c.example, c.trigger);
-        let cfg = write(dir.path(), &format!("{stem}.yaml"), &text);
-        let plant = Node::plant(
-            c.domain,
-            &cfg,
-            c.duration + 5.0,
-            &dir.path().join(format!("{stem}.plant.log")),
-        );
-        let summary = dir.path().join(format!("{stem}.summary.json"));
-        let ctl = Node::controller(
-            c.domain,
-            &cfg,
-            c.duration,
-            &summary,
-            &dir.path().join(format!("{stem}.controller.log")),
-        );
-        running.push((stem, plant, ctl, summary));
-    }
-    // the offline references while the loops run (one process at a time)
+    // the offline references first (CPU-heavy), then the loops
     let mut offline = std::collections::BTreeMap::new();
     for example in ["overhead_crane", "diff_drive"] {
         let text = set_key(&config_text(example), "tf_s", "50.0");
@@ -86,19 +61,60 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         );
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        offline.insert(example, f(&v["results"][0], "mse_settled"));
+        let r = &v["results"][0];
+        offline.insert(
+            example,
+            (
+                f(r, "mse_settled"),
+                f(r, "mse_settled_min"),
+                f(r, "mse_settled_max"),
+            ),
+        );
+    }
+    // two batches of three pairs (timer, then state): six pairs at once on two cores would
+    // measure the machine, not the controller
+    let mut done = Vec::new();
+    for batch in ["timer", "state"] {
+        let mut running = Vec::new();
+        for c in cases.iter().filter(|c| c.trigger == batch) {
+            let text = insert_after(
+                &config_text(c.example),
+                "controller",
+                &format!("trigger: {}", c.trigger),
+            );
+            let stem = format!("{}_{}", c.example, c.trigger);
+            let cfg = write(dir.path(), &format!("{stem}.yaml"), &text);
+            let plant = Node::plant(
+                c.domain,
+                &cfg,
+                c.duration + 5.0,
+                &dir.path().join(format!("{stem}.plant.log")),
+            );
+            let summary = dir.path().join(format!("{stem}.summary.json"));
+            let ctl = Node::controller(
+                c.domain,
+                &cfg,
+                c.duration,
+                &summary,
+                &dir.path().join(format!("{stem}.controller.log")),
+            );
+            running.push((stem, plant, ctl, summary, c));
+        }
+        for (stem, plant, ctl, summary, c) in running {
+            let ok = ctl.wait(Duration::from_secs_f64(c.duration + 60.0));
+            plant.terminate();
+            let log = dir.path().join(format!("{stem}.controller.log"));
+            assert!(ok, "{stem}: controller failed:\n{}", tail(&log));
+            done.push((stem, summary, c));
+        }
     }
     let mut failures = Vec::new();
-    for ((stem, plant, ctl, summary), c) in running.into_iter().zip(&cases) {
-        let ok = ctl.wait(Duration::from_secs_f64(c.duration + 60.0));
-        plant.terminate();
-        let log = dir.path().join(format!("{stem}.controller.log"));
-        assert!(ok, "{stem}: controller failed:\n{}", tail(&log));
+    for (stem, summary, c) in done {
         let s = summary_of(&summary);
         let settled = f(&s, "tracking_mse_settled");
         let bound = match c.example {
             "van_der_pol" => 5e-5,
-            e => offline[e],
+            e => offline[e].0,
         };
         eprintln!(
             "{stem}: tracking_mse_settled {settled:.3e} (bound {bound:.3e}); tracking_mse {:.3e}; \
