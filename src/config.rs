@@ -103,6 +103,7 @@ struct RawController {
     nr_derivative: Option<String>,
     settle_s: Option<f64>,
     trigger: Option<String>,
+    rt_priority: Option<i64>,
     delay_compensation: Option<bool>,
     safe_command: Option<String>,
     status_decimation: Option<i64>,
@@ -249,6 +250,10 @@ pub struct ControllerConfig {
     pub settle_s: f64,
     /// What starts a tick, default [`Trigger::Timer`].
     pub trigger: Trigger,
+    /// `SCHED_FIFO` priority (1-99) for the nodes' ticker and event-loop threads, 0 = normal
+    /// scheduling (default). Needs `CAP_SYS_NICE` or an rtprio limit; refused requests are
+    /// logged and the node runs on.
+    pub rt_priority: i32,
     /// Move the state forward by its age (time since it arrived) through the model before the
     /// NR step, default true. Matters in timer mode, where a state is up to a period old.
     pub delay_compensation: bool,
@@ -855,8 +860,18 @@ fn validate(raw: RawParams) -> VResult<Config> {
             format!("\"{reset_service}\" is not a valid ROS 2 service name"),
         );
     }
+    let rt_priority = match c.rt_priority.unwrap_or(0) {
+        p @ 0..=99 => p as i32,
+        p => {
+            return bad(
+                "controller.rt_priority",
+                format!("must be in 0..=99, is {p}"),
+            )
+        }
+    };
     let controller = ControllerConfig {
         trigger,
+        rt_priority,
         delay_compensation: c.delay_compensation.unwrap_or(true),
         safe_command,
         status_decimation: count("controller.status_decimation", c.status_decimation, 1)?,

@@ -102,6 +102,20 @@ enum Command {
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
         ros_args: Vec<String>,
     },
+    /// Benchmark baseline: the steady ticker alone (no DDS, no controller) at RATE Hz for
+    /// DURATION s; prints missed ticks and period jitter as JSON.
+    #[command(name = "bench-timer")]
+    BenchTimer {
+        /// Rate (Hz).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Seconds.
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// SCHED_FIFO priority (0: normal scheduling).
+        #[arg(long, default_value_t = 0)]
+        rt_priority: i32,
+    },
     /// The main job: plant and controller as two processes over DDS; prints progress, writes
     /// DIR/summary.json and DIR/tracking.png.
     Demo {
@@ -224,6 +238,11 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             out,
         } => run_demo(&example, duration, &out),
+        Command::BenchTimer {
+            rate,
+            duration,
+            rt_priority,
+        } => bench_timer(rate, duration, rt_priority),
     }
 }
 
@@ -530,6 +549,43 @@ fn trace_figure(path: &Path, title: &str, tf: &TraceFile) -> Result<()> {
         &shades,
         &marks,
     )?;
+    Ok(())
+}
+
+fn bench_timer(rate: f64, dur: f64, rt: i32) -> Result<()> {
+    use knr::ros::ticker::Ticker;
+    use knr::stats::MicrosHistogram;
+    if !(rate > 0.0 && dur > 0.0) {
+        bail!("--rate and --duration must be positive");
+    }
+    let period = std::time::Duration::from_secs_f64(1.0 / rate);
+    let rt_rt = runtime()?;
+    let (jitter, missed, ticks) = rt_rt.block_on(async move {
+        if rt > 0 {
+            let _ = knr::ros::ticker::set_realtime(rt);
+        }
+        let start = std::time::Instant::now();
+        let mut ticker = Ticker::start(start, period, rt);
+        let mut h = MicrosHistogram::default();
+        let mut last: Option<std::time::Instant> = None;
+        let mut ticks = 0u64;
+        while start.elapsed().as_secs_f64() < dur {
+            if ticker.tick().await.is_none() {
+                break;
+            }
+            let now = std::time::Instant::now();
+            if let Some(p) = last {
+                h.record_s(((now - p).as_secs_f64() - period.as_secs_f64()).abs());
+            }
+            last = Some(now);
+            ticks += 1;
+        }
+        (h.summary(), ticker.missed(), ticks)
+    });
+    println!(
+        "{}",
+        serde_json::json!({"rate_hz": rate, "ticks": ticks, "missed_ticks": missed, "period_jitter_us": jitter})
+    );
     Ok(())
 }
 

@@ -94,7 +94,7 @@ fn check(topic: &'static str, data: &[f64], expected: usize) -> Result<(), Input
 }
 
 /// Fixed-capacity ring of samples `(t, x, u)`; never grows after construction.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct RollingBuffer {
     n: usize,
     m: usize,
@@ -105,6 +105,26 @@ pub struct RollingBuffer {
     seg: Vec<bool>,
     head: usize,
     len: usize,
+}
+
+impl Clone for RollingBuffer {
+    fn clone(&self) -> Self {
+        let mut b = RollingBuffer::new(self.n, self.m, 2);
+        b.clone_from(self);
+        b
+    }
+    /// Reuses this buffer's allocations: a snapshot is a few `memcpy`s.
+    fn clone_from(&mut self, o: &Self) {
+        self.n = o.n;
+        self.m = o.m;
+        self.cap = o.cap;
+        self.t.clone_from(&o.t);
+        self.x.clone_from(&o.x);
+        self.u.clone_from(&o.u);
+        self.seg.clone_from(&o.seg);
+        self.head = o.head;
+        self.len = o.len;
+    }
 }
 
 impl RollingBuffer {
@@ -243,10 +263,8 @@ pub struct GateSettings {
 pub struct FitJob {
     /// Sequence number.
     pub id: u64,
-    /// Training pairs.
-    pub train: Dataset,
-    /// Held-out newest pairs (may be empty for the first model).
-    pub valid: Dataset,
+    /// The data.
+    pub data: FitData,
     /// The model in use, to compare against.
     pub current: Option<Arc<KoopmanModel>>,
     /// Basis sources.
@@ -267,8 +285,65 @@ pub struct FitJob {
     pub ridge: f64,
     /// Gates.
     pub gates: GateSettings,
-    /// Per-state scale for the validation error.
-    pub scale: Vec<f64>,
+}
+
+/// The data of a fit job.
+#[derive(Clone, Debug)]
+pub enum FitData {
+    /// Ready data sets and the per-state scale of the validation error.
+    Prepared {
+        /// Training pairs.
+        train: Dataset,
+        /// Held-out pairs (may be empty).
+        valid: Dataset,
+        /// Per-state scale.
+        scale: Vec<f64>,
+    },
+    /// A snapshot of the rolling window (a plain copy of its arrays, cheap for the control
+    /// loop); the worker splits it. `split: None`: everything trains (the first model);
+    /// `Some(t)`: samples before `t` train (with `anchor` in front), the rest validate.
+    Window {
+        /// The snapshot.
+        window: RollingBuffer,
+        /// Train/validation split time.
+        split: Option<f64>,
+        /// Exploration data kept for every refit.
+        anchor: Option<Arc<Dataset>>,
+    },
+}
+
+impl FitData {
+    fn prepare(&self) -> (Dataset, Dataset, Vec<f64>) {
+        match self {
+            FitData::Prepared {
+                train,
+                valid,
+                scale,
+            } => (train.clone(), valid.clone(), scale.clone()),
+            FitData::Window {
+                window,
+                split,
+                anchor,
+            } => {
+                let scale = window.state_scale();
+                match split {
+                    None => (
+                        window.dataset(f64::NEG_INFINITY, f64::INFINITY),
+                        Dataset::new(window.n, window.m),
+                        scale,
+                    ),
+                    Some(t) => {
+                        let mut train = match anchor {
+                            Some(a) => (**a).clone(),
+                            None => Dataset::new(window.n, window.m),
+                        };
+                        train.append(&window.dataset(f64::NEG_INFINITY, *t));
+                        (train, window.dataset(*t, f64::INFINITY), scale)
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Verdict of the health gates.
@@ -292,6 +367,10 @@ pub struct FitOutcome {
     pub err_new: Option<f64>,
     /// The same for the current model.
     pub err_current: Option<f64>,
+    /// The first model's training data (kept as the anchor when accepted).
+    pub first_data: Option<Arc<Dataset>>,
+    /// The window snapshot, handed back for reuse.
+    pub window: Option<RollingBuffer>,
 }
 
 /// Fit, check and prepare a model; pure and blocking, meant for a worker thread.
@@ -302,13 +381,37 @@ pub struct FitOutcome {
 /// data is at most `margin` times the current model's. The spectral radius is reported, not
 /// gated: identified models of integrators and unstable plants sit slightly above 1
 /// (DESIGN.md section 8).
-pub fn run_fit_job(job: &FitJob) -> FitOutcome {
+pub fn run_fit_job(mut job: FitJob) -> FitOutcome {
+    let (train, valid, scale) = job.data.prepare();
+    let first = matches!(job.data, FitData::Window { split: None, .. });
+    let mut out = check_fit(&job, &train, &valid, &scale);
+    let window = match std::mem::replace(
+        &mut job.data,
+        FitData::Prepared {
+            train: Dataset::new(0, 0),
+            valid: Dataset::new(0, 0),
+            scale: Vec::new(),
+        },
+    ) {
+        FitData::Window { window, .. } => Some(window),
+        FitData::Prepared { .. } => None,
+    };
+    if first && out.verdict == Verdict::Accepted {
+        out.first_data = Some(Arc::new(train));
+    }
+    out.window = window;
+    out
+}
+
+fn check_fit(job: &FitJob, train: &Dataset, valid: &Dataset, scale: &[f64]) -> FitOutcome {
     let reject = |why: String, err_new, err_current| FitOutcome {
         id: job.id,
         verdict: Verdict::Rejected(why),
         model: None,
         err_new,
         err_current,
+        first_data: None,
+        window: None,
     };
     let basis = match Basis::new(&job.basis, &job.states, &job.inputs) {
         Ok(b) => b,
@@ -316,7 +419,7 @@ pub fn run_fit_job(job: &FitJob) -> FitOutcome {
     };
     let model = match koopman::fit(
         &basis,
-        &job.train,
+        train,
         job.dt,
         &job.states,
         &job.inputs,
@@ -344,11 +447,11 @@ pub fn run_fit_job(job: &FitJob) -> FitOutcome {
         Err(e) => return reject(format!("predictor: {e}"), None, None),
     };
     let steps = ((job.horizon_s / job.dt).round() as usize).max(1);
-    let err_new = model.multi_step_error(&basis, &job.valid, steps, &job.scale);
+    let err_new = model.multi_step_error(&basis, valid, steps, scale);
     let err_current = job
         .current
         .as_ref()
-        .and_then(|c| c.multi_step_error(&basis, &job.valid, steps, &job.scale));
+        .and_then(|c| c.multi_step_error(&basis, valid, steps, scale));
     if let Some(e) = err_new {
         if !e.is_finite() {
             return reject("non-finite held-out error".into(), err_new, err_current);
@@ -372,6 +475,8 @@ pub fn run_fit_job(job: &FitJob) -> FitOutcome {
         model: Some((Arc::new(model), pred)),
         err_new,
         err_current,
+        first_data: None,
+        window: None,
     }
 }
 
@@ -523,7 +628,9 @@ pub struct OnlineController {
     last_rejection: Option<String>,
     reset_request: Option<Vec<f64>>,
     /// exploration data, kept for every refit (`koopman.keep_explore_data`)
-    anchor: Option<Dataset>,
+    anchor: Option<Arc<Dataset>>,
+    first_data_until: f64,
+    spare_window: Option<RollingBuffer>,
     actuation_latency: f64,
     reply_seq: u64,
     /// lifting of the model in use (delay compensation), with scratch
@@ -633,6 +740,8 @@ impl OnlineController {
             last_rejection: None,
             reset_request: None,
             anchor: None,
+            first_data_until: f64::NEG_INFINITY,
+            spare_window: None,
             actuation_latency: 0.0,
             reply_seq: 0,
             lift: None,
@@ -1221,24 +1330,25 @@ impl OnlineController {
         }
         let newest = self.buffer.newest_t()?;
         let oldest = self.buffer.oldest_t()?;
-        let (train, valid) = if first {
-            let all = self.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
-            if self.cfg.koopman.keep_explore_data {
-                // the exploration data is kept aside for every refit; the window then holds
-                // closed-loop data only
-                self.anchor = Some(all.clone());
-                self.buffer.trim_before(f64::INFINITY);
-            }
-            (all, Dataset::new(self.n, self.m))
+        let split = if first {
+            None
         } else {
-            let split = (newest - self.cfg.koopman.validation_s).max(oldest);
-            let mut train = match &self.anchor {
-                Some(a) => a.clone(),
-                None => Dataset::new(self.n, self.m),
-            };
-            train.append(&self.buffer.dataset(f64::NEG_INFINITY, split));
-            (train, self.buffer.dataset(split, f64::INFINITY))
+            Some((newest - self.cfg.koopman.validation_s).max(oldest))
         };
+        // a plain copy of the ring into a reused snapshot: no per-sample work in the loop
+        let mut window = self
+            .spare_window
+            .take()
+            .unwrap_or_else(|| RollingBuffer::new(self.n, self.m, 2));
+        window.clone_from(&self.buffer);
+        let data = FitData::Window {
+            window,
+            split,
+            anchor: self.anchor.clone(),
+        };
+        if first {
+            self.first_data_until = newest;
+        }
         let id = self.next_fit_id;
         self.next_fit_id += 1;
         self.fit_in_flight = Some(id);
@@ -1247,8 +1357,7 @@ impl OnlineController {
         let c = &self.cfg;
         Some(FitJob {
             id,
-            train,
-            valid,
+            data,
             current: self.model.clone(),
             basis: c.koopman.basis.clone(),
             states: c.plant.states.clone(),
@@ -1262,7 +1371,6 @@ impl OnlineController {
                 max_condition: c.koopman.gate_max_condition,
                 margin: c.koopman.gate_margin,
             },
-            scale: self.buffer.state_scale(),
         })
     }
 
@@ -1271,6 +1379,17 @@ impl OnlineController {
     pub fn finish_fit(&mut self, now: f64, outcome: FitOutcome) -> Verdict {
         if self.fit_in_flight == Some(outcome.id) {
             self.fit_in_flight = None;
+        }
+        if let Some(w) = outcome.window {
+            self.spare_window = Some(w);
+        }
+        if let Some(data) = outcome.first_data {
+            if self.cfg.koopman.keep_explore_data && self.anchor.is_none() {
+                // the exploration data is kept aside for every refit; the window then holds
+                // closed-loop data only
+                self.anchor = Some(data);
+                self.buffer.trim_before(self.first_data_until + 1e-9);
+            }
         }
         match (outcome.verdict, outcome.model) {
             (Verdict::Accepted, Some((model, pred))) => {

@@ -13,6 +13,8 @@ const CORE: &[&str] = &[
     "sim",
     "config",
     "linalg",
+    "online",
+    "stats",
 ];
 
 /// Substrings no (non-comment) line of the core may contain.
@@ -68,7 +70,11 @@ fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
         let p = entry.unwrap().path();
         if p.is_dir() {
             rs_files(&p, out);
-        } else if p.extension().is_some_and(|x| x == "rs") {
+        } else if p.extension().is_some_and(|x| x == "rs")
+            && p.file_name().is_some_and(|n| n != "tests.rs")
+        {
+            // `<module>/tests.rs` is a `#[cfg(test)] mod tests;` file: test code, which may
+            // read configs and print its figures
             out.push(p);
         }
     }

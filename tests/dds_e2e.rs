@@ -129,7 +129,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         assert_eq!(s["rejected_messages"], 0, "{stem}");
         assert_eq!(s["state_timeouts"], 0, "{stem}");
         assert!(s["identifications"]["accepted"].as_u64().unwrap() >= 1);
-        if !(settled <= bound) {
+        if settled.is_nan() || settled > bound {
             failures.push(format!("{stem}: {settled:.3e} > {bound:.3e}"));
         }
     }

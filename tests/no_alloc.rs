@@ -103,3 +103,53 @@ fn controller_ticks_do_not_allocate() {
         assert!(x.iter().all(|v| v.is_finite()));
     }
 }
+
+#[test]
+fn online_controller_ticks_do_not_allocate() {
+    use knr::config::Config;
+    use knr::online::{run_fit_job, OnlineController, Phase};
+    use knr::plant::Rk4;
+    let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
+    let mut cfg = Config::load(std::path::Path::new(&path)).expect("config");
+    cfg.koopman.explore_s = 5.0;
+    cfg.koopman.refit_period_s = 1e9; // no fit jobs inside the measured stretch
+    let plant = cfg.plant.build();
+    let mut oc = OnlineController::new(&cfg, None).unwrap();
+    oc.set_actuation_latency(0.0003);
+    let mut x = cfg.plant.initial_state.clone();
+    let mut rk = Rk4::new(2);
+    let dt = cfg.controller.dt();
+    let mut u = [0.0];
+    let mut step = |k: usize, oc: &mut OnlineController, x: &mut Vec<f64>, count: bool| {
+        let t = k as f64 * dt;
+        let before = allocs();
+        oc.on_state(t, x).unwrap();
+        let r = oc.tick(t + 0.002);
+        u[0] = r.u[0];
+        let n = allocs() - before;
+        if let Some(job) = oc.take_fit_job(t + 0.002) {
+            let out = run_fit_job(job);
+            oc.finish_fit(t + 0.002, out);
+        }
+        rk.advance(plant.as_ref(), x, &u, dt, 4);
+        if count {
+            n
+        } else {
+            0
+        }
+    };
+    // explore, first fit, into track
+    let mut k = 0;
+    while oc.phase() != Phase::Track {
+        step(k, &mut oc, &mut x, false);
+        k += 1;
+        assert!(k < 2000, "never reached track");
+    }
+    // 300 track ticks (delay compensation, data pairing, buffer, stats) without the heap
+    let mut total = 0;
+    for _ in 0..300 {
+        total += step(k, &mut oc, &mut x, true);
+        k += 1;
+    }
+    assert_eq!(total, 0, "allocations in 300 online ticks");
+}

@@ -46,7 +46,7 @@ fn run(
             continue;
         }
         if let Some(job) = oc.take_fit_job(tick_t) {
-            let out = run_fit_job(&job);
+            let out = run_fit_job(job);
             oc.finish_fit(tick_t, out);
         }
         // ZOH: old input until the tick, the new one after
@@ -173,8 +173,11 @@ fn gate_rejects_a_model_worse_on_held_out_data() {
     let valid = oc.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
     let job = FitJob {
         id: 99,
-        train,
-        valid,
+        data: FitData::Prepared {
+            train,
+            valid,
+            scale: vec![1.0, 1.0],
+        },
         current: Some(good),
         basis: cfg.koopman.basis.clone(),
         states: cfg.plant.states.clone(),
@@ -188,9 +191,8 @@ fn gate_rejects_a_model_worse_on_held_out_data() {
             max_condition: 1e12,
             margin: 1.0,
         },
-        scale: vec![1.0, 1.0],
     };
-    let out = run_fit_job(&job);
+    let out = run_fit_job(job);
     assert!(
         matches!(out.verdict, Verdict::Rejected(_)),
         "{:?}",

@@ -213,7 +213,17 @@ impl ControllerNode {
         let period_s = cfg.controller.dt();
         let period = Duration::from_secs_f64(period_s);
         let start = Instant::now();
-        let mut ticker = Ticker::start(start, period);
+        let rt = cfg.controller.rt_priority;
+        let mut ticker = Ticker::start(start, period, rt);
+        if rt > 0 {
+            // the event loop runs the ticks: same policy as the ticker
+            match super::ticker::set_realtime(rt) {
+                Ok(()) => info!(node = %name, priority = rt, "SCHED_FIFO"),
+                Err(e) => {
+                    warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy")
+                }
+            }
+        }
         let end = opts.duration.map(|d| start + d);
 
         // fit worker: jobs in, outcomes out; it ends when the job sender is dropped
@@ -222,8 +232,9 @@ impl ControllerNode {
         let worker = std::thread::Builder::new()
             .name("knr-fit".into())
             .spawn(move || {
+                super::ticker::set_background();
                 while let Ok(job) = job_rx.recv() {
-                    if out_tx.send(crate::online::run_fit_job(&job)).is_err() {
+                    if out_tx.send(crate::online::run_fit_job(job)).is_err() {
                         break;
                     }
                 }
@@ -495,6 +506,9 @@ impl Loop {
         if let Some(prev) = self.last_tick {
             let p = (now - prev).as_secs_f64();
             self.stats.period_jitter.record_s((p - self.period_s).abs());
+            if p > 2.0 * self.period_s {
+                debug!(node = %self.name, t = self.secs(now), period_s = p, "long period");
+            }
         }
         self.last_tick = Some(now);
         let report = self.core.tick(t);

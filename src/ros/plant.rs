@@ -123,7 +123,12 @@ impl PlantNode {
         let period = Duration::from_secs_f64(period_s);
         let h_max = period_s / cfg.plant.substeps as f64;
         let start = Instant::now();
-        let mut ticker = Ticker::start(start, period);
+        let mut ticker = Ticker::start(start, period, cfg.controller.rt_priority);
+        if cfg.controller.rt_priority > 0 {
+            if let Err(e) = super::ticker::set_realtime(cfg.controller.rt_priority) {
+                warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");
+            }
+        }
         let end = start
             + opts
                 .duration

@@ -20,8 +20,9 @@ pub struct Ticker {
 }
 
 impl Ticker {
-    /// Start ticking every `period` from `start + period`.
-    pub fn start(start: Instant, period: Duration) -> Self {
+    /// Start ticking every `period` from `start + period`; with `rt_priority` > 0 the thread
+    /// asks for `SCHED_FIFO` at that priority (see [`set_realtime`]).
+    pub fn start(start: Instant, period: Duration, rt_priority: i32) -> Self {
         let (tx, rx) = mpsc::unbounded_channel();
         let stop = Arc::new(AtomicBool::new(false));
         let missed = Arc::new(AtomicU64::new(0));
@@ -32,6 +33,9 @@ impl Ticker {
                 // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
                 unsafe {
                     libc::prctl(libc::PR_SET_TIMERSLACK, 1u64, 0u64, 0u64, 0u64);
+                }
+                if rt_priority > 0 {
+                    let _ = set_realtime(rt_priority);
                 }
                 let mut deadline = start + period;
                 while !s.load(Ordering::Relaxed) {
@@ -80,5 +84,30 @@ impl Drop for Ticker {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+/// Ask for `SCHED_FIFO` at `priority` (1-99) for the calling thread. Needs `CAP_SYS_NICE` or an
+/// `rtprio` limit (e.g. `/etc/security/limits.d`), as ros2_control's real-time threads do;
+/// returns the OS error otherwise and the thread keeps its normal policy.
+pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
+    let param = libc::sched_param {
+        sched_priority: priority.clamp(1, 99),
+    };
+    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::from_raw_os_error(rc))
+    }
+}
+
+/// Lower the calling thread's priority (nice), for background work such as fits.
+pub fn set_background() {
+    // SAFETY: gettid has no preconditions; setpriority on our own thread id.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
     }
 }
