@@ -5,8 +5,11 @@
 //! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:
 //! - Van der Pol (free exploration): <= 5e-5, the target.
 //! - Crane and car (trials exploration over `~/reset_state`): no worse than the offline KNR
-//!   `mse_settled` of `knr sim` with the same config over the same tracking time (50 s), i.e.
-//!   online refits must not lose against the offline model.
+//!   `mse_settled` (mean of 10 runs) of `knr sim` with the same config over the same tracking
+//!   time, `max(sim.tf_s, 50 s)`: the car's whole path (130.7 s), 50 s of the crane. Online
+//!   refits must not lose against the offline model; over a few seconds they cannot win
+//!   either (the first model is fitted from the same kind of trials), so the window is long
+//!   enough for refits to matter.
 
 mod common;
 use common::*;
@@ -28,8 +31,8 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         ("van_der_pol", "state", 45.0),
         ("overhead_crane", "timer", 72.0),
         ("overhead_crane", "state", 72.0),
-        ("diff_drive", "timer", 72.0),
-        ("diff_drive", "state", 72.0),
+        ("diff_drive", "timer", 153.0),
+        ("diff_drive", "state", 153.0),
     ];
     let cases: Vec<Case> = cases
         .iter()
@@ -43,8 +46,8 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         .collect();
     // the offline references first (CPU-heavy), then the loops
     let mut offline = std::collections::BTreeMap::new();
-    for example in ["overhead_crane", "diff_drive"] {
-        let text = set_key(&config_text(example), "tf_s", "50.0");
+    for (example, tf) in [("overhead_crane", "50.0"), ("diff_drive", "130.6637")] {
+        let text = set_key(&config_text(example), "tf_s", tf);
         let cfg = write(dir.path(), &format!("{example}_offline.yaml"), &text);
         let json = dir.path().join(format!("{example}_offline.json"));
         let st = std::process::Command::new(KNR)
@@ -126,6 +129,13 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
             s["identifications"],
             s["missed_ticks"],
         );
+        let need = match c.example {
+            "overhead_crane" => 50.0,
+            "diff_drive" => 130.6637,
+            _ => 20.0,
+        };
+        let track_s = f(&s["details"], "track_s");
+        assert!(track_s >= need, "{stem}: tracked {track_s} s < {need} s");
         assert_eq!(s["rejected_messages"], 0, "{stem}");
         assert_eq!(s["state_timeouts"], 0, "{stem}");
         assert!(s["identifications"]["accepted"].as_u64().unwrap() >= 1);

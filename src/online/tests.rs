@@ -284,7 +284,11 @@ fn seed_spread() {
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or(0.0);
-        let oc = run(&cfg, 72.0, delay, |_, _| {});
+        let secs: f64 = std::env::var("KNR_SECONDS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(72.0);
+        let oc = run(&cfg, secs, delay, |_, _| {});
         v.push(oc.tracking.mse_settled().unwrap_or(f64::NAN));
     }
     let mean = v.iter().sum::<f64>() / v.len() as f64;
