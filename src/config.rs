@@ -454,8 +454,120 @@ impl Config {
         Self::from_str(&text, path)
     }
 
-    /// Parse and validate text; `path` names it in errors.
+    /// Parse and validate text; `path` names it in errors. Every node entry of the file
+    /// applies (as `knr sim` reads it).
     pub fn from_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        let params = file_params(text, path, None)?;
+        finish(params, &[(String::new(), path.to_path_buf())], path)
+    }
+
+    /// Layered parameters, as a ROS 2 node gets them: params files in order (only the entries
+    /// whose node name matches `node_fqn`: `/**`, `/ns/name`, `name`, globs with `*` / `**`;
+    /// all entries when `node_fqn` is `None`), then `-p name:=value` overrides in order; later
+    /// layers win key by key. Errors name the layer that set the offending key.
+    pub fn load_layers(layers: &[Layer], node_fqn: Option<&str>) -> Result<Config, ConfigError> {
+        let mut merged = serde_yaml_ng::Mapping::new();
+        let mut provenance: Vec<(String, PathBuf)> = Vec::new();
+        let mut first_file = None;
+        for layer in layers {
+            match layer {
+                Layer::File(path) => {
+                    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+                        file: path.clone(),
+                        key: "(file)".into(),
+                        reason: e.to_string(),
+                    })?;
+                    let m = file_params(&text, path, node_fqn)?;
+                    leaf_keys(&m, "", &mut |k| provenance.push((k, path.clone())));
+                    deep_merge(&mut merged, m);
+                    first_file.get_or_insert_with(|| path.clone());
+                }
+                Layer::Param { name, value } => {
+                    let src = PathBuf::from(format!("--ros-args -p {name}:={value}"));
+                    let v: serde_yaml_ng::Value =
+                        serde_yaml_ng::from_str(value).map_err(|e| ConfigError {
+                            file: src.clone(),
+                            key: name.clone(),
+                            reason: format!("not a YAML value: {e}"),
+                        })?;
+                    // nested mappings from the innermost key out: a.b.c = v
+                    let parts: Vec<&str> = name.split('.').collect();
+                    let mut cur = serde_yaml_ng::Mapping::new();
+                    cur.insert(parts[parts.len() - 1].into(), v);
+                    for p in parts[..parts.len() - 1].iter().rev() {
+                        let mut outer = serde_yaml_ng::Mapping::new();
+                        outer.insert((*p).into(), serde_yaml_ng::Value::Mapping(cur));
+                        cur = outer;
+                    }
+                    provenance.push((name.clone(), src));
+                    deep_merge(&mut merged, cur);
+                }
+            }
+        }
+        let main = first_file.unwrap_or_else(|| PathBuf::from("(no params file)"));
+        finish(merged, &provenance, &main)
+    }
+}
+
+/// One layer of parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Layer {
+    /// A ROS 2 params file.
+    File(PathBuf),
+    /// `-p name:=value` (dotted name, YAML value).
+    Param {
+        /// Dotted name, e.g. `controller.alpha`.
+        name: String,
+        /// YAML text of the value.
+        value: String,
+    },
+}
+
+/// Whether a params-file node key matches a node's fully-qualified name.
+pub fn node_matches(pattern: &str, fqn: &str) -> bool {
+    if pattern == "/**" {
+        return true;
+    }
+    if !pattern.starts_with('/') {
+        // a bare node name
+        return fqn.rsplit('/').next() == Some(pattern);
+    }
+    let p: Vec<&str> = pattern.trim_start_matches('/').split('/').collect();
+    let f: Vec<&str> = fqn.trim_start_matches('/').split('/').collect();
+    fn glob(p: &[&str], f: &[&str]) -> bool {
+        match (p.first(), f.first()) {
+            (None, None) => true,
+            (Some(&"**"), _) => glob(&p[1..], f) || (!f.is_empty() && glob(p, &f[1..])),
+            (Some(&"*"), Some(_)) => glob(&p[1..], &f[1..]),
+            (Some(a), Some(b)) => a == b && glob(&p[1..], &f[1..]),
+            _ => false,
+        }
+    }
+    glob(&p, &f)
+}
+
+fn leaf_keys(m: &serde_yaml_ng::Mapping, prefix: &str, out: &mut impl FnMut(String)) {
+    for (k, v) in m {
+        let k = k.as_str().unwrap_or("?");
+        let key = if prefix.is_empty() {
+            k.to_string()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            serde_yaml_ng::Value::Mapping(inner) => leaf_keys(inner, &key, out),
+            _ => out(key),
+        }
+    }
+}
+
+/// The merged `ros__parameters` of a file's matching node entries.
+fn file_params(
+    text: &str,
+    path: &Path,
+    node_fqn: Option<&str>,
+) -> Result<serde_yaml_ng::Mapping, ConfigError> {
+    {
         let err = |key: &str, reason: String| ConfigError {
             file: path.to_path_buf(),
             key: key.to_string(),
@@ -479,6 +591,11 @@ impl Config {
                 .as_str()
                 .map(str::to_string)
                 .unwrap_or_else(|| format!("{node:?}"));
+            if let Some(fqn) = node_fqn {
+                if !node_matches(&node_name, fqn) {
+                    continue;
+                }
+            }
             let params = match body {
                 serde_yaml_ng::Value::Mapping(mut b) => {
                     let p = b.remove("ros__parameters");
@@ -508,20 +625,48 @@ impl Config {
                 }
             }
         }
-        let raw: RawParams = serde_path_to_error::deserialize(serde_yaml_ng::Value::Mapping(
-            merged,
-        ))
+        Ok(merged)
+    }
+}
+
+/// Deserialize and validate merged parameters; an error names the layer that set its key
+/// (the last one whose key is a prefix of it), else `main`.
+fn finish(
+    merged: serde_yaml_ng::Mapping,
+    provenance: &[(String, PathBuf)],
+    main: &Path,
+) -> Result<Config, ConfigError> {
+    let source_of = |key: &str| -> PathBuf {
+        let bare: String = key.split('[').next().unwrap_or(key).to_string();
+        provenance
+            .iter()
+            .rev()
+            .find(|(k, _)| {
+                !k.is_empty()
+                    && (bare == *k
+                        || bare.starts_with(&format!("{k}."))
+                        || k.starts_with(&format!("{bare}.")))
+            })
+            .map(|(_, p)| p.clone())
+            .unwrap_or_else(|| main.to_path_buf())
+    };
+    let raw: RawParams = serde_path_to_error::deserialize(serde_yaml_ng::Value::Mapping(merged))
         .map_err(|e| {
             let key = e.path().to_string();
-            err(
-                if key == "." { "(top)" } else { &key },
-                readable(&e.into_inner().to_string()),
-            )
+            let key = if key == "." { "(top)".to_string() } else { key };
+            ConfigError {
+                file: source_of(&key),
+                reason: readable(&e.into_inner().to_string()),
+                key,
+            }
         })?;
-        let mut config = validate(raw).map_err(|(key, reason)| err(&key, reason))?;
-        config.source = path.to_path_buf();
-        Ok(config)
-    }
+    let mut config = validate(raw).map_err(|(key, reason)| ConfigError {
+        file: source_of(&key),
+        key,
+        reason,
+    })?;
+    config.source = main.to_path_buf();
+    Ok(config)
 }
 
 /// serde's messages name our private structs and integer types; say what the user must write.

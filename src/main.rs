@@ -68,9 +68,9 @@ enum Command {
     },
     /// The controller daemon: learns the plant online and tracks over ROS 2 / DDS.
     Controller {
-        /// ROS 2 params file.
+        /// ROS 2 params file (the first layer; `--ros-args --params-file` and `-p` follow).
         #[arg(long)]
-        config: PathBuf,
+        config: Option<PathBuf>,
         /// Start in track with this saved model (YAML, knr-koopman-v1).
         #[arg(long)]
         model: Option<PathBuf>,
@@ -86,19 +86,21 @@ enum Command {
         /// Print a progress line every second.
         #[arg(long)]
         progress: bool,
-        /// ROS 2 arguments: `-r __ns:=/ns`, `-r __node:=name`.
+        /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
+        /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
         ros_args: Vec<String>,
     },
     /// The companion plant simulator node.
     Plant {
-        /// ROS 2 params file.
+        /// ROS 2 params file (the first layer; `--ros-args --params-file` and `-p` follow).
         #[arg(long)]
-        config: PathBuf,
+        config: Option<PathBuf>,
         /// Stop after this many seconds.
         #[arg(long)]
         duration: Option<f64>,
-        /// ROS 2 arguments: `-r __ns:=/ns`, `-r __node:=name`.
+        /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
+        /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
         ros_args: Vec<String>,
     },
@@ -147,7 +149,19 @@ const PAPER_EXAMPLES: &[(&str, &str)] = &[
 
 fn main() {
     let cli = Cli::parse();
-    init_logging();
+    let level = match &cli.command {
+        Command::Controller { ros_args, .. } | Command::Plant { ros_args, .. } => {
+            match knr::ros::args::RosArgs::parse(ros_args) {
+                Ok(a) => Some(a),
+                Err(e) => {
+                    eprintln!("knr: error: {e}");
+                    std::process::exit(2);
+                }
+            }
+        }
+        _ => None,
+    };
+    init_logging(level.as_ref());
     if let Err(e) = run(cli) {
         eprintln!("knr: error: {e:#}");
         std::process::exit(1);
@@ -220,7 +234,7 @@ fn run(cli: Cli) -> Result<()> {
             progress,
             ros_args,
         } => run_controller(
-            &config,
+            config.as_deref(),
             model.as_deref(),
             duration,
             summary.as_deref(),
@@ -232,7 +246,7 @@ fn run(cli: Cli) -> Result<()> {
             config,
             duration,
             ros_args,
-        } => run_plant(&config, duration, &ros_args),
+        } => run_plant(config.as_deref(), duration, &ros_args),
         Command::Demo {
             example,
             duration,
@@ -246,9 +260,29 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-fn init_logging() {
+fn init_logging(args: Option<&knr::ros::args::RosArgs>) {
+    // --log-level LEVEL sets knr's level (fatal maps to error); name:=LEVEL sets a target's;
+    // KNR_LOG (an EnvFilter) wins over both
+    let mut spec = String::from("warn");
+    let lvl = |l: &str| {
+        if l == "fatal" {
+            "error".to_string()
+        } else {
+            l.to_string()
+        }
+    };
+    let knr_level = args
+        .and_then(|a| a.log_level.as_deref())
+        .map(lvl)
+        .unwrap_or_else(|| "info".into());
+    spec.push_str(&format!(",knr={knr_level}"));
+    if let Some(a) = args {
+        for (name, l) in &a.logger_levels {
+            spec.push_str(&format!(",{}={}", name.replace('.', "::"), lvl(l)));
+        }
+    }
     let filter = tracing_subscriber::EnvFilter::try_from_env("KNR_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("knr=info,warn"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(spec));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -256,32 +290,30 @@ fn init_logging() {
         .try_init();
 }
 
-/// Namespace and node name from `--ros-args` (`-r __ns:=...`, `-r __node:=...`).
-fn ros_names(args: &[String], default_node: &str) -> Result<(String, String)> {
-    let (mut ns, mut node) = ("/knr".to_string(), default_node.to_string());
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "-r" | "--remap" => {
-                let r = it.next().context("--ros-args: -r needs from:=to")?;
-                match r.split_once(":=") {
-                    Some(("__ns", v)) => {
-                        if !v.starts_with('/') {
-                            bail!("--ros-args: __ns must be absolute, got {v}");
-                        }
-                        ns = v.to_string();
-                    }
-                    Some(("__node", v)) => node = v.to_string(),
-                    _ => {
-                        bail!("--ros-args: only __ns and __node remappings are supported, got {r}")
-                    }
-                }
-            }
-            "--" => break,
-            o => bail!("--ros-args: unsupported argument {o}"),
-        }
+/// Parameters and names from `--config` and `--ros-args`: (config, namespace, node, remaps).
+fn node_setup(
+    config: Option<&Path>,
+    ros_args: &[String],
+    default_node: &str,
+) -> Result<(Config, String, String, Vec<knr::ros::args::Remap>)> {
+    use knr::config::Layer;
+    let args = knr::ros::args::RosArgs::parse(ros_args)?;
+    let (ns, node) = args.node_identity("/knr", default_node);
+    let mut layers: Vec<Layer> = config
+        .map(|p| Layer::File(p.to_path_buf()))
+        .into_iter()
+        .collect();
+    layers.extend(args.params_files.iter().cloned().map(Layer::File));
+    if layers.is_empty() {
+        bail!("no parameters: give --config FILE or --ros-args --params-file FILE");
     }
-    Ok((ns, node))
+    layers.extend(args.params.iter().map(|(name, value)| Layer::Param {
+        name: name.clone(),
+        value: value.clone(),
+    }));
+    let fqn = format!("{}/{node}", ns.trim_end_matches('/'));
+    let cfg = Config::load_layers(&layers, Some(&fqn))?;
+    Ok((cfg, ns, node, args.remaps))
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -329,7 +361,7 @@ struct TraceFile {
 
 #[allow(clippy::too_many_arguments)]
 fn run_controller(
-    config: &Path,
+    config: Option<&Path>,
     model: Option<&Path>,
     dur: Option<f64>,
     summary: Option<&Path>,
@@ -338,7 +370,7 @@ fn run_controller(
     ros_args: &[String],
 ) -> Result<()> {
     use knr::ros::controller::{ControllerNode, ControllerOptions};
-    let cfg = Config::load(config)?;
+    let (cfg, namespace, node_name, remaps) = node_setup(config, ros_args, "controller")?;
     let model = match model {
         Some(p) => {
             let text =
@@ -350,7 +382,6 @@ fn run_controller(
         }
         None => None,
     };
-    let (namespace, node_name) = ros_names(ros_args, "controller")?;
     let opts = ControllerOptions {
         namespace,
         node_name,
@@ -358,6 +389,7 @@ fn run_controller(
         duration: duration(dur)?,
         progress,
         trace: trace.is_some(),
+        remaps,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;
@@ -382,14 +414,14 @@ fn run_controller(
     Ok(())
 }
 
-fn run_plant(config: &Path, dur: Option<f64>, ros_args: &[String]) -> Result<()> {
+fn run_plant(config: Option<&Path>, dur: Option<f64>, ros_args: &[String]) -> Result<()> {
     use knr::ros::plant::{PlantNode, PlantOptions};
-    let cfg = Config::load(config)?;
-    let (namespace, node_name) = ros_names(ros_args, "plant")?;
+    let (cfg, namespace, node_name, remaps) = node_setup(config, ros_args, "plant")?;
     let opts = PlantOptions {
         namespace,
         node_name,
         duration: duration(dur)?,
+        remaps,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;

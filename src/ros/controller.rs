@@ -12,14 +12,14 @@ use super::convert::{self, now_stamp};
 use super::msgs::{self, *};
 use super::qos;
 use super::ticker::Ticker;
-use super::{topic_name, RosError};
+use super::RosError;
 use crate::config::{Config, Trigger};
 use crate::koopman::KoopmanModel;
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::stats::{LoopStats, Summary};
 use futures::StreamExt;
 use ros2_client::{
-    Client, Context, Name, Node, NodeName, NodeOptions, Publisher, ServiceMapping, Subscription,
+    Client, Context, Node, NodeName, NodeOptions, Publisher, ServiceMapping, Subscription,
 };
 use std::future::Future;
 use std::pin::Pin;
@@ -42,6 +42,8 @@ pub struct ControllerOptions {
     pub progress: bool,
     /// Keep a per-tick trace (for `knr demo`'s figure).
     pub trace: bool,
+    /// Remap rules (`--ros-args -r from:=to`).
+    pub remaps: Vec<super::args::Remap>,
 }
 
 impl Default for ControllerOptions {
@@ -53,6 +55,7 @@ impl Default for ControllerOptions {
             duration: None,
             progress: false,
             trace: false,
+            remaps: Vec::new(),
         }
     }
 }
@@ -117,6 +120,11 @@ impl ControllerNode {
     /// Create the node and its endpoints on `ctx`.
     pub fn new(ctx: &Context, cfg: &Config, opts: ControllerOptions) -> Result<Self, RosError> {
         let core = OnlineController::new(cfg, opts.model.clone())?;
+        let names = super::args::RosArgs {
+            remaps: opts.remaps.clone(),
+            ..Default::default()
+        }
+        .names(&opts.namespace, &opts.node_name);
         let mut node = ctx.new_node(
             NodeName::new(&opts.namespace, &opts.node_name)?,
             NodeOptions::new().enable_rosout(true),
@@ -124,39 +132,27 @@ impl ControllerNode {
         let q = &cfg.qos;
         let arr = msgs::types::float64_multi_array();
         let state_qos = qos::state_subscription(&q.state);
-        let t = node.create_topic(
-            &topic_name(&opts.namespace, "state")?,
-            arr.clone(),
-            &state_qos,
-        )?;
+        let t = node.create_topic(&names.name("state")?, arr.clone(), &state_qos)?;
         let state_sub = node.create_subscription(&t, Some(state_qos))?;
         let ref_qos = qos::reference_subscription(&q.reference);
-        let t = node.create_topic(
-            &topic_name(&opts.namespace, "reference")?,
-            arr.clone(),
-            &ref_qos,
-        )?;
+        let t = node.create_topic(&names.name("reference")?, arr.clone(), &ref_qos)?;
         let reference_sub = node.create_subscription(&t, Some(ref_qos))?;
         let cmd_qos = qos::command_publisher(&q.command);
-        let t = node.create_topic(&topic_name(&opts.namespace, "command")?, arr, &cmd_qos)?;
+        let t = node.create_topic(&names.name("command")?, arr, &cmd_qos)?;
         let command_pub = node.create_publisher(&t, Some(cmd_qos))?;
         let sq = qos::status_publisher(&q.status);
         let t = node.create_topic(
-            &topic_name(&opts.namespace, "status")?,
+            &names.name("status")?,
             msgs::types::controller_status(),
             &sq,
         )?;
         let status_pub = node.create_publisher(&t, Some(sq))?;
         let mq = qos::model_publisher(&q.model);
-        let t = node.create_topic(
-            &topic_name(&opts.namespace, "model")?,
-            msgs::types::koopman_model(),
-            &mq,
-        )?;
+        let t = node.create_topic(&names.name("model")?, msgs::types::koopman_model(), &mq)?;
         let model_pub = node.create_publisher(&t, Some(mq))?;
         let dq = qos::diagnostics_publisher(&q.diagnostics);
         let t = node.create_topic(
-            &Name::new("/", "diagnostics")?,
+            &names.name("/diagnostics")?,
             msgs::types::diagnostic_array(),
             &dq,
         )?;
@@ -166,7 +162,7 @@ impl ControllerNode {
         {
             Some(node.create_client(
                 mapping(cfg.controller.service_mapping),
-                &topic_name(&opts.namespace, &cfg.controller.reset_service)?,
+                &names.name(&cfg.controller.reset_service)?,
                 &msgs::types::reset_state(),
                 qos::service(),
                 qos::service(),

@@ -5,6 +5,7 @@
 //! DDS names get the `rt/` prefix from ros2-client, and type names are
 //! `pkg::msg::dds_::Type_`, so rclpy nodes and `ros2 topic` tools see ours.
 
+pub mod args;
 pub mod controller;
 pub mod convert;
 pub mod msgs;

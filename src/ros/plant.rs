@@ -8,7 +8,7 @@
 use super::msgs::{self, *};
 use super::qos;
 use super::ticker::Ticker;
-use super::{topic_name, RosError};
+use super::RosError;
 use crate::config::Config;
 use crate::plant::{Plant, Rk4};
 use futures::StreamExt;
@@ -31,6 +31,8 @@ pub struct PlantOptions {
     pub node_name: String,
     /// Stop by itself after this long.
     pub duration: Option<Duration>,
+    /// Remap rules (`--ros-args -r from:=to`).
+    pub remaps: Vec<super::args::Remap>,
 }
 
 impl Default for PlantOptions {
@@ -39,6 +41,7 @@ impl Default for PlantOptions {
             namespace: "/knr".into(),
             node_name: "plant".into(),
             duration: None,
+            remaps: Vec::new(),
         }
     }
 }
@@ -72,25 +75,25 @@ pub struct PlantNode {
 impl PlantNode {
     /// Create the node and its endpoints.
     pub fn new(ctx: &Context, cfg: &Config, opts: PlantOptions) -> Result<Self, RosError> {
+        let names = super::args::RosArgs {
+            remaps: opts.remaps.clone(),
+            ..Default::default()
+        }
+        .names(&opts.namespace, &opts.node_name);
         let mut node = ctx.new_node(
             NodeName::new(&opts.namespace, &opts.node_name)?,
             NodeOptions::new().enable_rosout(true),
         )?;
         let arr = msgs::types::float64_multi_array();
         let sq = qos::state_publisher(&cfg.qos.state);
-        let t = node.create_topic(&topic_name(&opts.namespace, "state")?, arr.clone(), &sq)?;
+        let t = node.create_topic(&names.name("state")?, arr.clone(), &sq)?;
         let state_pub = node.create_publisher(&t, Some(sq))?;
         let cq = qos::command_subscription(&cfg.qos.command);
-        let t = node.create_topic(&topic_name(&opts.namespace, "command")?, arr, &cq)?;
+        let t = node.create_topic(&names.name("command")?, arr, &cq)?;
         let command_sub = node.create_subscription(&t, Some(cq))?;
-        let service = format!(
-            "{}/{}/reset_state",
-            opts.namespace.trim_end_matches('/'),
-            opts.node_name
-        );
         let reset_server = node.create_server(
             super::controller::mapping(cfg.controller.service_mapping),
-            &topic_name("/", &service)?,
+            &names.name("~/reset_state")?,
             &msgs::types::reset_state(),
             qos::service(),
             qos::service(),

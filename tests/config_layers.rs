@@ -1,0 +1,61 @@
+//! Layered parameters: params files and `-p` overrides in ROS 2's precedence.
+
+#[test]
+fn layers_follow_ros2_precedence_and_name_their_source() {
+    let dir = std::env::temp_dir().join(format!("knr_layers_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let a = dir.join("a.yaml");
+    let b = dir.join("b.yaml");
+    std::fs::write(
+        &a,
+        "/**:\n  ros__parameters:\n    controller:\n      alpha: 10.0\n      horizon_s: 0.2\n\
+         /other/node:\n  ros__parameters:\n    controller:\n      alpha: 99.0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        &b,
+        "controller:\n  ros__parameters:\n    controller:\n      alpha: 12.0\n",
+    )
+    .unwrap();
+    let layers = vec![
+        knr::config::Layer::File(a.clone()),
+        knr::config::Layer::File(b.clone()),
+        knr::config::Layer::Param {
+            name: "controller.horizon_s".into(),
+            value: "0.3".into(),
+        },
+    ];
+    let c = knr::config::Config::load_layers(&layers, Some("/knr/controller")).unwrap();
+    assert_eq!(c.controller.alpha, 12.0); // b's bare-name entry beats a's /**
+    assert_eq!(c.controller.horizon_s, 0.3); // -p beats the files
+                                             // another node sees only /** and its own entry
+    let c = knr::config::Config::load_layers(&layers[..1], Some("/other/node")).unwrap();
+    assert_eq!(c.controller.alpha, 99.0);
+    // a bad -p value is reported against the -p argument
+    let mut bad = layers.clone();
+    bad.push(knr::config::Layer::Param {
+        name: "controller.alpha".into(),
+        value: "-1.0".into(),
+    });
+    let e = knr::config::Config::load_layers(&bad, Some("/knr/controller")).unwrap_err();
+    assert!(
+        e.file.to_string_lossy().contains("-p controller.alpha"),
+        "{e}"
+    );
+    assert_eq!(e.key, "controller.alpha");
+    // and a bad file key against its file
+    std::fs::write(
+        &b,
+        "/**:\n  ros__parameters:\n    controller:\n      alfa: 1.0\n",
+    )
+    .unwrap();
+    let e = knr::config::Config::load_layers(&layers, Some("/knr/controller")).unwrap_err();
+    assert_eq!(e.file, b, "{e}");
+    assert!(knr::config::node_matches(
+        "/**/controller",
+        "/a/b/controller"
+    ));
+    assert!(knr::config::node_matches("/knr/*", "/knr/plant"));
+    assert!(!knr::config::node_matches("/knr/*", "/x/plant"));
+    std::fs::remove_dir_all(&dir).ok();
+}

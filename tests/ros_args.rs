@@ -1,0 +1,164 @@
+//! `--ros-args` through the binary: remaps put topics where rcl would (checked by a Cyclone DDS
+//! reader on the DDS topic name), `-p` and `--params-file` reach the node, and a bad argument is
+//! a one-line error naming it. Runs inside the private network namespace.
+
+mod common;
+use common::*;
+use std::process::Command;
+use std::time::Duration;
+
+#[test]
+fn remapped_state_topic_is_where_rcl_puts_it() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 90;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        Command::new(KNR)
+            .args(["plant", "--config"])
+            .arg(&cfg)
+            .args([
+                "--duration",
+                "8",
+                "--ros-args",
+                "-r",
+                "__ns:=/robot1",
+                "-r",
+                "state:=sensors/joint_state",
+            ]),
+        &dir.path().join("plant.log"),
+    );
+    // a Cyclone reader on the DDS name rcl would give: rt/robot1/sensors/joint_state
+    let script = format!(
+        r#"
+import sys, time
+sys.path.insert(0, "{dir}")
+import knr_dds as k
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.topic import Topic
+from cyclonedds.sub import DataReader
+dp = DomainParticipant({domain})
+def count(name):
+    t = Topic(dp, name, k.Float64MultiArray, qos=k.rclpy_default_qos(writer=False))
+    return DataReader(dp, t, qos=k.rclpy_default_qos(writer=False))
+remapped = count("rt/robot1/sensors/joint_state")
+default = count("rt/robot1/state")
+n = m = 0
+t0 = time.time()
+while time.time() - t0 < 4:
+    n += len(remapped.take(N=100))
+    m += len(default.take(N=100))
+    time.sleep(0.05)
+print(n, m)
+"#,
+        dir = root().join("launch_scripts").display(),
+        domain = domain
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    let out = Command::new("python3")
+        .args(["-c", &script])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .output()
+        .unwrap();
+    plant.terminate();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Vec<u64> = text
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
+    eprintln!("remapped topic: {} states; unremapped name: {}", v[0], v[1]);
+    assert!(
+        v[0] > 100,
+        "states on rt/robot1/sensors/joint_state: {}",
+        v[0]
+    );
+    assert_eq!(v[1], 0, "nothing on the unremapped name");
+}
+
+#[test]
+fn params_reach_the_node_in_ros2_precedence() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let extra = write(
+        dir.path(),
+        "extra.yaml",
+        "/**:\n  ros__parameters:\n    controller:\n      rate_hz: 40.0\n\
+         /knr/controller:\n  ros__parameters:\n    controller:\n      rate_hz: 50.0\n",
+    );
+    let summary = dir.path().join("s.json");
+    // the file's entry for this node (50 Hz) beats its /** (40 Hz) and the config (100 Hz)
+    let st = Command::new(KNR)
+        .env("ROS_DOMAIN_ID", "91")
+        .args(["controller", "--config"])
+        .arg(&cfg)
+        .args(["--duration", "2", "--summary"])
+        .arg(&summary)
+        .arg("--ros-args")
+        .arg("--params-file")
+        .arg(&extra)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let s = common::summary(&summary);
+    assert_eq!(s["details"]["rate_hz"], 50.0);
+    // -p beats every file
+    let st = Command::new(KNR)
+        .env("ROS_DOMAIN_ID", "91")
+        .args(["controller", "--config"])
+        .arg(&cfg)
+        .args(["--duration", "2", "--summary"])
+        .arg(&summary)
+        .arg("--ros-args")
+        .arg("--params-file")
+        .arg(&extra)
+        .args(["-p", "controller.rate_hz:=25.0"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let s = common::summary(&summary);
+    assert_eq!(s["details"]["rate_hz"], 25.0);
+    let ticks = s["ticks"].as_u64().unwrap();
+    assert!((40..=60).contains(&ticks), "{ticks} ticks in 2 s at 25 Hz");
+}
+
+#[test]
+fn bad_ros_arguments_are_one_line_errors() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    for (args, needle) in [
+        (vec!["-r", "state"], "-r state"),
+        (vec!["-p", "controller.alpha:=-3"], "controller.alpha"),
+        (vec!["--log-level", "loud"], "loud"),
+        (vec!["--frobnicate"], "--frobnicate"),
+    ] {
+        let out = Command::new(KNR)
+            .args(["controller", "--config"])
+            .arg(&cfg)
+            .args(["--duration", "1", "--ros-args"])
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err.lines().last().unwrap_or("");
+        assert!(last.contains(needle), "{args:?}: {err}");
+    }
+}
