@@ -509,6 +509,215 @@ impl Config {
     }
 }
 
+impl Config {
+    /// Every parameter with its effective value (defaults included), as the nested
+    /// `ros__parameters` mapping of a params file: `Config::from_params` of it gives this config
+    /// back, so it is also what `ros2 param dump` should print.
+    pub fn to_params(&self) -> serde_yaml_ng::Mapping {
+        use serde_yaml_ng::{Mapping, Value};
+        fn f(v: f64) -> Value {
+            Value::Number(v.into())
+        }
+        fn fv(v: &[f64]) -> Value {
+            Value::Sequence(v.iter().map(|x| f(*x)).collect())
+        }
+        fn sv(v: &[String]) -> Value {
+            Value::Sequence(v.iter().map(|x| Value::String(x.clone())).collect())
+        }
+        fn s(v: &str) -> Value {
+            Value::String(v.to_string())
+        }
+        fn i(v: u64) -> Value {
+            Value::Number(v.into())
+        }
+        fn b(v: bool) -> Value {
+            Value::Bool(v)
+        }
+        fn map(entries: Vec<(&str, Value)>) -> Value {
+            let mut m = Mapping::new();
+            for (k, v) in entries {
+                m.insert(s(k), v);
+            }
+            Value::Mapping(m)
+        }
+        let p = &self.plant;
+        let (model, params) = match &p.model {
+            PlantModel::VanDerPol { mu } => ("van_der_pol", vec![("mu", f(*mu))]),
+            PlantModel::OverheadCrane { big_m, m, l, g } => (
+                "overhead_crane",
+                vec![("M", f(*big_m)), ("m", f(*m)), ("l", f(*l)), ("g", f(*g))],
+            ),
+            PlantModel::DiffDrive { rho, d } => {
+                ("diff_drive", vec![("rho", f(*rho)), ("D", f(*d))])
+            }
+            PlantModel::Ode { .. } => ("ode", vec![]),
+        };
+        let mut plant = vec![("model", s(model))];
+        if !params.is_empty() {
+            plant.push(("params", map(params)));
+        }
+        if let PlantModel::Ode { dynamics } = &p.model {
+            plant.push(("states", sv(&p.states)));
+            plant.push(("inputs", sv(&p.inputs)));
+            plant.push(("dynamics", sv(dynamics)));
+        }
+        plant.extend([
+            ("initial_state", fv(&p.initial_state)),
+            ("rate_hz", f(p.rate_hz)),
+            ("substeps", i(p.substeps as u64)),
+            ("noise_std", fv(&p.noise_std)),
+            ("noise_seed", i(p.noise_seed)),
+        ]);
+        let c = &self.controller;
+        let mut controller = vec![
+            ("rate_hz", f(c.rate_hz)),
+            ("horizon_s", f(c.horizon_s)),
+            ("alpha", f(c.alpha)),
+            ("outputs", sv(&c.outputs)),
+        ];
+        if let Some(r) = &c.reference {
+            controller.push(("reference", sv(r)));
+        }
+        controller.extend([
+            ("u_min", fv(&c.u_min)),
+            ("u_max", fv(&c.u_max)),
+            ("state_timeout_s", f(c.state_timeout_s)),
+            ("damping", f(c.damping)),
+            (
+                "nr_derivative",
+                s(match c.nr_derivative {
+                    Derivative::FiniteDifference => "finite_difference",
+                    Derivative::Sensitivity => "sensitivity",
+                }),
+            ),
+            ("settle_s", f(c.settle_s)),
+            (
+                "trigger",
+                s(match c.trigger {
+                    Trigger::Timer => "timer",
+                    Trigger::State => "state",
+                }),
+            ),
+            ("rt_priority", i(c.rt_priority as u64)),
+            ("delay_compensation", b(c.delay_compensation)),
+            (
+                "safe_command",
+                s(match c.safe_command {
+                    SafeCommand::Zero => "zero",
+                    SafeCommand::Hold => "hold",
+                }),
+            ),
+            ("status_decimation", i(c.status_decimation as u64)),
+            ("reset_service", s(&c.reset_service)),
+            (
+                "service_mapping",
+                s(match c.service_mapping {
+                    ServiceMapping::Enhanced => "enhanced",
+                    ServiceMapping::Cyclone => "cyclone",
+                    ServiceMapping::Basic => "basic",
+                }),
+            ),
+        ]);
+        let k = &self.koopman;
+        let koopman = vec![
+            ("basis", sv(&k.basis)),
+            ("ridge", f(k.ridge)),
+            (
+                "variant",
+                s(match k.variant {
+                    HorizonVariant::Discrete => "discrete",
+                    HorizonVariant::Continuous => "continuous",
+                }),
+            ),
+            ("window_s", f(k.window_s)),
+            ("refit_period_s", f(k.refit_period_s)),
+            (
+                "explore_mode",
+                s(match k.explore_mode {
+                    ExploreMode::Free => "free",
+                    ExploreMode::Trials => "trials",
+                }),
+            ),
+            ("explore_s", f(k.explore_s)),
+            ("explore_u_min", fv(&k.explore_u_min)),
+            ("explore_u_max", fv(&k.explore_u_max)),
+            ("trials", i(k.trials as u64)),
+            ("trial_s", f(k.trial_s)),
+            ("trial_x_min", fv(&k.trial_x_min)),
+            ("trial_x_max", fv(&k.trial_x_max)),
+            ("explore_hold_min_s", f(k.explore_hold_min_s)),
+            ("explore_hold_max_s", f(k.explore_hold_max_s)),
+            ("validation_s", f(k.validation_s)),
+            ("gate_max_condition", f(k.gate_max_condition)),
+            ("gate_margin", f(k.gate_margin)),
+            ("keep_explore_data", b(k.keep_explore_data)),
+            ("seed", i(k.seed)),
+        ];
+        let sim = vec![
+            ("tf_s", f(self.sim.tf_s)),
+            ("runs", i(self.sim.runs as u64)),
+            ("seed", i(self.sim.seed)),
+        ];
+        let mut qos = Vec::new();
+        for (name, o) in [
+            ("state", &self.qos.state),
+            ("reference", &self.qos.reference),
+            ("command", &self.qos.command),
+            ("status", &self.qos.status),
+            ("model", &self.qos.model),
+            ("diagnostics", &self.qos.diagnostics),
+        ] {
+            let mut e = Vec::new();
+            if let Some(r) = o.reliability {
+                e.push((
+                    "reliability",
+                    s(match r {
+                        Reliability::Reliable => "reliable",
+                        Reliability::BestEffort => "best_effort",
+                    }),
+                ));
+            }
+            if let Some(d) = o.durability {
+                e.push((
+                    "durability",
+                    s(match d {
+                        Durability::Volatile => "volatile",
+                        Durability::TransientLocal => "transient_local",
+                    }),
+                ));
+            }
+            if let Some(d) = o.depth {
+                e.push(("depth", i(d as u64)));
+            }
+            if !e.is_empty() {
+                qos.push((name, map(e)));
+            }
+        }
+        let mut top = vec![
+            ("plant", map(plant)),
+            ("controller", map(controller)),
+            ("koopman", map(koopman)),
+            ("sim", map(sim)),
+        ];
+        if !qos.is_empty() {
+            top.push(("qos", map(qos)));
+        }
+        match map(top) {
+            Value::Mapping(m) => m,
+            _ => unreachable!(),
+        }
+    }
+
+    /// Validate a `ros__parameters` mapping (as [`Config::to_params`] makes); `source` names
+    /// it in errors.
+    pub fn from_params(
+        params: serde_yaml_ng::Mapping,
+        source: &Path,
+    ) -> Result<Config, ConfigError> {
+        finish(params, &[], source)
+    }
+}
+
 /// One layer of parameters.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Layer {

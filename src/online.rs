@@ -1464,6 +1464,25 @@ impl OnlineController {
         }
     }
 
+    /// Apply changed runtime settings (the `ros2 param set` ones: alpha, damping, input box,
+    /// timeout, safe command, status decimation, delay compensation, refit period, ridge,
+    /// gates); they take effect at the next tick. Structural settings must not differ from the
+    /// running ones (the parameter layer refuses them).
+    pub fn update_settings(&mut self, cfg: &Config) -> Result<(), String> {
+        let s = crate::sim::nr_settings(cfg);
+        s.validate(self.m)?;
+        let c = &cfg.controller;
+        for j in 0..self.m {
+            self.safe_u[j] = 0.0f64.clamp(c.u_min[j], c.u_max[j]);
+        }
+        if let Some(nr) = self.nr.as_mut() {
+            *nr.settings_mut() = s.clone();
+        }
+        self.nr_settings = s;
+        self.cfg = cfg.clone();
+        Ok(())
+    }
+
     /// What the last tick produced.
     pub fn last_report(&self) -> &TickReport {
         &self.report

@@ -59,3 +59,31 @@ fn layers_follow_ros2_precedence_and_name_their_source() {
     assert!(!knr::config::node_matches("/knr/*", "/x/plant"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn to_params_round_trips_every_shipped_config() {
+    for name in [
+        "van_der_pol",
+        "overhead_crane",
+        "overhead_crane_paper_basis",
+        "diff_drive",
+    ] {
+        let path =
+            std::path::PathBuf::from(format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR")));
+        let c = knr::config::Config::load(&path).unwrap();
+        let p = c.to_params();
+        let back = knr::config::Config::from_params(p.clone(), &path).unwrap();
+        assert_eq!(back.to_params(), p, "{name}");
+        // a params file of it loads too
+        let mut node = serde_yaml_ng::Mapping::new();
+        let mut inner = serde_yaml_ng::Mapping::new();
+        inner.insert(
+            "ros__parameters".into(),
+            serde_yaml_ng::Value::Mapping(p.clone()),
+        );
+        node.insert("/**".into(), serde_yaml_ng::Value::Mapping(inner));
+        let text = serde_yaml_ng::to_string(&node).unwrap();
+        let again = knr::config::Config::from_str(&text, &path).unwrap();
+        assert_eq!(again.to_params(), p, "{name}");
+    }
+}

@@ -18,6 +18,7 @@ use crate::koopman::KoopmanModel;
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::stats::{LoopStats, Summary};
 use futures::StreamExt;
+use ros2_client::rcl_interfaces as rcl;
 use ros2_client::{
     Client, Context, Node, NodeName, NodeOptions, Publisher, ServiceMapping, Subscription,
 };
@@ -106,6 +107,74 @@ pub struct ControllerNode {
     model_pub: Publisher<KoopmanModelMsg>,
     diagnostics_pub: Publisher<DiagnosticArray>,
     reset_client: Option<Client<ResetStateRequest, ResetStateResponse>>,
+    param_srv: ParamServers,
+}
+
+type Srv<Q, P> = ros2_client::Server<Q, P>;
+
+/// The six `rcl_interfaces` parameter services of a node.
+pub(crate) struct ParamServers {
+    list: Srv<rcl::ListParametersRequest, rcl::ListParametersResponse>,
+    get: Srv<rcl::GetParametersRequest, rcl::GetParametersResponse>,
+    types: Srv<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
+    set: Srv<rcl::SetParametersRequest, rcl::SetParametersResponse>,
+    set_atomic: Srv<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
+    describe: Srv<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+}
+
+impl ParamServers {
+    pub(crate) fn new(
+        node: &mut Node,
+        names: &super::args::Names,
+        mapping: ServiceMapping,
+    ) -> Result<Self, RosError> {
+        let q = qos::service;
+        let t = |n: &str| ros2_client::ServiceTypeName::new("rcl_interfaces", n);
+        Ok(ParamServers {
+            list: node.create_server(
+                mapping,
+                &names.name("~/list_parameters")?,
+                &t("ListParameters"),
+                q(),
+                q(),
+            )?,
+            get: node.create_server(
+                mapping,
+                &names.name("~/get_parameters")?,
+                &t("GetParameters"),
+                q(),
+                q(),
+            )?,
+            types: node.create_server(
+                mapping,
+                &names.name("~/get_parameter_types")?,
+                &t("GetParameterTypes"),
+                q(),
+                q(),
+            )?,
+            set: node.create_server(
+                mapping,
+                &names.name("~/set_parameters")?,
+                &t("SetParameters"),
+                q(),
+                q(),
+            )?,
+            set_atomic: node.create_server(
+                mapping,
+                &names.name("~/set_parameters_atomically")?,
+                &t("SetParametersAtomically"),
+                q(),
+                q(),
+            )?,
+            describe: node.create_server(
+                mapping,
+                &names.name("~/describe_parameters")?,
+                &t("DescribeParameters"),
+                q(),
+                q(),
+            )?,
+        })
+    }
 }
 
 pub(crate) fn mapping(m: crate::config::ServiceMapping) -> ServiceMapping {
@@ -127,8 +196,12 @@ impl ControllerNode {
         .names(&opts.namespace, &opts.node_name);
         let mut node = ctx.new_node(
             NodeName::new(&opts.namespace, &opts.node_name)?,
-            NodeOptions::new().enable_rosout(true),
+            NodeOptions::new()
+                .enable_rosout(true)
+                .start_parameter_services(false),
         )?;
+        let param_srv =
+            ParamServers::new(&mut node, &names, mapping(cfg.controller.service_mapping))?;
         let q = &cfg.qos;
         let arr = msgs::types::float64_multi_array();
         let state_qos = qos::state_subscription(&q.state);
@@ -182,6 +255,7 @@ impl ControllerNode {
             model_pub,
             diagnostics_pub,
             reset_client,
+            param_srv,
         })
     }
 
@@ -204,7 +278,9 @@ impl ControllerNode {
             model_pub,
             diagnostics_pub,
             reset_client,
+            param_srv,
         } = self;
+        let mut params = super::params::Params::new(&cfg);
         let name = node.fully_qualified_name();
         let period_s = cfg.controller.dt();
         let period = Duration::from_secs_f64(period_s);
@@ -281,7 +357,23 @@ impl ControllerNode {
 
         let states = state_sub.async_stream();
         let refs = reference_sub.async_stream();
-        futures::pin_mut!(states, refs, stop);
+        let p_list = param_srv.list.receive_request_stream();
+        let p_get = param_srv.get.receive_request_stream();
+        let p_types = param_srv.types.receive_request_stream();
+        let p_set = param_srv.set.receive_request_stream();
+        let p_set_atomic = param_srv.set_atomic.receive_request_stream();
+        let p_describe = param_srv.describe.receive_request_stream();
+        futures::pin_mut!(
+            states,
+            refs,
+            stop,
+            p_list,
+            p_get,
+            p_types,
+            p_set,
+            p_set_atomic,
+            p_describe
+        );
         type ResetFut<'a> = Pin<
             Box<
                 dyn Future<
@@ -382,6 +474,39 @@ impl ControllerNode {
                         Verdict::Rejected(why) => debug!(node = %name, %why, "model rejected"),
                     }
                 }
+                Some(Ok((id, req))) = p_list.next() => {
+                    let names = params
+                        .names()
+                        .into_iter()
+                        .filter(|n| req.prefixes.is_empty() || req.prefixes.iter().any(|p| n == p || n.starts_with(&format!("{p}."))))
+                        .collect();
+                    let resp = rcl::ListParametersResponse { result: rcl::ListParametersResult { names, prefixes: Vec::new() } };
+                    let _ = param_srv.list.async_send_response(id, resp).await;
+                }
+                Some(Ok((id, req))) = p_get.next() => {
+                    let values = req.names.iter().map(|n| params.get(n)).collect();
+                    let _ = param_srv.get.async_send_response(id, rcl::GetParametersResponse { values }).await;
+                }
+                Some(Ok((id, req))) = p_types.next() => {
+                    let values = req.names.iter().map(|n| params.get(n).ptype).collect();
+                    let _ = param_srv.types.async_send_response(id, rcl::GetParameterTypesResponse { values }).await;
+                }
+                Some(Ok((id, req))) = p_describe.next() => {
+                    let values = req.names.iter().map(|n| params.describe(n)).collect();
+                    let _ = param_srv.describe.async_send_response(id, rcl::DescribeParametersResponse { values }).await;
+                }
+                Some(Ok((id, req))) = p_set.next() => {
+                    // one result per parameter, each applied on its own (rclcpp semantics)
+                    let mut results = Vec::new();
+                    for p in &req.parameter {
+                        results.push(apply_params(&mut params, &mut lp, std::slice::from_ref(p), &name));
+                    }
+                    let _ = param_srv.set.async_send_response(id, rcl::SetParametersResponse { results }).await;
+                }
+                Some(Ok((id, req))) = p_set_atomic.next() => {
+                    let result = apply_params(&mut params, &mut lp, &req.parameter, &name);
+                    let _ = param_srv.set_atomic.async_send_response(id, rcl::SetParametersAtomicallyResponse { result }).await;
+                }
                 res = async { reset_call.as_mut().expect("guarded").0.as_mut().await }, if reset_call.is_some() => {
                     reset_call = None;
                     let now = Instant::now();
@@ -442,6 +567,34 @@ impl ControllerNode {
             summary,
             trace: lp.trace,
             track_began: lp.track_began,
+        }
+    }
+}
+
+fn apply_params(
+    params: &mut super::params::Params,
+    lp: &mut Loop,
+    changes: &[ros2_client::parameters::raw::Parameter],
+    name: &str,
+) -> ros2_client::parameters::raw::SetParametersResult {
+    let outcome = params
+        .set(changes)
+        .and_then(|cfg| lp.core.update_settings(&cfg).map(|()| cfg));
+    match outcome {
+        Ok(cfg) => {
+            info!(node = %name, params = ?changes.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), "parameters set");
+            lp.cfg = cfg;
+            ros2_client::parameters::raw::SetParametersResult {
+                successful: true,
+                reason: String::new(),
+            }
+        }
+        Err(reason) => {
+            warn!(node = %name, %reason, "parameter change refused");
+            ros2_client::parameters::raw::SetParametersResult {
+                successful: false,
+                reason,
+            }
         }
     }
 }

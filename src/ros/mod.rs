@@ -9,6 +9,7 @@ pub mod args;
 pub mod controller;
 pub mod convert;
 pub mod msgs;
+pub mod params;
 pub mod plant;
 pub mod qos;
 pub mod ticker;

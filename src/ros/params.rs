@@ -1,0 +1,358 @@
+//! ROS 2 parameters of a knr node: every config key is a declared parameter (dotted name, e.g.
+//! `controller.alpha`), served over the six standard `rcl_interfaces` services so that
+//! `ros2 param list/get/describe/set/dump` work.
+//!
+//! ros2-client's own parameter server describes a parameter by its value only; ours adds the
+//! description, the unit, the range and `read_only`. A set request is validated by running the
+//! whole config validation on the candidate (so the reasons are the config's own); structural
+//! parameters (rates, dimensions, basis, plant, exploration) are read-only at runtime.
+
+use crate::config::{Config, ConfigError};
+use ros2_client::parameters::raw;
+use serde_yaml_ng::{Mapping, Value};
+use std::path::Path;
+
+/// Parameters that can change while the node runs (the rest are read-only).
+const RUNTIME: &[&str] = &[
+    "controller.alpha",
+    "controller.damping",
+    "controller.u_min",
+    "controller.u_max",
+    "controller.state_timeout_s",
+    "controller.safe_command",
+    "controller.status_decimation",
+    "controller.delay_compensation",
+    "koopman.refit_period_s",
+    "koopman.ridge",
+    "koopman.validation_s",
+    "koopman.gate_max_condition",
+    "koopman.gate_margin",
+];
+
+/// (name, description, float range) of documented parameters; others get a generic text.
+fn describe_text(name: &str) -> (&'static str, Option<(f64, f64)>) {
+    match name {
+        "controller.alpha" => ("NR speed-up gain alpha (1/s), > 0", Some((1e-9, 1e6))),
+        "controller.rate_hz" => (
+            "tick rate (Hz); also the model's sampling step",
+            Some((1e-3, 1e5)),
+        ),
+        "controller.horizon_s" => ("look-ahead T of the NR predictor (s)", Some((1e-6, 1e3))),
+        "controller.damping" => (
+            "relative damping of the least-squares inverse",
+            Some((1e-12, 1e3)),
+        ),
+        "controller.u_min" => ("lower input bound per input (input units)", None),
+        "controller.u_max" => ("upper input bound per input (input units)", None),
+        "controller.state_timeout_s" => {
+            ("a state older than this is stale (s)", Some((1e-6, 3600.0)))
+        }
+        "controller.safe_command" => ("command while the state is stale: zero | hold", None),
+        "controller.trigger" => ("what starts a tick: timer | state", None),
+        "controller.outputs" => ("output expressions y = h(x)", None),
+        "controller.reference" => ("reference expressions of t (s since tracking began)", None),
+        "controller.settle_s" => ("excluded from the settled MSE (s)", Some((0.0, 1e6))),
+        "controller.status_decimation" => ("publish status every N ticks", None),
+        "controller.delay_compensation" => {
+            ("move the state forward by its age before the NR step", None)
+        }
+        "koopman.basis" => ("lifting functions; the first n are the states", None),
+        "koopman.ridge" => (
+            "ridge weight on unit-RMS regressors (dimensionless)",
+            Some((0.0, 1e6)),
+        ),
+        "koopman.window_s" => ("rolling data window (s)", Some((1e-3, 1e6))),
+        "koopman.refit_period_s" => ("re-identification period (s)", Some((1e-3, 1e6))),
+        "koopman.validation_s" => (
+            "newest seconds held out to validate a refit (s)",
+            Some((1e-3, 1e6)),
+        ),
+        "koopman.gate_max_condition" => {
+            ("largest accepted Gram condition number", Some((1.0, 1e300)))
+        }
+        "koopman.gate_margin" => (
+            "accept a refit if its held-out error <= margin x current",
+            Some((1e-9, 1e9)),
+        ),
+        "koopman.explore_mode" => ("exploration: free | trials", None),
+        "koopman.explore_s" => ("free exploration time (s)", Some((0.0, 1e6))),
+        "plant.model" => ("van_der_pol | overhead_crane | diff_drive | ode", None),
+        "plant.rate_hz" => (
+            "plant node publish / integration rate (Hz)",
+            Some((1e-3, 1e5)),
+        ),
+        _ => ("see the README's configuration table", None),
+    }
+}
+
+/// A parameter value as ROS sees it.
+pub fn to_value(v: &Value) -> raw::ParameterValue {
+    let mut out = raw::ParameterValue {
+        ptype: raw::ParameterType::NOT_SET,
+        boolean_value: false,
+        int_value: 0,
+        double_value: 0.0,
+        string_value: String::new(),
+        byte_array: Vec::new(),
+        bool_array: Vec::new(),
+        int_array: Vec::new(),
+        double_array: Vec::new(),
+        string_array: Vec::new(),
+    };
+    match v {
+        Value::Bool(b) => {
+            out.ptype = raw::ParameterType::BOOL;
+            out.boolean_value = *b;
+        }
+        Value::Number(n) if n.is_i64() || n.is_u64() => {
+            out.ptype = raw::ParameterType::INTEGER;
+            out.int_value = n.as_i64().unwrap_or(i64::MAX);
+        }
+        Value::Number(n) => {
+            out.ptype = raw::ParameterType::DOUBLE;
+            out.double_value = n.as_f64().unwrap_or(f64::NAN);
+        }
+        Value::String(s) => {
+            out.ptype = raw::ParameterType::STRING;
+            out.string_value = s.clone();
+        }
+        Value::Sequence(items) if items.iter().all(|x| x.is_string()) && !items.is_empty() => {
+            out.ptype = raw::ParameterType::STRING_ARRAY;
+            out.string_array = items
+                .iter()
+                .map(|x| x.as_str().unwrap_or("").to_string())
+                .collect();
+        }
+        Value::Sequence(items) => {
+            out.ptype = raw::ParameterType::DOUBLE_ARRAY;
+            out.double_array = items
+                .iter()
+                .map(|x| x.as_f64().unwrap_or(f64::NAN))
+                .collect();
+        }
+        _ => {}
+    }
+    out
+}
+
+/// A ROS value as YAML, given the declared type (integers are accepted for doubles, as
+/// `ros2 param set ... 15` sends an integer).
+fn from_value(v: &raw::ParameterValue, declared: u8) -> Result<Value, String> {
+    use raw::ParameterType as T;
+    let got = v.ptype;
+    Ok(match (declared, got) {
+        (T::DOUBLE, T::DOUBLE) => Value::Number(v.double_value.into()),
+        (T::DOUBLE, T::INTEGER) => Value::Number((v.int_value as f64).into()),
+        (T::INTEGER, T::INTEGER) => Value::Number(v.int_value.into()),
+        (T::BOOL, T::BOOL) => Value::Bool(v.boolean_value),
+        (T::STRING, T::STRING) => Value::String(v.string_value.clone()),
+        (T::DOUBLE_ARRAY, T::DOUBLE_ARRAY) => Value::Sequence(
+            v.double_array
+                .iter()
+                .map(|x| Value::Number((*x).into()))
+                .collect(),
+        ),
+        (T::DOUBLE_ARRAY, T::INTEGER_ARRAY) => Value::Sequence(
+            v.int_array
+                .iter()
+                .map(|x| Value::Number((*x as f64).into()))
+                .collect(),
+        ),
+        (T::STRING_ARRAY, T::STRING_ARRAY) => {
+            Value::Sequence(v.string_array.iter().cloned().map(Value::String).collect())
+        }
+        _ => return Err(format!("wrong type: declared {declared}, got {got}")),
+    })
+}
+
+fn leaves(m: &Mapping, prefix: &str, out: &mut Vec<(String, Value)>) {
+    for (k, v) in m {
+        let k = k.as_str().unwrap_or("?");
+        let key = if prefix.is_empty() {
+            k.to_string()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            Value::Mapping(inner) => leaves(inner, &key, out),
+            _ => out.push((key, v.clone())),
+        }
+    }
+}
+
+fn set_path(m: &mut Mapping, name: &str, v: Value) {
+    match name.split_once('.') {
+        None => {
+            m.insert(Value::String(name.into()), v);
+        }
+        Some((head, rest)) => {
+            let entry = m
+                .entry(Value::String(head.into()))
+                .or_insert_with(|| Value::Mapping(Mapping::new()));
+            if let Value::Mapping(inner) = entry {
+                set_path(inner, rest, v);
+            }
+        }
+    }
+}
+
+/// The parameter store of one node.
+pub struct Params {
+    source: std::path::PathBuf,
+    params: Mapping,
+    list: Vec<(String, Value)>,
+}
+
+impl Params {
+    /// From the node's validated config.
+    pub fn new(cfg: &Config) -> Self {
+        let params = cfg.to_params();
+        let mut list = Vec::new();
+        leaves(&params, "", &mut list);
+        Params {
+            source: cfg.source.clone(),
+            params,
+            list,
+        }
+    }
+
+    /// All names.
+    pub fn names(&self) -> Vec<String> {
+        self.list.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    /// Value of a name (NOT_SET when unknown).
+    pub fn get(&self, name: &str) -> raw::ParameterValue {
+        self.list
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| to_value(v))
+            .unwrap_or_else(|| to_value(&Value::Null))
+    }
+
+    /// Descriptor of a name.
+    pub fn describe(&self, name: &str) -> raw::ParameterDescriptor {
+        let (text, range) = describe_text(name);
+        let ty = self.get(name).ptype;
+        let known = self.list.iter().any(|(n, _)| n == name);
+        raw::ParameterDescriptor {
+            name: name.to_string(),
+            r#type: ty,
+            description: if known {
+                text.to_string()
+            } else {
+                "not a parameter of this node".into()
+            },
+            additional_constraints: "validated as the params file is (file: key: reason)".into(),
+            read_only: !RUNTIME.contains(&name),
+            dynamic_typing: false,
+            floating_point_range: range
+                .filter(|_| ty == raw::ParameterType::DOUBLE)
+                .map(|(a, b)| raw::FloatingPointRange {
+                    from_value: a,
+                    to_value: b,
+                    step: 0.0,
+                })
+                .into_iter()
+                .collect(),
+            integer_range: Vec::new(),
+        }
+    }
+
+    /// Try to set parameters together: all or none. Returns the new config to apply.
+    pub fn set(&mut self, changes: &[raw::Parameter]) -> Result<Config, String> {
+        let mut candidate = self.params.clone();
+        for p in changes {
+            let Some((_, current)) = self.list.iter().find(|(n, _)| *n == p.name) else {
+                return Err(format!("{}: not a parameter of this node", p.name));
+            };
+            if !RUNTIME.contains(&p.name.as_str()) {
+                return Err(format!(
+                    "{}: read-only while running (a structural setting: restart the node with the new value)",
+                    p.name
+                ));
+            }
+            let declared = to_value(current).ptype;
+            let v = from_value(&p.value, declared).map_err(|e| format!("{}: {e}", p.name))?;
+            set_path(&mut candidate, &p.name, v);
+        }
+        let cfg = Config::from_params(candidate.clone(), Path::new("(ros2 param set)"))
+            .map_err(|e: ConfigError| format!("{}: {}", e.key, e.reason))?;
+        self.params = candidate;
+        self.list.clear();
+        leaves(&self.params, "", &mut self.list);
+        let mut cfg = cfg;
+        cfg.source = self.source.clone();
+        Ok(cfg)
+    }
+
+    /// A params file of the current values (what `ros2 param dump` reconstructs).
+    pub fn dump(&self, node_fqn: &str) -> String {
+        let mut inner = Mapping::new();
+        inner.insert(
+            "ros__parameters".into(),
+            Value::Mapping(self.params.clone()),
+        );
+        let mut top = Mapping::new();
+        top.insert(node_fqn.into(), Value::Mapping(inner));
+        serde_yaml_ng::to_string(&top).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> Config {
+        let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
+        Config::load(Path::new(&path)).unwrap()
+    }
+
+    fn double(name: &str, v: f64) -> raw::Parameter {
+        raw::Parameter {
+            name: name.into(),
+            value: to_value(&Value::Number(v.into())),
+        }
+    }
+
+    #[test]
+    fn get_set_refuse_and_dump() {
+        let mut p = Params::new(&cfg());
+        assert!(p.names().contains(&"controller.alpha".to_string()));
+        assert!(p.names().contains(&"plant.params.mu".to_string()));
+        assert_eq!(p.get("controller.alpha").double_value, 20.0);
+        let c = p.set(&[double("controller.alpha", 15.0)]).unwrap();
+        assert_eq!(c.controller.alpha, 15.0);
+        assert_eq!(p.get("controller.alpha").double_value, 15.0);
+        // an integer for a double is accepted
+        let int = raw::Parameter {
+            name: "controller.alpha".into(),
+            value: to_value(&Value::Number(12.into())),
+        };
+        assert_eq!(p.set(&[int]).unwrap().controller.alpha, 12.0);
+        let e = p.set(&[double("controller.alpha", -1.0)]).unwrap_err();
+        assert!(
+            e.contains("controller.alpha") && e.contains("positive"),
+            "{e}"
+        );
+        let e = p.set(&[double("controller.rate_hz", 50.0)]).unwrap_err();
+        assert!(e.contains("read-only"), "{e}");
+        let e = p.set(&[double("nope", 1.0)]).unwrap_err();
+        assert!(e.contains("not a parameter"), "{e}");
+        // all or none
+        let e = p.set(&[
+            double("controller.alpha", 30.0),
+            double("controller.damping", -1.0),
+        ]);
+        assert!(e.is_err());
+        assert_eq!(p.get("controller.alpha").double_value, 12.0);
+        let d = p.describe("controller.alpha");
+        assert!(!d.read_only && !d.description.is_empty());
+        assert_eq!(d.floating_point_range.len(), 1);
+        assert!(p.describe("koopman.basis").read_only);
+        // the dump is a params file we load
+        let text = p.dump("/knr/controller");
+        let back = Config::from_str(&text, Path::new("dump.yaml")).unwrap();
+        assert_eq!(back.controller.alpha, 12.0);
+    }
+}
