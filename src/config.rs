@@ -133,6 +133,7 @@ struct RawKoopman {
     gate_max_condition: Option<f64>,
     gate_margin: Option<f64>,
     keep_explore_data: Option<bool>,
+    save_path: Option<String>,
     seed: Option<i64>,
 }
 
@@ -411,6 +412,9 @@ pub struct KoopmanConfig {
     /// input response of refits drifts (measured: the car's settled MSE 4e-4 with the window
     /// alone against 4e-5 with the exploration data kept, in-process, no delay).
     pub keep_explore_data: bool,
+    /// Where `~/save_model` writes the model in use (YAML, `knr-koopman-v1`), default
+    /// `knr_model.yaml` (relative to the node's working directory).
+    pub save_path: String,
     /// Seed of the online exploration (excitation and trial states), default 1.
     pub seed: u64,
 }
@@ -651,6 +655,7 @@ impl Config {
             ("gate_max_condition", f(k.gate_max_condition)),
             ("gate_margin", f(k.gate_margin)),
             ("keep_explore_data", b(k.keep_explore_data)),
+            ("save_path", s(&k.save_path)),
             ("seed", i(k.seed)),
         ];
         let sim = vec![
@@ -1312,6 +1317,11 @@ fn validate(raw: RawParams) -> VResult<Config> {
         gate_max_condition: positive("koopman.gate_max_condition", k.gate_max_condition, 1e12)?,
         gate_margin,
         keep_explore_data: k.keep_explore_data.unwrap_or(true),
+        save_path: match k.save_path {
+            Some(p) if p.trim().is_empty() => return bad("koopman.save_path", "must not be empty"),
+            Some(p) => p,
+            None => "knr_model.yaml".into(),
+        },
         seed: seed_value("koopman.seed", k.seed)?,
         ridge: non_negative("koopman.ridge", k.ridge, 1e-8)?,
         window_s: positive("koopman.window_s", k.window_s, 20.0)?,

@@ -633,6 +633,7 @@ pub struct OnlineController {
     spare_window: Option<RollingBuffer>,
     actuation_latency: f64,
     reply_seq: u64,
+    frozen: bool,
     /// lifting of the model in use (delay compensation), with scratch
     lift: Option<Basis>,
     xu: Vec<f64>,
@@ -744,6 +745,7 @@ impl OnlineController {
             spare_window: None,
             actuation_latency: 0.0,
             reply_seq: 0,
+            frozen: false,
             lift: None,
             xu: vec![0.0; n + m],
             zbuf: vec![0.0; cfg.koopman.basis.len()],
@@ -1321,7 +1323,7 @@ impl OnlineController {
     /// A fit job, when one is due at `now` and none is running. Allocates (a copy of the
     /// window); call it after the tick, not inside it.
     pub fn take_fit_job(&mut self, now: f64) -> Option<FitJob> {
-        if self.fit_in_flight.is_some() || now < self.next_refit {
+        if self.fit_in_flight.is_some() || now < self.next_refit || self.frozen {
             return None;
         }
         let first = self.model.is_none();
@@ -1379,6 +1381,12 @@ impl OnlineController {
     pub fn finish_fit(&mut self, now: f64, outcome: FitOutcome) -> Verdict {
         if self.fit_in_flight == Some(outcome.id) {
             self.fit_in_flight = None;
+        } else {
+            // a job from before a model reset
+            if let Some(w) = outcome.window {
+                self.spare_window = Some(w);
+            }
+            return Verdict::Rejected("stale fit (the model was reset)".into());
         }
         if let Some(w) = outcome.window {
             self.spare_window = Some(w);
@@ -1481,6 +1489,47 @@ impl OnlineController {
         self.nr_settings = s;
         self.cfg = cfg.clone();
         Ok(())
+    }
+
+    /// Freeze (true) or resume (false) learning: while frozen no fit job is handed out and the
+    /// model in use stays (`~/freeze_learning`).
+    pub fn freeze_learning(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+
+    /// Whether learning is frozen.
+    pub fn learning_frozen(&self) -> bool {
+        self.frozen
+    }
+
+    /// Forget the model and the data, and explore again from `now` (`~/reset_model`). A fit
+    /// in flight is ignored when it returns.
+    pub fn reset_model(&mut self, now: f64) {
+        self.model = None;
+        self.nr = None;
+        self.lift = None;
+        self.anchor = None;
+        self.buffer.trim_before(f64::INFINITY);
+        self.fit_in_flight = None;
+        self.next_refit = f64::INFINITY;
+        self.explore_started = Some(now);
+        self.explore_ended = None;
+        self.explorer = match self.cfg.koopman.explore_mode {
+            ExploreMode::Free => Explorer::Free {
+                until: now + self.cfg.koopman.explore_s,
+                hold_until: f64::NEG_INFINITY,
+            },
+            ExploreMode::Trials => Explorer::Trials {
+                trial: 0,
+                stage: TrialStage::NeedReset,
+            },
+        };
+        if self.phase == Phase::Safe {
+            self.resume = Phase::Explore;
+        } else {
+            self.phase = Phase::Explore;
+        }
+        self.start_recording();
     }
 
     /// What the last tick produced.

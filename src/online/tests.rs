@@ -297,3 +297,20 @@ fn seed_spread() {
         v.iter().map(|x| format!("{x:.2e}")).collect::<Vec<_>>()
     );
 }
+
+#[test]
+fn freeze_and_reset_model() {
+    let cfg = config("van_der_pol", "");
+    let mut oc = run(&cfg, 25.0, 0.0, |_, _| {});
+    assert_eq!(oc.phase(), Phase::Track);
+    let v = oc.model_version();
+    oc.freeze_learning(true);
+    assert!(oc.take_fit_job(1e6).is_none(), "no fits while frozen");
+    oc.freeze_learning(false);
+    assert!(oc.take_fit_job(1e6).is_some());
+    oc.reset_model(30.0);
+    assert_eq!(oc.phase(), Phase::Explore);
+    assert!(oc.model().is_none());
+    assert_eq!(oc.buffer_len(), 0);
+    assert_eq!(oc.model_version(), v);
+}

@@ -120,6 +120,9 @@ pub(crate) struct ParamServers {
     set: Srv<rcl::SetParametersRequest, rcl::SetParametersResponse>,
     set_atomic: Srv<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
     describe: Srv<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+    reset_model: Srv<TriggerRequest, TriggerResponse>,
+    save_model: Srv<TriggerRequest, TriggerResponse>,
+    freeze: Srv<SetBoolRequest, TriggerResponse>,
 }
 
 impl ParamServers {
@@ -170,6 +173,27 @@ impl ParamServers {
                 mapping,
                 &names.name("~/describe_parameters")?,
                 &t("DescribeParameters"),
+                q(),
+                q(),
+            )?,
+            reset_model: node.create_server(
+                mapping,
+                &names.name("~/reset_model")?,
+                &msgs::types::trigger(),
+                q(),
+                q(),
+            )?,
+            save_model: node.create_server(
+                mapping,
+                &names.name("~/save_model")?,
+                &msgs::types::trigger(),
+                q(),
+                q(),
+            )?,
+            freeze: node.create_server(
+                mapping,
+                &names.name("~/freeze_learning")?,
+                &msgs::types::set_bool(),
                 q(),
                 q(),
             )?,
@@ -363,7 +387,13 @@ impl ControllerNode {
         let p_set = param_srv.set.receive_request_stream();
         let p_set_atomic = param_srv.set_atomic.receive_request_stream();
         let p_describe = param_srv.describe.receive_request_stream();
+        let s_reset = param_srv.reset_model.receive_request_stream();
+        let s_save = param_srv.save_model.receive_request_stream();
+        let s_freeze = param_srv.freeze.receive_request_stream();
         futures::pin_mut!(
+            s_reset,
+            s_save,
+            s_freeze,
             states,
             refs,
             stop,
@@ -502,6 +532,34 @@ impl ControllerNode {
                         results.push(apply_params(&mut params, &mut lp, std::slice::from_ref(p), &name));
                     }
                     let _ = param_srv.set.async_send_response(id, rcl::SetParametersResponse { results }).await;
+                }
+                Some(Ok((id, _))) = s_reset.next() => {
+                    lp.core.reset_model(lp.secs(Instant::now()));
+                    info!(node = %name, "model reset: exploring again");
+                    let resp = TriggerResponse { success: true, message: "model and data dropped; exploring".into() };
+                    let _ = param_srv.reset_model.async_send_response(id, resp).await;
+                }
+                Some(Ok((id, req))) = s_freeze.next() => {
+                    lp.core.freeze_learning(req.data);
+                    info!(node = %name, frozen = req.data, "learning");
+                    let resp = TriggerResponse {
+                        success: true,
+                        message: if req.data { "learning frozen: the model in use stays".into() } else { "learning resumed".into() },
+                    };
+                    let _ = param_srv.freeze.async_send_response(id, resp).await;
+                }
+                Some(Ok((id, _))) = s_save.next() => {
+                    let path = lp.cfg.koopman.save_path.clone();
+                    let resp = match lp.core.model().map(|m| m.to_yaml()) {
+                        None => TriggerResponse { success: false, message: "no model yet".into() },
+                        Some(Err(e)) => TriggerResponse { success: false, message: e.to_string() },
+                        Some(Ok(text)) => match std::fs::write(&path, text) {
+                            Ok(()) => TriggerResponse { success: true, message: format!("model v{} saved to {path}", lp.core.model_version()) },
+                            Err(e) => TriggerResponse { success: false, message: format!("{path}: {e}") },
+                        },
+                    };
+                    info!(node = %name, message = %resp.message, "save_model");
+                    let _ = param_srv.save_model.async_send_response(id, resp).await;
                 }
                 Some(Ok((id, req))) = p_set_atomic.next() => {
                     let result = apply_params(&mut params, &mut lp, &req.parameter, &name);

@@ -192,6 +192,32 @@ pub struct ResetStateResponse {
 }
 impl Message for ResetStateResponse {}
 
+/// `std_srvs/srv/Trigger` request: an empty message, which ROS IDL fills with one dummy byte.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TriggerRequest {
+    /// rosidl's placeholder member of empty structures.
+    pub structure_needs_at_least_one_member: u8,
+}
+impl Message for TriggerRequest {}
+
+/// `std_srvs/srv/Trigger` response (also `SetBool`'s).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TriggerResponse {
+    /// Whether it worked.
+    pub success: bool,
+    /// What happened.
+    pub message: String,
+}
+impl Message for TriggerResponse {}
+
+/// `std_srvs/srv/SetBool` request.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SetBoolRequest {
+    /// The value.
+    pub data: bool,
+}
+impl Message for SetBoolRequest {}
+
 /// ROS type names, in one place.
 pub mod types {
     use super::*;
@@ -210,6 +236,14 @@ pub mod types {
     /// `knr_msgs/msg/KoopmanModel`.
     pub fn koopman_model() -> MessageTypeName {
         MessageTypeName::new("knr_msgs", "KoopmanModel")
+    }
+    /// `std_srvs/srv/Trigger`.
+    pub fn trigger() -> ServiceTypeName {
+        ServiceTypeName::new("std_srvs", "Trigger")
+    }
+    /// `std_srvs/srv/SetBool`.
+    pub fn set_bool() -> ServiceTypeName {
+        ServiceTypeName::new("std_srvs", "SetBool")
     }
     /// `knr_msgs/srv/ResetState`.
     pub fn reset_state() -> ServiceTypeName {

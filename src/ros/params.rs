@@ -27,6 +27,7 @@ const RUNTIME: &[&str] = &[
     "koopman.validation_s",
     "koopman.gate_max_condition",
     "koopman.gate_margin",
+    "koopman.save_path",
 ];
 
 /// (name, description, float range) of documented parameters; others get a generic text.

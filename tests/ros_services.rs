@@ -1,0 +1,164 @@
+//! `~/freeze_learning` (std_srvs/SetBool), `~/save_model` and `~/reset_model`
+//! (std_srvs/Trigger) from a separate process against a running controller + plant. Runs
+//! inside the private network namespace.
+
+mod common;
+use common::*;
+use knr::ros::msgs::{self, ControllerStatus, SetBoolRequest, TriggerRequest, TriggerResponse};
+use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile, ServiceMapping};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+async fn call<Q, P>(client: &ros2_client::Client<Q, P>, req: Q) -> P
+where
+    Q: ros2_client::Message + Clone + 'static,
+    P: ros2_client::Message + 'static,
+{
+    for _ in 0..20 {
+        match tokio::time::timeout(
+            Duration::from_millis(1000),
+            client.async_call_service(req.clone()),
+        )
+        .await
+        {
+            Ok(Ok(r)) => return r,
+            _ => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
+    panic!("service did not answer");
+}
+
+/// The newest status within `wait`.
+async fn latest(
+    sub: &ros2_client::Subscription<ControllerStatus>,
+    wait: Duration,
+) -> ControllerStatus {
+    let t0 = Instant::now();
+    let mut last = None;
+    while t0.elapsed() < wait || last.is_none() {
+        while let Ok(Some((s, _))) = sub.take() {
+            last = Some(s);
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert!(t0.elapsed() < wait + Duration::from_secs(10), "no status");
+    }
+    last.unwrap()
+}
+
+#[test]
+fn freeze_save_and_reset_the_model() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 96;
+    let text = set_key(&config_text("van_der_pol"), "explore_s", "5.0");
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let model_file = dir.path().join("saved.yaml");
+    let plant = Node::plant(domain, &cfg, 40.0, &dir.path().join("plant.log"));
+    let ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--config"])
+            .arg(&cfg)
+            .args([
+                "--duration",
+                "30",
+                "--ros-args",
+                "-p",
+                "koopman.gate_margin:=1.0e9",
+                "-p",
+            ])
+            .arg(format!("koopman.save_path:={}", model_file.display())),
+        &dir.path().join("ctl.log"),
+    );
+    let ctx = Context::with_options(ros2_client::ContextOptions::new().domain_id(domain)).unwrap();
+    let mut node = ctx
+        .new_node(
+            NodeName::new("/", "svc_client").unwrap(),
+            NodeOptions::new(),
+        )
+        .unwrap();
+    let q = knr::ros::qos::service;
+    let name = |n: &str| Name::new("/knr/controller", n).unwrap();
+    let m = ServiceMapping::Enhanced;
+    let freeze = node
+        .create_client::<SetBoolRequest, TriggerResponse>(
+            m,
+            &name("freeze_learning"),
+            &msgs::types::set_bool(),
+            q(),
+            q(),
+        )
+        .unwrap();
+    let save = node
+        .create_client::<TriggerRequest, TriggerResponse>(
+            m,
+            &name("save_model"),
+            &msgs::types::trigger(),
+            q(),
+            q(),
+        )
+        .unwrap();
+    let reset = node
+        .create_client::<TriggerRequest, TriggerResponse>(
+            m,
+            &name("reset_model"),
+            &msgs::types::trigger(),
+            q(),
+            q(),
+        )
+        .unwrap();
+    let st = node
+        .create_topic(
+            &Name::new("/knr", "status").unwrap(),
+            msgs::types::controller_status(),
+            &QosProfile::subscription_default(),
+        )
+        .unwrap();
+    let status = node
+        .create_subscription::<ControllerStatus>(&st, Some(QosProfile::subscription_default()))
+        .unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        // track, with refits accepted every second (gate_margin 1e9)
+        let t0 = Instant::now();
+        loop {
+            let s = latest(&status, Duration::from_millis(200)).await;
+            if s.phase == 1 && s.model_version >= 2 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "not tracking with refits"
+            );
+        }
+        let r = call(&freeze, SetBoolRequest { data: true }).await;
+        assert!(r.success, "{}", r.message);
+        let v0 = latest(&status, Duration::from_millis(100))
+            .await
+            .model_version;
+        let v1 = latest(&status, Duration::from_secs(4)).await.model_version;
+        eprintln!("frozen: model version {v0} -> {v1} over 4 s");
+        assert_eq!(v0, v1, "no new model while frozen");
+        let r = call(&freeze, SetBoolRequest { data: false }).await;
+        assert!(r.success);
+        let v2 = latest(&status, Duration::from_secs(3)).await.model_version;
+        eprintln!("unfrozen: model version {v1} -> {v2} over 3 s");
+        assert!(v2 > v1, "refits resume");
+        let r = call(&save, TriggerRequest::default()).await;
+        assert!(r.success, "{}", r.message);
+        let text = std::fs::read_to_string(&model_file).unwrap();
+        let model = knr::koopman::KoopmanModel::from_yaml(&text).unwrap();
+        assert_eq!(model.states, vec!["x1".to_string(), "x2".into()]);
+        let r = call(&reset, TriggerRequest::default()).await;
+        assert!(r.success);
+        let s = latest(&status, Duration::from_millis(300)).await;
+        eprintln!("after reset_model: phase {} ({})", s.phase, s.message);
+        assert_eq!(s.phase, 0, "exploring again");
+    });
+    ctl.kill();
+    plant.terminate();
+}
