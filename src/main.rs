@@ -281,12 +281,23 @@ fn init_logging(args: Option<&knr::ros::args::RosArgs>) {
             spec.push_str(&format!(",{}={}", name.replace('.', "::"), lvl(l)));
         }
     }
-    let filter = tracing_subscriber::EnvFilter::try_from_env("KNR_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(spec));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::Layer;
+    let filter = || {
+        tracing_subscriber::EnvFilter::try_from_env("KNR_LOG")
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&spec))
+    };
+    let stdout = args.and_then(|a| a.stdout).unwrap_or(true);
+    let terminal = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_target(false)
+        .with_filter(filter())
+        .with_filter(tracing_subscriber::filter::filter_fn(move |_| stdout));
+    let rosout = knr::ros::rosout::RosoutLayer.with_filter(filter());
+    let _ = tracing_subscriber::registry()
+        .with(terminal)
+        .with(rosout)
         .try_init();
 }
 

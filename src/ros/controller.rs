@@ -224,6 +224,7 @@ impl ControllerNode {
                 .enable_rosout(true)
                 .start_parameter_services(false),
         )?;
+        super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
         let param_srv =
             ParamServers::new(&mut node, &names, mapping(cfg.controller.service_mapping))?;
         let q = &cfg.qos;

@@ -12,6 +12,7 @@ pub mod msgs;
 pub mod params;
 pub mod plant;
 pub mod qos;
+pub mod rosout;
 pub mod ticker;
 
 use ros2_client::Name;

@@ -84,6 +84,7 @@ impl PlantNode {
             NodeName::new(&opts.namespace, &opts.node_name)?,
             NodeOptions::new().enable_rosout(true),
         )?;
+        super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
         let arr = msgs::types::float64_multi_array();
         let sq = qos::state_publisher(&cfg.qos.state);
         let t = node.create_topic(&names.name("state")?, arr.clone(), &sq)?;

@@ -1,0 +1,70 @@
+//! A foreign peer (Cyclone DDS, Python) watches a running controller as ROS 2 tools would:
+//! `/rosout`, `/diagnostics`, `status`, and the latched `model` as a late joiner. Runs inside
+//! the private network namespace.
+
+mod common;
+use common::*;
+use std::time::Duration;
+
+#[test]
+fn cyclone_reads_rosout_diagnostics_status_and_the_latched_model() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 97;
+    let text = set_key(&config_text("van_der_pol"), "explore_s", "4.0");
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let plant = Node::plant(domain, &cfg, 30.0, &dir.path().join("plant.log"));
+    let ctl = Node::controller(
+        domain,
+        &cfg,
+        20.0,
+        &dir.path().join("s.json"),
+        &dir.path().join("ctl.log"),
+    );
+    // join late: after the first model has been published
+    std::thread::sleep(Duration::from_secs(8));
+    let out = std::process::Command::new("python3")
+        .arg(root().join("tests/peers/listen_knr.py"))
+        .args(["--seconds", "4", "--domain", &domain.to_string()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("cyclone saw: {v}");
+    assert!(v["rosout"].as_u64().unwrap() >= 1, "rosout: {v}");
+    assert!(
+        v["rosout_names"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|n| n == "knr.controller"),
+        "{v}"
+    );
+    assert!(
+        v["diagnostics"].as_u64().unwrap() >= 3,
+        "diagnostics at ~1 Hz: {v}"
+    );
+    assert!(v["diagnostic_keys"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|k| k == "missed_ticks"));
+    assert!(
+        v["status"].as_u64().unwrap() >= 100,
+        "status every tick: {v}"
+    );
+    assert_eq!(v["status_phase"], 1);
+    assert!(
+        v["model_version"].as_u64().unwrap() >= 1,
+        "latched model: {v}"
+    );
+    assert_eq!(v["model_dims"][0], 4);
+    assert_eq!(v["model_dims"][1], 16);
+    let _ = ctl.wait(Duration::from_secs(30));
+    plant.terminate();
+}
