@@ -86,6 +86,10 @@ enum Command {
         /// Print a progress line every second.
         #[arg(long)]
         progress: bool,
+        /// Configure and activate at start (REP-2006); `--autostart false` waits unconfigured
+        /// for `ros2 lifecycle set`.
+        #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+        autostart: bool,
         /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
         /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
@@ -232,6 +236,7 @@ fn run(cli: Cli) -> Result<()> {
             summary,
             trace,
             progress,
+            autostart,
             ros_args,
         } => run_controller(
             config.as_deref(),
@@ -240,6 +245,7 @@ fn run(cli: Cli) -> Result<()> {
             summary.as_deref(),
             trace.as_deref(),
             progress,
+            autostart,
             &ros_args,
         ),
         Command::Plant {
@@ -378,6 +384,7 @@ fn run_controller(
     summary: Option<&Path>,
     trace: Option<&Path>,
     progress: bool,
+    autostart: bool,
     ros_args: &[String],
 ) -> Result<()> {
     use knr::ros::controller::{ControllerNode, ControllerOptions};
@@ -401,6 +408,7 @@ fn run_controller(
         progress,
         trace: trace.is_some(),
         remaps,
+        autostart,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;

@@ -9,6 +9,7 @@
 //! side by side.
 
 use super::convert::{self, now_stamp};
+use super::lifecycle::{self as lc, Lifecycle, Primary};
 use super::msgs::{self, *};
 use super::qos;
 use super::ticker::Ticker;
@@ -45,6 +46,9 @@ pub struct ControllerOptions {
     pub trace: bool,
     /// Remap rules (`--ros-args -r from:=to`).
     pub remaps: Vec<super::args::Remap>,
+    /// Configure and activate at start (REP-2006 managed node), default true; otherwise the
+    /// node waits unconfigured for `ros2 lifecycle set`.
+    pub autostart: bool,
 }
 
 impl Default for ControllerOptions {
@@ -57,6 +61,7 @@ impl Default for ControllerOptions {
             progress: false,
             trace: false,
             remaps: Vec::new(),
+            autostart: true,
         }
     }
 }
@@ -123,6 +128,12 @@ pub(crate) struct ParamServers {
     reset_model: Srv<TriggerRequest, TriggerResponse>,
     save_model: Srv<TriggerRequest, TriggerResponse>,
     freeze: Srv<SetBoolRequest, TriggerResponse>,
+    lc_change: Srv<lc::ChangeStateRequest, lc::ChangeStateResponse>,
+    lc_get: Srv<lc::EmptyRequest, lc::GetStateResponse>,
+    lc_states: Srv<lc::EmptyRequest, lc::GetAvailableStatesResponse>,
+    lc_transitions: Srv<lc::EmptyRequest, lc::GetAvailableTransitionsResponse>,
+    lc_graph: Srv<lc::EmptyRequest, lc::GetAvailableTransitionsResponse>,
+    lc_events: Publisher<lc::TransitionEvent>,
 }
 
 impl ParamServers {
@@ -197,6 +208,50 @@ impl ParamServers {
                 q(),
                 q(),
             )?,
+            lc_change: node.create_server(
+                mapping,
+                &names.name("~/change_state")?,
+                &lc::types::srv("ChangeState"),
+                q(),
+                q(),
+            )?,
+            lc_get: node.create_server(
+                mapping,
+                &names.name("~/get_state")?,
+                &lc::types::srv("GetState"),
+                q(),
+                q(),
+            )?,
+            lc_states: node.create_server(
+                mapping,
+                &names.name("~/get_available_states")?,
+                &lc::types::srv("GetAvailableStates"),
+                q(),
+                q(),
+            )?,
+            lc_transitions: node.create_server(
+                mapping,
+                &names.name("~/get_available_transitions")?,
+                &lc::types::srv("GetAvailableTransitions"),
+                q(),
+                q(),
+            )?,
+            lc_graph: node.create_server(
+                mapping,
+                &names.name("~/get_transition_graph")?,
+                &lc::types::srv("GetAvailableTransitions"),
+                q(),
+                q(),
+            )?,
+            lc_events: {
+                let eq = qos::diagnostics_publisher(&Default::default());
+                let t = node.create_topic(
+                    &names.name("~/transition_event")?,
+                    lc::types::transition_event(),
+                    &eq,
+                )?;
+                node.create_publisher(&t, Some(eq))?
+            },
         })
     }
 }
@@ -361,6 +416,7 @@ impl ControllerNode {
             last_phase: None,
             track_began: None,
             warn_budget: WarnBudget::default(),
+            active: false,
         };
         if opts.trace {
             let rows = opts
@@ -391,7 +447,32 @@ impl ControllerNode {
         let s_reset = param_srv.reset_model.receive_request_stream();
         let s_save = param_srv.save_model.receive_request_stream();
         let s_freeze = param_srv.freeze.receive_request_stream();
+        let l_change = param_srv.lc_change.receive_request_stream();
+        let l_get = param_srv.lc_get.receive_request_stream();
+        let l_states = param_srv.lc_states.receive_request_stream();
+        let l_transitions = param_srv.lc_transitions.receive_request_stream();
+        let l_graph = param_srv.lc_graph.receive_request_stream();
+        let mut life = Lifecycle::new();
+        if opts.autostart {
+            for t in ["configure", "activate"] {
+                if let Some(h) = life.change(&lc::Transition {
+                    id: 0,
+                    label: t.into(),
+                }) {
+                    let _ = param_srv
+                        .lc_events
+                        .publish(h.event(super::system_time_ns() as u64));
+                }
+            }
+        }
+        lp.active = life.state == Primary::Active;
+        info!(node = %name, state = ?life.state, "lifecycle");
         futures::pin_mut!(
+            l_change,
+            l_get,
+            l_states,
+            l_transitions,
+            l_graph,
             s_reset,
             s_save,
             s_freeze,
@@ -437,13 +518,14 @@ impl ControllerNode {
                             .last_tick
                             .is_none_or(|t| (now - t).as_secs_f64() > 1.5 * period_s),
                     };
-                    if due {
+                    if due && lp.active {
                         lp.tick(now, &job_tx);
                     }
                 }
                 Some(r) = states.next() => {
                     let now = Instant::now();
                     match r {
+                        Ok(_) if !lp.active => {}
                         Ok((msg, info)) => {
                             // transport latency from the writer's source timestamp (same host
                             // clock): the sample time is the receive time minus it, and the
@@ -533,6 +615,52 @@ impl ControllerNode {
                         results.push(apply_params(&mut params, &mut lp, std::slice::from_ref(p), &name));
                     }
                     let _ = param_srv.set.async_send_response(id, rcl::SetParametersResponse { results }).await;
+                }
+                Some(Ok((id, req))) = l_change.next() => {
+                    let happened = life.change(&req.transition);
+                    let ok = happened.is_some();
+                    let mut finalize = false;
+                    if let Some(h) = &happened {
+                        info!(node = %name, transition = h.label, from = ?h.from, to = ?h.to, "lifecycle");
+                        match (h.from, h.to) {
+                            (Primary::Active, Primary::Inactive) | (Primary::Active, Primary::Finalized) => {
+                                // the plant is left with the safe command, once
+                                lp.publish_safe();
+                            }
+                            (Primary::Inactive, Primary::Unconfigured) => lp.core.reset_model(lp.secs(Instant::now())),
+                            _ => {}
+                        }
+                        lp.active = h.to == Primary::Active;
+                        finalize = h.to == Primary::Finalized;
+                        let _ = param_srv.lc_events.publish(h.event(super::system_time_ns() as u64));
+                    } else {
+                        warn!(node = %name, transition = ?req.transition, state = ?life.state, "lifecycle transition refused");
+                    }
+                    let _ = param_srv.lc_change.async_send_response(id, lc::ChangeStateResponse { success: ok }).await;
+                    if finalize {
+                        info!(node = %name, "finalized: stopping");
+                        break;
+                    }
+                }
+                Some(Ok((id, _))) = l_get.next() => {
+                    let resp = lc::GetStateResponse { current_state: life.state.state() };
+                    let _ = param_srv.lc_get.async_send_response(id, resp).await;
+                }
+                Some(Ok((id, _))) = l_states.next() => {
+                    let resp = lc::GetAvailableStatesResponse { available_states: Lifecycle::all_states() };
+                    let _ = param_srv.lc_states.async_send_response(id, resp).await;
+                }
+                Some(Ok((id, _))) = l_transitions.next() => {
+                    let resp = lc::GetAvailableTransitionsResponse { available_transitions: life.available() };
+                    let _ = param_srv.lc_transitions.async_send_response(id, resp).await;
+                }
+                Some(Ok((id, _))) = l_graph.next() => {
+                    let all = [Primary::Unconfigured, Primary::Inactive, Primary::Active]
+                        .iter()
+                        .flat_map(|p| Lifecycle { state: *p }.available())
+                        .collect();
+                    let resp = lc::GetAvailableTransitionsResponse { available_transitions: all };
+                    let _ = param_srv.lc_graph.async_send_response(id, resp).await;
                 }
                 Some(Ok((id, _))) = s_reset.next() => {
                     lp.core.reset_model(lp.secs(Instant::now()));
@@ -702,9 +830,18 @@ struct Loop {
     last_phase: Option<Phase>,
     track_began: Option<f64>,
     warn_budget: WarnBudget,
+    active: bool,
 }
 
 impl Loop {
+    fn publish_safe(&mut self) {
+        let c = &self.cfg.controller;
+        for j in 0..self.cmd.data.len() {
+            self.cmd.data[j] = 0.0f64.clamp(c.u_min[j], c.u_max[j]);
+        }
+        let _ = self.command_pub.publish(self.cmd.clone());
+    }
+
     fn secs(&self, t: Instant) -> f64 {
         (t - self.start).as_secs_f64()
     }
@@ -742,7 +879,7 @@ impl Loop {
         }
         let phase = report.phase;
         if self.last_phase != Some(phase) {
-            info!(node = %self.name, ?phase, t, message = report.message, "phase");
+            info!(node = %self.name, ?phase, t, reason = report.message, "phase");
             if phase == Phase::Track && self.track_began.is_none() {
                 self.track_began = Some(t);
             }

@@ -8,6 +8,7 @@
 pub mod args;
 pub mod controller;
 pub mod convert;
+pub mod lifecycle;
 pub mod msgs;
 pub mod params;
 pub mod plant;

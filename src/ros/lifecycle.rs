@@ -1,0 +1,360 @@
+//! REP-2006 managed-node state machine and the `lifecycle_msgs` wire types, so that
+//! `ros2 lifecycle get/set/list /knr/controller` work. ros2-client has no lifecycle support.
+//!
+//! What the states mean for the controller: *unconfigured* and *inactive* publish no commands
+//! (deactivating publishes the safe command once); *active* ticks; *cleanup* forgets the model
+//! and data; *shutdown* ends the node (finalized).
+
+use ros2_client::{Message, MessageTypeName, ServiceTypeName};
+use serde::{Deserialize, Serialize};
+
+/// `lifecycle_msgs/msg/State`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    /// Id (PRIMARY_STATE_*).
+    pub id: u8,
+    /// Label.
+    pub label: String,
+}
+
+/// `lifecycle_msgs/msg/Transition`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transition {
+    /// Id (TRANSITION_*).
+    pub id: u8,
+    /// Label.
+    pub label: String,
+}
+
+/// `lifecycle_msgs/msg/TransitionDescription`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransitionDescription {
+    /// The transition.
+    pub transition: Transition,
+    /// From.
+    pub start_state: State,
+    /// To.
+    pub goal_state: State,
+}
+
+/// `lifecycle_msgs/msg/TransitionEvent`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransitionEvent {
+    /// Nanoseconds since the epoch.
+    pub timestamp: u64,
+    /// The transition.
+    pub transition: Transition,
+    /// From.
+    pub start_state: State,
+    /// To.
+    pub goal_state: State,
+}
+impl Message for TransitionEvent {}
+
+/// `lifecycle_msgs/srv/ChangeState` request.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ChangeStateRequest {
+    /// Requested transition (by id, or by label when the id is 0).
+    pub transition: Transition,
+}
+impl Message for ChangeStateRequest {}
+
+/// `lifecycle_msgs/srv/ChangeState` response.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ChangeStateResponse {
+    /// Whether the transition happened.
+    pub success: bool,
+}
+impl Message for ChangeStateResponse {}
+
+/// Empty request (`GetState`, `GetAvailableStates`, `GetAvailableTransitions`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EmptyRequest {
+    /// rosidl's placeholder member of empty structures.
+    pub structure_needs_at_least_one_member: u8,
+}
+impl Message for EmptyRequest {}
+
+/// `lifecycle_msgs/srv/GetState` response.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GetStateResponse {
+    /// Current state.
+    pub current_state: State,
+}
+impl Message for GetStateResponse {}
+
+/// `lifecycle_msgs/srv/GetAvailableStates` response.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GetAvailableStatesResponse {
+    /// States.
+    pub available_states: Vec<State>,
+}
+impl Message for GetAvailableStatesResponse {}
+
+/// `lifecycle_msgs/srv/GetAvailableTransitions` response.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GetAvailableTransitionsResponse {
+    /// Transitions.
+    pub available_transitions: Vec<TransitionDescription>,
+}
+impl Message for GetAvailableTransitionsResponse {}
+
+/// Type names.
+pub mod types {
+    use super::*;
+    /// `lifecycle_msgs/msg/TransitionEvent`.
+    pub fn transition_event() -> MessageTypeName {
+        MessageTypeName::new("lifecycle_msgs", "TransitionEvent")
+    }
+    /// A `lifecycle_msgs` service type.
+    pub fn srv(name: &str) -> ServiceTypeName {
+        ServiceTypeName::new("lifecycle_msgs", name)
+    }
+}
+
+/// Primary states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Primary {
+    /// 1
+    Unconfigured,
+    /// 2
+    Inactive,
+    /// 3
+    Active,
+    /// 4
+    Finalized,
+}
+
+impl Primary {
+    /// Wire state.
+    pub fn state(self) -> State {
+        let (id, label) = match self {
+            Primary::Unconfigured => (1, "unconfigured"),
+            Primary::Inactive => (2, "inactive"),
+            Primary::Active => (3, "active"),
+            Primary::Finalized => (4, "finalized"),
+        };
+        State {
+            id,
+            label: label.into(),
+        }
+    }
+}
+
+/// The transitions of REP-2006 that a client may request: (id, label, from, to, intermediate
+/// state id and label).
+const TRANSITIONS: &[(u8, &str, Primary, Primary, u8, &str)] = &[
+    (
+        1,
+        "configure",
+        Primary::Unconfigured,
+        Primary::Inactive,
+        10,
+        "configuring",
+    ),
+    (
+        2,
+        "cleanup",
+        Primary::Inactive,
+        Primary::Unconfigured,
+        11,
+        "cleaningup",
+    ),
+    (
+        3,
+        "activate",
+        Primary::Inactive,
+        Primary::Active,
+        13,
+        "activating",
+    ),
+    (
+        4,
+        "deactivate",
+        Primary::Active,
+        Primary::Inactive,
+        14,
+        "deactivating",
+    ),
+    (
+        5,
+        "shutdown",
+        Primary::Unconfigured,
+        Primary::Finalized,
+        12,
+        "shuttingdown",
+    ),
+    (
+        6,
+        "shutdown",
+        Primary::Inactive,
+        Primary::Finalized,
+        12,
+        "shuttingdown",
+    ),
+    (
+        7,
+        "shutdown",
+        Primary::Active,
+        Primary::Finalized,
+        12,
+        "shuttingdown",
+    ),
+];
+
+/// The node's lifecycle.
+#[derive(Clone, Debug)]
+pub struct Lifecycle {
+    /// Current primary state.
+    pub state: Primary,
+}
+
+/// A transition that happened.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Happened {
+    /// Transition id.
+    pub id: u8,
+    /// Label.
+    pub label: &'static str,
+    /// From.
+    pub from: Primary,
+    /// To.
+    pub to: Primary,
+}
+
+impl Happened {
+    /// As a `TransitionEvent`.
+    pub fn event(&self, timestamp_ns: u64) -> TransitionEvent {
+        TransitionEvent {
+            timestamp: timestamp_ns,
+            transition: Transition {
+                id: self.id,
+                label: self.label.into(),
+            },
+            start_state: self.from.state(),
+            goal_state: self.to.state(),
+        }
+    }
+}
+
+impl Lifecycle {
+    /// Starts unconfigured.
+    pub fn new() -> Self {
+        Lifecycle {
+            state: Primary::Unconfigured,
+        }
+    }
+
+    /// Apply a requested transition (by id; when the id is 0, by label, as rclcpp does).
+    pub fn change(&mut self, t: &Transition) -> Option<Happened> {
+        let found = TRANSITIONS.iter().find(|(id, label, from, ..)| {
+            *from == self.state
+                && if t.id != 0 {
+                    *id == t.id
+                } else {
+                    *label == t.label
+                }
+        })?;
+        let h = Happened {
+            id: found.0,
+            label: found.1,
+            from: found.2,
+            to: found.3,
+        };
+        self.state = h.to;
+        Some(h)
+    }
+
+    /// The transitions possible now.
+    pub fn available(&self) -> Vec<TransitionDescription> {
+        TRANSITIONS
+            .iter()
+            .filter(|t| t.2 == self.state)
+            .map(|t| TransitionDescription {
+                transition: Transition {
+                    id: t.0,
+                    label: t.1.into(),
+                },
+                start_state: t.2.state(),
+                goal_state: t.3.state(),
+            })
+            .collect()
+    }
+
+    /// All states (primary and transition states).
+    pub fn all_states() -> Vec<State> {
+        let mut v: Vec<State> = [
+            Primary::Unconfigured,
+            Primary::Inactive,
+            Primary::Active,
+            Primary::Finalized,
+        ]
+        .iter()
+        .map(|p| p.state())
+        .collect();
+        for (id, label) in [
+            (10, "configuring"),
+            (11, "cleaningup"),
+            (12, "shuttingdown"),
+            (13, "activating"),
+            (14, "deactivating"),
+            (15, "errorprocessing"),
+        ] {
+            v.push(State {
+                id,
+                label: label.into(),
+            });
+        }
+        v
+    }
+}
+
+impl Default for Lifecycle {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rep2006_transitions() {
+        let mut l = Lifecycle::new();
+        let by_label = |s: &str| Transition {
+            id: 0,
+            label: s.into(),
+        };
+        assert!(
+            l.change(&by_label("activate")).is_none(),
+            "not from unconfigured"
+        );
+        assert_eq!(
+            l.change(&by_label("configure")).unwrap().to,
+            Primary::Inactive
+        );
+        assert_eq!(l.available().len(), 3); // cleanup, activate, shutdown
+        assert_eq!(
+            l.change(&Transition {
+                id: 3,
+                label: String::new()
+            })
+            .unwrap()
+            .to,
+            Primary::Active
+        );
+        assert_eq!(
+            l.change(&by_label("deactivate")).unwrap().to,
+            Primary::Inactive
+        );
+        assert_eq!(
+            l.change(&by_label("cleanup")).unwrap().to,
+            Primary::Unconfigured
+        );
+        let h = l.change(&by_label("shutdown")).unwrap();
+        assert_eq!((h.id, h.to), (5, Primary::Finalized));
+        assert!(l.available().is_empty());
+        assert_eq!(Lifecycle::all_states().len(), 10);
+    }
+}

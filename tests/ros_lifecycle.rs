@@ -1,0 +1,205 @@
+//! REP-2006 lifecycle over the service wire from a separate process: a controller started with
+//! `--autostart false` publishes no commands until configured and activated, publishes the safe
+//! command once on deactivate, and ends on shutdown. Runs inside the private network namespace.
+
+mod common;
+use common::*;
+use knr::ros::lifecycle::{self as lc};
+use knr::ros::msgs::{self, Float64MultiArray};
+use ros2_client::qos::History;
+use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile, ServiceMapping};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+async fn call<Q, P>(client: &ros2_client::Client<Q, P>, req: Q) -> P
+where
+    Q: ros2_client::Message + Clone + 'static,
+    P: ros2_client::Message + 'static,
+{
+    for _ in 0..20 {
+        match tokio::time::timeout(
+            Duration::from_millis(1000),
+            client.async_call_service(req.clone()),
+        )
+        .await
+        {
+            Ok(Ok(r)) => return r,
+            _ => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
+    panic!("service did not answer");
+}
+
+async fn drain(
+    sub: &ros2_client::Subscription<Float64MultiArray>,
+    wait: Duration,
+) -> Vec<Vec<f64>> {
+    let t0 = Instant::now();
+    let mut v = Vec::new();
+    while t0.elapsed() < wait {
+        while let Ok(Some((m, _))) = sub.take() {
+            v.push(m.data);
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    v
+}
+
+#[test]
+fn lifecycle_transitions_change_what_is_published() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 98;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::plant(domain, &cfg, 40.0, &dir.path().join("plant.log"));
+    let summary = dir.path().join("s.json");
+    let mut ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--autostart", "false", "--config"])
+            .arg(&cfg)
+            .args(["--duration", "30", "--summary"])
+            .arg(&summary),
+        &dir.path().join("ctl.log"),
+    );
+    let ctx = Context::with_options(ros2_client::ContextOptions::new().domain_id(domain)).unwrap();
+    let mut node = ctx
+        .new_node(NodeName::new("/", "lc_client").unwrap(), NodeOptions::new())
+        .unwrap();
+    let q = knr::ros::qos::service;
+    let name = |n: &str| Name::new("/knr/controller", n).unwrap();
+    let m = ServiceMapping::Enhanced;
+    let change = node
+        .create_client::<lc::ChangeStateRequest, lc::ChangeStateResponse>(
+            m,
+            &name("change_state"),
+            &lc::types::srv("ChangeState"),
+            q(),
+            q(),
+        )
+        .unwrap();
+    let get = node
+        .create_client::<lc::EmptyRequest, lc::GetStateResponse>(
+            m,
+            &name("get_state"),
+            &lc::types::srv("GetState"),
+            q(),
+            q(),
+        )
+        .unwrap();
+    let avail = node
+        .create_client::<lc::EmptyRequest, lc::GetAvailableTransitionsResponse>(
+            m,
+            &name("get_available_transitions"),
+            &lc::types::srv("GetAvailableTransitions"),
+            q(),
+            q(),
+        )
+        .unwrap();
+    let cq = QosProfile::subscription_default().history(History::KeepLast { depth: 100 });
+    let t = node
+        .create_topic(
+            &Name::new("/knr", "command").unwrap(),
+            msgs::types::float64_multi_array(),
+            &cq,
+        )
+        .unwrap();
+    let commands = node
+        .create_subscription::<Float64MultiArray>(&t, Some(cq.clone()))
+        .unwrap();
+    let t = node
+        .create_topic(
+            &name("transition_event"),
+            lc::types::transition_event(),
+            &cq,
+        )
+        .unwrap();
+    let events = node
+        .create_subscription::<lc::TransitionEvent>(&t, Some(cq))
+        .unwrap();
+    let by = |label: &str| lc::ChangeStateRequest {
+        transition: lc::Transition {
+            id: 0,
+            label: label.into(),
+        },
+    };
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let s = call(&get, lc::EmptyRequest::default()).await.current_state;
+        assert_eq!((s.id, s.label.as_str()), (1, "unconfigured"));
+        let quiet = drain(&commands, Duration::from_secs(2)).await;
+        assert!(
+            quiet.is_empty(),
+            "commands while unconfigured: {}",
+            quiet.len()
+        );
+        assert!(
+            !call(&change, by("activate")).await.success,
+            "activate from unconfigured"
+        );
+        assert!(call(&change, by("configure")).await.success);
+        let quiet = drain(&commands, Duration::from_secs(1)).await;
+        assert!(quiet.is_empty(), "commands while inactive: {}", quiet.len());
+        let labels: Vec<String> = call(&avail, lc::EmptyRequest::default())
+            .await
+            .available_transitions
+            .into_iter()
+            .map(|t| t.transition.label)
+            .collect();
+        assert!(labels.contains(&"activate".to_string()), "{labels:?}");
+        // activate by id (3), as ros2 lifecycle sends it
+        let r = call(
+            &change,
+            lc::ChangeStateRequest {
+                transition: lc::Transition {
+                    id: 3,
+                    label: String::new(),
+                },
+            },
+        )
+        .await;
+        assert!(r.success);
+        let active = drain(&commands, Duration::from_secs(1)).await;
+        eprintln!("active: {} commands in 1 s", active.len());
+        assert!(active.len() > 50, "{} commands", active.len());
+        assert!(call(&change, by("deactivate")).await.success);
+        let after = drain(&commands, Duration::from_millis(500)).await;
+        eprintln!("after deactivate: {:?}", after);
+        assert_eq!(after.last(), Some(&vec![0.0]), "the safe command once");
+        let later = drain(&commands, Duration::from_secs(1)).await;
+        assert!(later.is_empty(), "{} commands while inactive", later.len());
+        let mut seen = Vec::new();
+        while let Ok(Some((e, _))) = events.take() {
+            seen.push(e.transition.label);
+        }
+        eprintln!("transition events: {seen:?}");
+        assert!(
+            seen.ends_with(&[
+                "configure".to_string(),
+                "activate".into(),
+                "deactivate".into()
+            ]),
+            "{seen:?}"
+        );
+        assert!(call(&change, by("shutdown")).await.success);
+    });
+    // finalized: the node stops by itself
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = ctl.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "still running after shutdown"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success());
+    assert!(summary.exists());
+    plant.terminate();
+}
