@@ -829,7 +829,7 @@ fn file_params(
                 }
             };
             match params {
-                serde_yaml_ng::Value::Mapping(p) => deep_merge(&mut merged, p),
+                serde_yaml_ng::Value::Mapping(p) => deep_merge(&mut merged, expand_dotted(p)),
                 serde_yaml_ng::Value::Null => {}
                 _ => {
                     return Err(err(
@@ -898,6 +898,33 @@ fn readable(msg: &str) -> String {
         s = s.replace(&format!("struct {raw}"), "a mapping");
     }
     s.replace("expected i64", "expected an integer")
+}
+
+/// `a.b: v` keys (as some tools write parameters) become nested `a: {b: v}`.
+fn expand_dotted(m: serde_yaml_ng::Mapping) -> serde_yaml_ng::Mapping {
+    let mut out = serde_yaml_ng::Mapping::new();
+    for (k, v) in m {
+        let v = match v {
+            serde_yaml_ng::Value::Mapping(inner) => serde_yaml_ng::Value::Mapping(expand_dotted(inner)),
+            v => v,
+        };
+        match k.as_str().and_then(|s| s.split_once('.')) {
+            Some((head, rest)) if !head.is_empty() && !rest.is_empty() => {
+                let mut inner = serde_yaml_ng::Mapping::new();
+                inner.insert(rest.into(), v);
+                let inner = expand_dotted(inner);
+                let mut one = serde_yaml_ng::Mapping::new();
+                one.insert(head.into(), serde_yaml_ng::Value::Mapping(inner));
+                deep_merge(&mut out, one);
+            }
+            _ => {
+                let mut one = serde_yaml_ng::Mapping::new();
+                one.insert(k, v);
+                deep_merge(&mut out, one);
+            }
+        }
+    }
+    out
 }
 
 fn deep_merge(into: &mut serde_yaml_ng::Mapping, from: serde_yaml_ng::Mapping) {

@@ -87,3 +87,12 @@ fn to_params_round_trips_every_shipped_config() {
         assert_eq!(again.to_params(), p, "{name}");
     }
 }
+
+#[test]
+fn dotted_parameter_names_load_like_nested_ones() {
+    let text = "/knr/controller:\n  ros__parameters:\n    controller.alpha: 15.0\n    koopman.gate_margin: 2.0\n    controller:\n      horizon_s: 0.2\n";
+    let c = knr::config::Config::from_str(text, std::path::Path::new("dump.yaml")).unwrap();
+    assert_eq!(c.controller.alpha, 15.0);
+    assert_eq!(c.controller.horizon_s, 0.2);
+    assert_eq!(c.koopman.gate_margin, 2.0);
+}
