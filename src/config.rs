@@ -52,6 +52,7 @@ struct RawParams {
     sim: RawSim,
     #[serde(default)]
     qos: RawQos,
+    use_sim_time: Option<bool>,
 }
 
 #[derive(Deserialize, Default, Debug)]
@@ -445,6 +446,8 @@ pub struct Config {
     pub sim: SimConfig,
     /// QoS overrides.
     pub qos: QosConfig,
+    /// ROS's `use_sim_time`: the controller runs on the time of `/clock` (default false).
+    pub use_sim_time: bool,
 }
 
 impl Config {
@@ -707,6 +710,7 @@ impl Config {
         if !qos.is_empty() {
             top.push(("qos", map(qos)));
         }
+        top.push(("use_sim_time", b(self.use_sim_time)));
         match map(top) {
             Value::Mapping(m) => m,
             _ => unreachable!(),
@@ -905,7 +909,9 @@ fn expand_dotted(m: serde_yaml_ng::Mapping) -> serde_yaml_ng::Mapping {
     let mut out = serde_yaml_ng::Mapping::new();
     for (k, v) in m {
         let v = match v {
-            serde_yaml_ng::Value::Mapping(inner) => serde_yaml_ng::Value::Mapping(expand_dotted(inner)),
+            serde_yaml_ng::Value::Mapping(inner) => {
+                serde_yaml_ng::Value::Mapping(expand_dotted(inner))
+            }
             v => v,
         };
         match k.as_str().and_then(|s| s.split_once('.')) {
@@ -1392,6 +1398,7 @@ fn validate(raw: RawParams) -> VResult<Config> {
         koopman,
         sim,
         qos,
+        use_sim_time: raw.use_sim_time.unwrap_or(false),
     })
 }
 

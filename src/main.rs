@@ -100,9 +100,15 @@ enum Command {
         /// ROS 2 params file (the first layer; `--ros-args --params-file` and `-p` follow).
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Stop after this many seconds.
+        /// Stop after this many seconds (simulated seconds with --clock).
         #[arg(long)]
         duration: Option<f64>,
+        /// Publish /clock and run on simulated time (one exact period per tick).
+        #[arg(long)]
+        clock: bool,
+        /// Simulated seconds per wall second with --clock.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
         /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
         /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
@@ -251,8 +257,10 @@ fn run(cli: Cli) -> Result<()> {
         Command::Plant {
             config,
             duration,
+            clock,
+            speed,
             ros_args,
-        } => run_plant(config.as_deref(), duration, &ros_args),
+        } => run_plant(config.as_deref(), duration, clock, speed, &ros_args),
         Command::Demo {
             example,
             duration,
@@ -433,7 +441,16 @@ fn run_controller(
     Ok(())
 }
 
-fn run_plant(config: Option<&Path>, dur: Option<f64>, ros_args: &[String]) -> Result<()> {
+fn run_plant(
+    config: Option<&Path>,
+    dur: Option<f64>,
+    clock: bool,
+    speed: f64,
+    ros_args: &[String],
+) -> Result<()> {
+    if !(speed.is_finite() && speed > 0.0) {
+        bail!("--speed must be positive, got {speed}");
+    }
     use knr::ros::plant::{PlantNode, PlantOptions};
     let (cfg, namespace, node_name, remaps) = node_setup(config, ros_args, "plant")?;
     let opts = PlantOptions {
@@ -441,6 +458,8 @@ fn run_plant(config: Option<&Path>, dur: Option<f64>, ros_args: &[String]) -> Re
         node_name,
         duration: duration(dur)?,
         remaps,
+        clock,
+        speed,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;

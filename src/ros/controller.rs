@@ -113,6 +113,7 @@ pub struct ControllerNode {
     diagnostics_pub: Publisher<DiagnosticArray>,
     reset_client: Option<Client<ResetStateRequest, ResetStateResponse>>,
     param_srv: ParamServers,
+    clock_sub: Option<Subscription<Clock>>,
 }
 
 type Srv<Q, P> = ros2_client::Server<Q, P>;
@@ -310,6 +311,15 @@ impl ControllerNode {
             &dq,
         )?;
         let diagnostics_pub = node.create_publisher(&t, Some(dq))?;
+        let clock_sub = if cfg.use_sim_time {
+            // ROS 2 publishes rosgraph_msgs/msg/Clock; ros2-client's own sim time subscribes
+            // builtin_interfaces/Time, which DDS would not match (DESIGN.md section 9)
+            let cq = ros2_client::QosProfile::subscription_default();
+            let t = node.create_topic(&names.name("/clock")?, msgs::types::clock(), &cq)?;
+            Some(node.create_subscription(&t, Some(cq))?)
+        } else {
+            None
+        };
         let reset_client = if cfg.koopman.explore_mode == crate::config::ExploreMode::Trials
             && opts.model.is_none()
         {
@@ -336,6 +346,7 @@ impl ControllerNode {
             diagnostics_pub,
             reset_client,
             param_srv,
+            clock_sub,
         })
     }
 
@@ -359,6 +370,7 @@ impl ControllerNode {
             diagnostics_pub,
             reset_client,
             param_srv,
+            clock_sub,
         } = self;
         let mut params = super::params::Params::new(&cfg);
         let name = node.fully_qualified_name();
@@ -417,6 +429,8 @@ impl ControllerNode {
             track_began: None,
             warn_budget: WarnBudget::default(),
             active: false,
+            sim_now: None,
+            last_tick_t: None,
         };
         if opts.trace {
             let rows = opts
@@ -436,6 +450,15 @@ impl ControllerNode {
         }
         info!(node = %name, trigger = ?cfg.controller.trigger, rate_hz = cfg.controller.rate_hz, "controller running");
 
+        let clock = futures::stream::iter(clock_sub.iter()).flat_map(|s| s.async_stream());
+        futures::pin_mut!(clock);
+        let sim_end = if cfg.use_sim_time {
+            info!(node = %name, "use_sim_time: waiting for /clock");
+            opts.duration.map(|d| d.as_secs_f64())
+        } else {
+            None
+        };
+        let mut sim_deadline: Option<f64> = None;
         let states = state_sub.async_stream();
         let refs = reference_sub.async_stream();
         let p_list = param_srv.list.receive_request_stream();
@@ -506,7 +529,29 @@ impl ControllerNode {
             tokio::select! {
                 biased;
                 _ = &mut stop => { info!(node = %name, "stop requested"); break; }
-                _ = &mut end_sleep, if end.is_some() => { break; }
+                _ = &mut end_sleep, if end.is_some() && !cfg.use_sim_time => { break; }
+                Some(r) = clock.next() => {
+                    if let Ok((c, _)) = r {
+                        let t = c.clock.sec as f64 + c.clock.nanosec as f64 * 1e-9;
+                        if lp.sim_now.is_none() {
+                            info!(node = %name, t, "first /clock");
+                        }
+                        lp.sim_now = Some(t);
+                        if sim_end.is_some_and(|e| t >= e) {
+                            break;
+                        }
+                        if cfg.controller.trigger == Trigger::Timer && lp.active {
+                            // ticks at the deadlines of ROS time
+                            let d = sim_deadline.get_or_insert(t);
+                            if t + 1e-9 >= *d {
+                                while *d <= t + 1e-9 {
+                                    *d += period_s;
+                                }
+                                lp.tick(Instant::now(), &job_tx);
+                            }
+                        }
+                    }
+                }
                 Some(deadline) = ticker.tick() => {
                     lp.stats.missed_ticks = ticker.missed();
                     lp.last_deadline = Some(deadline);
@@ -518,7 +563,7 @@ impl ControllerNode {
                             .last_tick
                             .is_none_or(|t| (now - t).as_secs_f64() > 1.5 * period_s),
                     };
-                    if due && lp.active {
+                    if due && lp.active && !cfg.use_sim_time {
                         lp.tick(now, &job_tx);
                     }
                 }
@@ -538,12 +583,20 @@ impl ControllerNode {
                                 lp.latency_s = 0.95 * lp.latency_s + 0.05 * l;
                                 lp.core.set_actuation_latency(lp.latency_s);
                             }
-                            let t = lp.secs(now) - latency.map(|_| lp.latency_s).unwrap_or(0.0);
+                            let t = match lp.sim_now {
+                                Some(ts) => ts,
+                                None => lp.secs(now) - latency.map(|_| lp.latency_s).unwrap_or(0.0),
+                            };
                             match lp.core.on_state(t, &msg.data) {
                                 Ok(()) => {
                                     lp.state_source_ns = source_ns;
                                     if cfg.controller.trigger == Trigger::State
-                                        && lp.last_tick.is_none_or(|t| (now - t).as_secs_f64() >= 0.5 * period_s)
+                                        && (lp.sim_now.is_some() || !cfg.use_sim_time)
+                                        && match lp.sim_now {
+                                            // rate bound in the controller's own time
+                                            Some(ts) => lp.last_tick_t.is_none_or(|t0| ts - t0 >= 0.5 * period_s),
+                                            None => lp.last_tick.is_none_or(|t| (now - t).as_secs_f64() >= 0.5 * period_s),
+                                        }
                                     {
                                         lp.tick(now, &job_tx);
                                     }
@@ -577,7 +630,7 @@ impl ControllerNode {
                 Some(out) = out_rx.recv() => {
                     let now = Instant::now();
                     let (en, ec) = (out.err_new, out.err_current);
-                    match lp.core.finish_fit(lp.secs(now), out) {
+                    match lp.core.finish_fit(lp.core_time(now), out) {
                         Verdict::Accepted => {
                             let model = lp.core.model().expect("accepted").clone();
                             debug!(node = %name, version = lp.core.model_version(), err_new = ?en, err_current = ?ec,
@@ -627,7 +680,7 @@ impl ControllerNode {
                                 // the plant is left with the safe command, once
                                 lp.publish_safe();
                             }
-                            (Primary::Inactive, Primary::Unconfigured) => lp.core.reset_model(lp.secs(Instant::now())),
+                            (Primary::Inactive, Primary::Unconfigured) => lp.core.reset_model(lp.core_time(Instant::now())),
                             _ => {}
                         }
                         lp.active = h.to == Primary::Active;
@@ -663,7 +716,7 @@ impl ControllerNode {
                     let _ = param_srv.lc_graph.async_send_response(id, resp).await;
                 }
                 Some(Ok((id, _))) = s_reset.next() => {
-                    lp.core.reset_model(lp.secs(Instant::now()));
+                    lp.core.reset_model(lp.core_time(Instant::now()));
                     info!(node = %name, "model reset: exploring again");
                     let resp = TriggerResponse { success: true, message: "model and data dropped; exploring".into() };
                     let _ = param_srv.reset_model.async_send_response(id, resp).await;
@@ -702,7 +755,7 @@ impl ControllerNode {
                         Ok(r) => { warn!(node = %name, message = %r.message, "reset_state refused"); false }
                         Err(e) => { warn!(node = %name, error = ?e, "reset_state call failed"); false }
                     };
-                    lp.core.reset_done(lp.secs(now), ok);
+                    lp.core.reset_done(lp.core_time(now), ok);
                 }
             }
             // start a reset call if the core asks for one
@@ -831,6 +884,10 @@ struct Loop {
     track_began: Option<f64>,
     warn_budget: WarnBudget,
     active: bool,
+    /// `/clock` time (s) with `use_sim_time`.
+    sim_now: Option<f64>,
+    /// Controller time of the last tick.
+    last_tick_t: Option<f64>,
 }
 
 impl Loop {
@@ -846,8 +903,14 @@ impl Loop {
         (t - self.start).as_secs_f64()
     }
 
+    /// The controller's time: `/clock` seconds with `use_sim_time`, else steady seconds.
+    fn core_time(&self, t: Instant) -> f64 {
+        self.sim_now.unwrap_or_else(|| self.secs(t))
+    }
+
     fn tick(&mut self, now: Instant, jobs: &std::sync::mpsc::Sender<FitJob>) {
-        let t = self.secs(now);
+        let t = self.core_time(now);
+        self.last_tick_t = Some(t);
         if let Some(prev) = self.last_tick {
             let p = (now - prev).as_secs_f64();
             self.stats.period_jitter.record_s((p - self.period_s).abs());

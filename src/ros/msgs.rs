@@ -218,6 +218,14 @@ pub struct SetBoolRequest {
 }
 impl Message for SetBoolRequest {}
 
+/// `rosgraph_msgs/msg/Clock`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Clock {
+    /// The time.
+    pub clock: Time,
+}
+impl Message for Clock {}
+
 /// ROS type names, in one place.
 pub mod types {
     use super::*;
@@ -236,6 +244,10 @@ pub mod types {
     /// `knr_msgs/msg/KoopmanModel`.
     pub fn koopman_model() -> MessageTypeName {
         MessageTypeName::new("knr_msgs", "KoopmanModel")
+    }
+    /// `rosgraph_msgs/msg/Clock`.
+    pub fn clock() -> MessageTypeName {
+        MessageTypeName::new("rosgraph_msgs", "Clock")
     }
     /// `std_srvs/srv/Trigger`.
     pub fn trigger() -> ServiceTypeName {

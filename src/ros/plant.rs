@@ -33,6 +33,11 @@ pub struct PlantOptions {
     pub duration: Option<Duration>,
     /// Remap rules (`--ros-args -r from:=to`).
     pub remaps: Vec<super::args::Remap>,
+    /// Publish `/clock` and run on simulated time: each tick advances the plant by exactly one
+    /// period with the newest command (a sampled plant), `speed` times faster than real time.
+    pub clock: bool,
+    /// Simulated seconds per wall second with `clock`, default 1.
+    pub speed: f64,
 }
 
 impl Default for PlantOptions {
@@ -42,6 +47,8 @@ impl Default for PlantOptions {
             node_name: "plant".into(),
             duration: None,
             remaps: Vec::new(),
+            clock: false,
+            speed: 1.0,
         }
     }
 }
@@ -70,6 +77,7 @@ pub struct PlantNode {
     state_pub: Publisher<Float64MultiArray>,
     command_sub: Subscription<Float64MultiArray>,
     reset_server: Server<ResetStateRequest, ResetStateResponse>,
+    clock_pub: Option<Publisher<Clock>>,
 }
 
 impl PlantNode {
@@ -99,7 +107,15 @@ impl PlantNode {
             qos::service(),
             qos::service(),
         )?;
+        let clock_pub = if opts.clock {
+            let cq = qos::state_publisher(&Default::default());
+            let t = node.create_topic(&names.name("/clock")?, msgs::types::clock(), &cq)?;
+            Some(node.create_publisher(&t, Some(cq))?)
+        } else {
+            None
+        };
         Ok(Self {
+            clock_pub,
             node,
             plant: cfg.plant.build(),
             cfg: cfg.clone(),
@@ -120,6 +136,7 @@ impl PlantNode {
             state_pub,
             command_sub,
             reset_server,
+            clock_pub,
         } = self;
         let name = node.fully_qualified_name();
         let (n, m) = (cfg.plant.n(), cfg.plant.m());
@@ -127,7 +144,13 @@ impl PlantNode {
         let period = Duration::from_secs_f64(period_s);
         let h_max = period_s / cfg.plant.substeps as f64;
         let start = Instant::now();
-        let mut ticker = Ticker::start(start, period, cfg.controller.rt_priority);
+        let speed = if opts.clock && opts.speed > 0.0 {
+            opts.speed
+        } else {
+            1.0
+        };
+        let mut ticker = Ticker::start(start, period.div_f64(speed), cfg.controller.rt_priority);
+        let mut t_sim = 0.0f64;
         if cfg.controller.rt_priority > 0 {
             if let Err(e) = super::ticker::set_realtime(cfg.controller.rt_priority) {
                 warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");
@@ -136,6 +159,7 @@ impl PlantNode {
         let end = start
             + opts
                 .duration
+                .map(|d| d.div_f64(speed))
                 .unwrap_or(Duration::from_secs(u32::MAX as u64));
         let end_sleep = tokio::time::sleep_until(tokio::time::Instant::from_std(end));
         let mut sim = Sim {
@@ -179,16 +203,28 @@ impl PlantNode {
                 _ = &mut stop => break,
                 _ = &mut end_sleep => break,
                 Some(deadline) = ticker.tick() => {
-                    // the state at the tick's own time: samples on an exact grid, as from a
-                    // sensor with its own clock, whatever the wake-up latency
-                    sim.advance_to(deadline.min(Instant::now()));
+                    if let Some(cp) = clock_pub.as_ref() {
+                        // simulated time: one exact period per tick, /clock first, then the state
+                        if out.published > 0 {
+                            sim.step_period(period_s);
+                            t_sim += period_s;
+                        }
+                        let ns = (t_sim * 1e9).round() as i64;
+                        let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
+                    } else {
+                        // the state at the tick's own time: samples on an exact grid, as from
+                        // a sensor with its own clock, whatever the wake-up latency
+                        sim.advance_to(deadline.min(Instant::now()));
+                    }
                     publish(&sim.x, &mut out, &mut rng);
                 }
                 Some(r) = commands.next() => {
                     let now = Instant::now();
                     match r {
                         Ok((c, _)) if c.data.len() == m && c.data.iter().all(|v| v.is_finite()) => {
-                            sim.advance_to(now);
+                            if clock_pub.is_none() {
+                                sim.advance_to(now);
+                            }
                             sim.u.copy_from_slice(&c.data);
                             out.commands += 1;
                         }
@@ -245,6 +281,12 @@ struct Sim {
 }
 
 impl Sim {
+    fn step_period(&mut self, period_s: f64) {
+        let steps = ((period_s / self.h_max).round() as usize).max(1);
+        self.rk
+            .advance(self.plant.as_ref(), &mut self.x, &self.u, period_s, steps);
+    }
+
     fn advance_to(&mut self, now: Instant) {
         if now <= self.t_last {
             return;

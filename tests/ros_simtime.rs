@@ -1,0 +1,141 @@
+//! Simulated time: `knr plant --clock --speed 10` drives a `use_sim_time` controller through
+//! `/clock` (rosgraph_msgs/msg/Clock); and a Cyclone DDS participant's `/clock` drives the
+//! controller's ticks. Runs inside the private network namespace. Wall time is reported, not
+//! asserted.
+
+mod common;
+use common::*;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+#[test]
+fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 99;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let t0 = Instant::now();
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        Command::new(KNR)
+            .args([
+                "plant",
+                "--clock",
+                "--speed",
+                "10",
+                "--duration",
+                "50",
+                "--config",
+            ])
+            .arg(&cfg),
+        &dir.path().join("plant.log"),
+    );
+    let summary = dir.path().join("s.json");
+    let ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--duration", "45", "--config"])
+            .arg(&cfg)
+            .arg("--summary")
+            .arg(&summary)
+            .args([
+                "--ros-args",
+                "-p",
+                "use_sim_time:=true",
+                "-p",
+                "controller.trigger:=state",
+            ]),
+        &dir.path().join("ctl.log"),
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(60)),
+        "{}",
+        tail(&dir.path().join("ctl.log"))
+    );
+    let wall = t0.elapsed().as_secs_f64();
+    plant.terminate();
+    let s = common::summary(&summary);
+    let settled = f(&s, "tracking_mse_settled");
+    let ticks = s["ticks"].as_u64().unwrap();
+    eprintln!("45 simulated s in {wall:.1} s wall; ticks {ticks}; settled MSE {settled:.3e} (real time, same config: 2.5e-7)");
+    assert!(settled <= 5e-5, "{settled:e}");
+    // one tick per simulated state: 100 Hz over 45 s, less discovery and the first fit
+    assert!(ticks >= 4000, "{ticks} ticks");
+    assert!(
+        f(&s, "explore_s") >= 19.9 && f(&s, "explore_s") <= 21.5,
+        "explore on simulated time: {s}"
+    );
+}
+
+#[test]
+fn cyclone_clock_drives_the_ticks() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 100;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let summary = dir.path().join("s.json");
+    let ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--duration", "5", "--config"])
+            .arg(&cfg)
+            .arg("--summary")
+            .arg(&summary)
+            .args(["--ros-args", "-p", "use_sim_time:=true"]),
+        &dir.path().join("ctl.log"),
+    );
+    // rosgraph_msgs/msg/Clock from Cyclone: 0 .. 6 s of ROS time in 1 ms steps, 5x real time
+    let script = r#"
+import sys, time
+from dataclasses import dataclass, field
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.topic import Topic
+from cyclonedds.pub import DataWriter
+from cyclonedds.core import Qos, Policy
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl.types import int32, uint32
+from cyclonedds.util import duration
+@dataclass
+class Time(IdlStruct, typename="builtin_interfaces.msg.dds_.Time_"):
+    sec: int32 = 0
+    nanosec: uint32 = 0
+@dataclass
+class Clock(IdlStruct, typename="rosgraph_msgs.msg.dds_.Clock_"):
+    clock: Time = field(default_factory=Time)
+dp = DomainParticipant(int(sys.argv[1]))
+qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(1),
+          Policy.DataRepresentation(use_cdrv0_representation=True))
+w = DataWriter(dp, Topic(dp, "rt/clock", Clock), qos=qos)
+time.sleep(2.0)  # discovery
+for k in range(6001):
+    ns = k * 1_000_000
+    w.write(Clock(Time(ns // 1_000_000_000, ns % 1_000_000_000)))
+    time.sleep(0.0002)
+time.sleep(1.0)
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script, &domain.to_string()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(30)),
+        "{}",
+        tail(&dir.path().join("ctl.log"))
+    );
+    let s = common::summary(&summary);
+    let ticks = s["ticks"].as_u64().unwrap();
+    eprintln!("ticks on Cyclone's /clock over 5 s of ROS time: {ticks}");
+    // 100 Hz on ROS time for 5 s; the clock is best effort (a few samples may be lost)
+    assert!((450..=501).contains(&ticks), "{ticks}");
+    // without a state, every tick is safe
+    assert_eq!(s["details"]["track_s"], 0.0);
+}
