@@ -135,6 +135,7 @@ struct RawKoopman {
     gate_margin: Option<f64>,
     keep_explore_data: Option<bool>,
     save_path: Option<String>,
+    fit_inline: Option<bool>,
     seed: Option<i64>,
 }
 
@@ -416,6 +417,10 @@ pub struct KoopmanConfig {
     /// Where `~/save_model` writes the model in use (YAML, `knr-koopman-v1`), default
     /// `knr_model.yaml` (relative to the node's working directory).
     pub save_path: String,
+    /// Run each fit inside the tick that asks for it instead of on the worker thread, default
+    /// false. Only for deterministic simulated-time runs (`knr plant --clock --lockstep`), where
+    /// the plant waits: on a real plant it would stall the loop.
+    pub fit_inline: bool,
     /// Seed of the online exploration (excitation and trial states), default 1.
     pub seed: u64,
 }
@@ -659,6 +664,7 @@ impl Config {
             ("gate_margin", f(k.gate_margin)),
             ("keep_explore_data", b(k.keep_explore_data)),
             ("save_path", s(&k.save_path)),
+            ("fit_inline", b(k.fit_inline)),
             ("seed", i(k.seed)),
         ];
         let sim = vec![
@@ -1350,6 +1356,7 @@ fn validate(raw: RawParams) -> VResult<Config> {
         gate_max_condition: positive("koopman.gate_max_condition", k.gate_max_condition, 1e12)?,
         gate_margin,
         keep_explore_data: k.keep_explore_data.unwrap_or(true),
+        fit_inline: k.fit_inline.unwrap_or(false),
         save_path: match k.save_path {
             Some(p) if p.trim().is_empty() => return bad("koopman.save_path", "must not be empty"),
             Some(p) => p,

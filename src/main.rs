@@ -109,6 +109,9 @@ enum Command {
         /// Simulated seconds per wall second with --clock.
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
+        /// With --clock: wait for the command after each state (reproducible runs).
+        #[arg(long)]
+        lockstep: bool,
         /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
         /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
@@ -259,8 +262,16 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             clock,
             speed,
+            lockstep,
             ros_args,
-        } => run_plant(config.as_deref(), duration, clock, speed, &ros_args),
+        } => run_plant(
+            config.as_deref(),
+            duration,
+            clock,
+            speed,
+            lockstep,
+            &ros_args,
+        ),
         Command::Demo {
             example,
             duration,
@@ -446,8 +457,12 @@ fn run_plant(
     dur: Option<f64>,
     clock: bool,
     speed: f64,
+    lockstep: bool,
     ros_args: &[String],
 ) -> Result<()> {
+    if lockstep && !clock {
+        bail!("--lockstep needs --clock");
+    }
     if !(speed.is_finite() && speed > 0.0) {
         bail!("--speed must be positive, got {speed}");
     }
@@ -460,6 +475,7 @@ fn run_plant(
         remaps,
         clock,
         speed,
+        lockstep,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;

@@ -7,33 +7,12 @@ use common::*;
 use ros2_client::parameters::raw;
 use ros2_client::rcl_interfaces as rcl;
 use ros2_client::{Context, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
-use std::time::Duration;
 
 fn double(name: &str, v: f64) -> raw::Parameter {
     raw::Parameter {
         name: name.into(),
         value: knr::ros::params::to_value(&serde_yaml_ng::Value::Number(v.into())),
     }
-}
-
-async fn call<Q, P>(client: &ros2_client::Client<Q, P>, req: Q) -> P
-where
-    Q: ros2_client::Message + Clone + 'static,
-    P: ros2_client::Message + 'static,
-{
-    // discovery takes about a second: retry
-    for _ in 0..20 {
-        match tokio::time::timeout(
-            Duration::from_millis(1000),
-            client.async_call_service(req.clone()),
-        )
-        .await
-        {
-            Ok(Ok(r)) => return r,
-            _ => tokio::time::sleep(Duration::from_millis(200)).await,
-        }
-    }
-    panic!("service did not answer");
 }
 
 #[test]

@@ -9,25 +9,6 @@ use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile, ServiceMappi
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-async fn call<Q, P>(client: &ros2_client::Client<Q, P>, req: Q) -> P
-where
-    Q: ros2_client::Message + Clone + 'static,
-    P: ros2_client::Message + 'static,
-{
-    for _ in 0..20 {
-        match tokio::time::timeout(
-            Duration::from_millis(1000),
-            client.async_call_service(req.clone()),
-        )
-        .await
-        {
-            Ok(Ok(r)) => return r,
-            _ => tokio::time::sleep(Duration::from_millis(200)).await,
-        }
-    }
-    panic!("service did not answer");
-}
-
 /// The newest status within `wait`.
 async fn latest(
     sub: &ros2_client::Subscription<ControllerStatus>,

@@ -8,6 +8,16 @@ use common::*;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+/// `knr plant ARGS --config CFG`.
+fn sim_plant(domain: u16, cfg: &std::path::Path, args: &[&str], log: &std::path::Path) -> Node {
+    Node::spawn(
+        "knr plant",
+        domain,
+        Command::new(KNR).args(args).arg("--config").arg(cfg),
+        log,
+    )
+}
+
 #[test]
 fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     require_isolation();
@@ -15,38 +25,33 @@ fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     let domain = 99;
     let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
     let t0 = Instant::now();
-    let plant = Node::spawn(
-        "knr plant",
+    let plant = sim_plant(
         domain,
-        Command::new(KNR)
-            .args([
-                "plant",
-                "--clock",
-                "--speed",
-                "10",
-                "--duration",
-                "50",
-                "--config",
-            ])
-            .arg(&cfg),
+        &cfg,
+        &[
+            "plant",
+            "--clock",
+            "--speed",
+            "10",
+            "--duration",
+            "50",
+            "--config",
+        ],
         &dir.path().join("plant.log"),
     );
     let summary = dir.path().join("s.json");
-    let ctl = Node::spawn(
-        "knr controller",
+    let ctl = controller_with(
         domain,
-        Command::new(KNR)
-            .args(["controller", "--duration", "45", "--config"])
-            .arg(&cfg)
-            .arg("--summary")
-            .arg(&summary)
-            .args([
-                "--ros-args",
-                "-p",
-                "use_sim_time:=true",
-                "-p",
-                "controller.trigger:=state",
-            ]),
+        &cfg,
+        45.0,
+        &summary,
+        &[
+            "--ros-args",
+            "-p",
+            "use_sim_time:=true",
+            "-p",
+            "controller.trigger:=state",
+        ],
         &dir.path().join("ctl.log"),
     );
     assert!(
@@ -77,15 +82,12 @@ fn cyclone_clock_drives_the_ticks() {
     let domain = 100;
     let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
     let summary = dir.path().join("s.json");
-    let ctl = Node::spawn(
-        "knr controller",
+    let ctl = controller_with(
         domain,
-        Command::new(KNR)
-            .args(["controller", "--duration", "5", "--config"])
-            .arg(&cfg)
-            .arg("--summary")
-            .arg(&summary)
-            .args(["--ros-args", "-p", "use_sim_time:=true"]),
+        &cfg,
+        5.0,
+        &summary,
+        &["--ros-args", "-p", "use_sim_time:=true"],
         &dir.path().join("ctl.log"),
     );
     // rosgraph_msgs/msg/Clock from Cyclone: 0 .. 6 s of ROS time in 1 ms steps, 5x real time
@@ -138,4 +140,80 @@ time.sleep(1.0)
     assert!((450..=501).contains(&ticks), "{ticks}");
     // without a state, every tick is safe
     assert_eq!(s["details"]["track_s"], 0.0);
+}
+
+fn lockstep_run(
+    dir: &std::path::Path,
+    tag: &str,
+    domain: u16,
+) -> (serde_json::Value, Vec<serde_json::Value>) {
+    let cfg = write(dir, "vdp.yaml", &config_text("van_der_pol"));
+    let plant = sim_plant(
+        domain,
+        &cfg,
+        &[
+            "plant",
+            "--clock",
+            "--lockstep",
+            "--speed",
+            "50",
+            "--duration",
+            "40",
+            "--config",
+        ],
+        &dir.join(format!("{tag}.plant.log")),
+    );
+    let summary = dir.join(format!("{tag}.json"));
+    let trace = dir.join(format!("{tag}.trace.json"));
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        30.0,
+        &summary,
+        &[
+            "--trace",
+            trace.to_str().unwrap(),
+            "--ros-args",
+            "-p",
+            "use_sim_time:=true",
+            "-p",
+            "controller.trigger:=state",
+            "-p",
+            "koopman.fit_inline:=true",
+        ],
+        &dir.join(format!("{tag}.ctl.log")),
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(120)),
+        "{}",
+        tail(&dir.join(format!("{tag}.ctl.log")))
+    );
+    plant.terminate();
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&trace).unwrap()).unwrap();
+    let rows = t["rows"].as_array().unwrap().clone();
+    (common::summary(&summary), rows)
+}
+
+#[test]
+fn lockstep_runs_are_bit_identical() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let (s1, r1) = lockstep_run(dir.path(), "a", 101);
+    let (s2, r2) = lockstep_run(dir.path(), "b", 102);
+    eprintln!(
+        "lockstep: settled MSE {} and {}; {} and {} ticks",
+        s1["tracking_mse_settled"],
+        s2["tracking_mse_settled"],
+        r1.len(),
+        r2.len()
+    );
+    assert!(f(&s1, "tracking_mse_settled") <= 5e-5);
+    // the same commands at the same simulated times, bit for bit, over the common stretch
+    let n = r1.len().min(r2.len());
+    assert!(n > 2500, "{n} ticks");
+    for i in 0..n {
+        assert_eq!(r1[i]["t"], r2[i]["t"], "tick {i} time");
+        assert_eq!(r1[i]["u"], r2[i]["u"], "tick {i} command");
+    }
 }

@@ -415,6 +415,7 @@ impl ControllerNode {
             command_pub,
             status_pub,
             diagnostics_pub,
+            model_pub,
             name: name.clone(),
             last_tick: None,
             last_deadline: None,
@@ -431,6 +432,9 @@ impl ControllerNode {
             active: false,
             sim_now: None,
             last_tick_t: None,
+            pending_state: None,
+            last_state_clock: None,
+            last_state_x: None,
         };
         if opts.trace {
             let rows = opts
@@ -443,7 +447,7 @@ impl ControllerNode {
         lp.cmd.data = vec![0.0; cfg.plant.m()];
         if lp.core.model().is_some() {
             publish_model(
-                &model_pub,
+                &lp.model_pub,
                 lp.core.model().unwrap(),
                 lp.core.model_version(),
             );
@@ -540,6 +544,9 @@ impl ControllerNode {
                         if sim_end.is_some_and(|e| t >= e) {
                             break;
                         }
+                        if lp.active {
+                            lp.process_sim_state(&job_tx);
+                        }
                         if cfg.controller.trigger == Trigger::Timer && lp.active {
                             // ticks at the deadlines of ROS time
                             let d = sim_deadline.get_or_insert(t);
@@ -571,6 +578,17 @@ impl ControllerNode {
                     let now = Instant::now();
                     match r {
                         Ok(_) if !lp.active => {}
+                        Ok((msg, _)) if cfg.use_sim_time => {
+                            // on ROS time a state is stamped with the /clock of its step: keep
+                            // it until that clock is here (the two topics may arrive in either
+                            // order); a repeat of the state already taken is dropped
+                            let repeat = lp.sim_now.is_some() && lp.sim_now == lp.last_state_clock
+                                && lp.last_state_x.as_deref() == Some(msg.data.as_slice());
+                            if !repeat {
+                                lp.pending_state = Some(msg.data);
+                                lp.process_sim_state(&job_tx);
+                            }
+                        }
                         Ok((msg, info)) => {
                             // transport latency from the writer's source timestamp (same host
                             // clock): the sample time is the receive time minus it, and the
@@ -635,7 +653,7 @@ impl ControllerNode {
                             let model = lp.core.model().expect("accepted").clone();
                             debug!(node = %name, version = lp.core.model_version(), err_new = ?en, err_current = ?ec,
                                 cond = model.stats.condition_number, "model accepted");
-                            publish_model(&model_pub, &model, lp.core.model_version());
+                            publish_model(&lp.model_pub, &model, lp.core.model_version());
                         }
                         Verdict::Rejected(why) => debug!(node = %name, %why, "model rejected"),
                     }
@@ -870,6 +888,7 @@ struct Loop {
     command_pub: Publisher<Float64MultiArray>,
     status_pub: Publisher<ControllerStatus>,
     diagnostics_pub: Publisher<DiagnosticArray>,
+    model_pub: Publisher<KoopmanModelMsg>,
     name: String,
     last_tick: Option<Instant>,
     last_deadline: Option<Instant>,
@@ -888,9 +907,37 @@ struct Loop {
     sim_now: Option<f64>,
     /// Controller time of the last tick.
     last_tick_t: Option<f64>,
+    /// Simulated time: the newest state, waiting for its clock.
+    pending_state: Option<Vec<f64>>,
+    /// Simulated time: the clock time of the last state taken.
+    last_state_clock: Option<f64>,
+    /// Simulated time: the last state taken.
+    last_state_x: Option<Vec<f64>>,
 }
 
 impl Loop {
+    /// Simulated time: take the pending state once the clock has moved past the last one.
+    fn process_sim_state(&mut self, jobs: &std::sync::mpsc::Sender<FitJob>) {
+        let Some(ts) = self.sim_now else { return };
+        if self.last_state_clock.is_some_and(|t0| ts <= t0) {
+            return;
+        }
+        let Some(x) = self.pending_state.take() else {
+            return;
+        };
+        self.last_state_clock = Some(ts);
+        let result = self.core.on_state(ts, &x);
+        self.last_state_x = Some(x);
+        match result {
+            Ok(()) => {
+                if self.cfg.controller.trigger == Trigger::State {
+                    self.tick(Instant::now(), jobs);
+                }
+            }
+            Err(e) => self.warn_budget.warn(&self.name, &e.to_string()),
+        }
+    }
+
     fn publish_safe(&mut self) {
         let c = &self.cfg.controller;
         for j in 0..self.cmd.data.len() {
@@ -970,7 +1017,15 @@ impl Loop {
             self.print_progress(t);
         }
         if let Some(job) = self.core.take_fit_job(t) {
-            if jobs.send(job).is_err() {
+            if self.cfg.koopman.fit_inline {
+                // deterministic runs: the fit is part of this tick (the plant waits in lockstep)
+                let out = crate::online::run_fit_job(job);
+                if self.core.finish_fit(t, out) == Verdict::Accepted {
+                    if let Some(m) = self.core.model().cloned() {
+                        publish_model(&self.model_pub, &m, self.core.model_version());
+                    }
+                }
+            } else if jobs.send(job).is_err() {
                 warn!(node = %self.name, "fit worker is gone");
             }
         }

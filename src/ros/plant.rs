@@ -38,6 +38,9 @@ pub struct PlantOptions {
     pub clock: bool,
     /// Simulated seconds per wall second with `clock`, default 1.
     pub speed: f64,
+    /// With `clock`: after each state, wait for a command before the next step (at most 1 s),
+    /// so plant and controller advance in lockstep and a run is reproducible.
+    pub lockstep: bool,
 }
 
 impl Default for PlantOptions {
@@ -49,6 +52,7 @@ impl Default for PlantOptions {
             remaps: Vec::new(),
             clock: false,
             speed: 1.0,
+            lockstep: false,
         }
     }
 }
@@ -151,6 +155,7 @@ impl PlantNode {
         };
         let mut ticker = Ticker::start(start, period.div_f64(speed), cfg.controller.rt_priority);
         let mut t_sim = 0.0f64;
+        let mut awaiting: Option<Instant> = None;
         if cfg.controller.rt_priority > 0 {
             if let Err(e) = super::ticker::set_realtime(cfg.controller.rt_priority) {
                 warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");
@@ -201,9 +206,26 @@ impl PlantNode {
             tokio::select! {
                 biased;
                 _ = &mut stop => break,
-                _ = &mut end_sleep => break,
+                _ = &mut end_sleep, if !opts.lockstep => break,
                 Some(deadline) = ticker.tick() => {
                     if let Some(cp) = clock_pub.as_ref() {
+                        if opts.lockstep {
+                            if let Some(since) = awaiting {
+                                // lockstep: no step until the command for the last state is
+                                // here; say the last state again now and then (a controller
+                                // that was not discovered yet, a lost sample)
+                                if since.elapsed() > Duration::from_millis(100) {
+                                    let ns = (t_sim * 1e9).round() as i64;
+                                    let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
+                                    publish(&sim.x, &mut out, &mut rng);
+                                    awaiting = Some(Instant::now());
+                                }
+                                continue;
+                            }
+                            if opts.duration.is_some_and(|d| t_sim >= d.as_secs_f64() - 1e-9) {
+                                break;
+                            }
+                        }
                         // simulated time: one exact period per tick, /clock first, then the state
                         if out.published > 0 {
                             sim.step_period(period_s);
@@ -217,6 +239,9 @@ impl PlantNode {
                         sim.advance_to(deadline.min(Instant::now()));
                     }
                     publish(&sim.x, &mut out, &mut rng);
+                    if clock_pub.is_some() {
+                        awaiting = Some(Instant::now());
+                    }
                 }
                 Some(r) = commands.next() => {
                     let now = Instant::now();
@@ -225,6 +250,7 @@ impl PlantNode {
                             if clock_pub.is_none() {
                                 sim.advance_to(now);
                             }
+                            awaiting = None;
                             sim.u.copy_from_slice(&c.data);
                             out.commands += 1;
                         }

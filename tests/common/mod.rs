@@ -129,17 +129,7 @@ impl Node {
         summary: &Path,
         log: &Path,
     ) -> Node {
-        Node::spawn(
-            "knr controller",
-            domain,
-            Command::new(KNR)
-                .args(["controller", "--config"])
-                .arg(config)
-                .args(["--duration", &duration.to_string()])
-                .arg("--summary")
-                .arg(summary),
-            log,
-        )
+        controller_with(domain, config, duration, summary, &[], log)
     }
 
     pub fn python(domain: u16, script: &str, args: &[&str], log: &Path) -> Node {
@@ -219,4 +209,51 @@ pub fn tail(path: &Path) -> String {
     let t = std::fs::read_to_string(path).unwrap_or_default();
     let lines: Vec<&str> = t.lines().collect();
     lines[lines.len().saturating_sub(30)..].join("\n")
+}
+
+/// Call a ros2-client service, retrying while discovery completes (about a second).
+pub async fn call<Q, P>(client: &ros2_client::Client<Q, P>, req: Q) -> P
+where
+    Q: ros2_client::Message + Clone + 'static,
+    P: ros2_client::Message + 'static,
+{
+    for _ in 0..20 {
+        match tokio::time::timeout(
+            Duration::from_millis(1000),
+            client.async_call_service(req.clone()),
+        )
+        .await
+        {
+            Ok(Ok(r)) => return r,
+            _ => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
+    panic!("service did not answer");
+}
+
+/// `knr controller` with `--duration`, `--summary` and extra arguments (ROS args included).
+pub fn controller_with(
+    domain: u16,
+    config: &Path,
+    duration: f64,
+    summary: &Path,
+    extra: &[&str],
+    log: &Path,
+) -> Node {
+    Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args([
+                "controller",
+                "--duration",
+                &duration.to_string(),
+                "--config",
+            ])
+            .arg(config)
+            .arg("--summary")
+            .arg(summary)
+            .args(extra),
+        log,
+    )
 }
