@@ -28,15 +28,7 @@ fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     let plant = sim_plant(
         domain,
         &cfg,
-        &[
-            "plant",
-            "--clock",
-            "--speed",
-            "10",
-            "--duration",
-            "50",
-            "--config",
-        ],
+        &["plant", "--clock", "--speed", "10", "--duration", "50"],
         &dir.path().join("plant.log"),
     );
     let summary = dir.path().join("s.json");
@@ -159,7 +151,6 @@ fn lockstep_run(
             "50",
             "--duration",
             "40",
-            "--config",
         ],
         &dir.join(format!("{tag}.plant.log")),
     );
