@@ -7,7 +7,7 @@ use common::*;
 use knr::ros::lifecycle::{self as lc};
 use knr::ros::msgs::{self, Float64MultiArray};
 use ros2_client::qos::History;
-use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile, ServiceMapping};
+use ros2_client::{Name, QosProfile};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -44,40 +44,24 @@ fn lifecycle_transitions_change_what_is_published() {
             .arg(&summary),
         &dir.path().join("ctl.log"),
     );
-    let ctx = Context::with_options(ros2_client::ContextOptions::new().domain_id(domain)).unwrap();
-    let mut node = ctx
-        .new_node(NodeName::new("/", "lc_client").unwrap(), NodeOptions::new())
-        .unwrap();
-    let q = knr::ros::qos::service;
-    let name = |n: &str| Name::new("/knr/controller", n).unwrap();
-    let m = ServiceMapping::Enhanced;
-    let change = node
-        .create_client::<lc::ChangeStateRequest, lc::ChangeStateResponse>(
-            m,
-            &name("change_state"),
-            &lc::types::srv("ChangeState"),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let get = node
-        .create_client::<lc::EmptyRequest, lc::GetStateResponse>(
-            m,
-            &name("get_state"),
-            &lc::types::srv("GetState"),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let avail = node
-        .create_client::<lc::EmptyRequest, lc::GetAvailableTransitionsResponse>(
-            m,
-            &name("get_available_transitions"),
-            &lc::types::srv("GetAvailableTransitions"),
-            q(),
-            q(),
-        )
-        .unwrap();
+    let (_ctx, mut node) = peer_node(domain, "lc_client");
+    let base = "/knr/controller";
+    let name = |n: &str| Name::new(base, n).unwrap();
+    let change = client::<lc::ChangeStateRequest, lc::ChangeStateResponse>(
+        &mut node,
+        &format!("{base}/change_state"),
+        lc::types::srv("ChangeState"),
+    );
+    let get = client::<lc::EmptyRequest, lc::GetStateResponse>(
+        &mut node,
+        &format!("{base}/get_state"),
+        lc::types::srv("GetState"),
+    );
+    let avail = client::<lc::EmptyRequest, lc::GetAvailableTransitionsResponse>(
+        &mut node,
+        &format!("{base}/get_available_transitions"),
+        lc::types::srv("GetAvailableTransitions"),
+    );
     let cq = QosProfile::subscription_default().history(History::KeepLast { depth: 100 });
     let t = node
         .create_topic(
@@ -105,10 +89,7 @@ fn lifecycle_transitions_change_what_is_published() {
             label: label.into(),
         },
     };
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = tokio_rt();
     rt.block_on(async {
         let s = call(&get, lc::EmptyRequest::default()).await.current_state;
         assert_eq!((s.id, s.label.as_str()), (1, "unconfigured"));

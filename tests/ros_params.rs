@@ -6,13 +6,39 @@ mod common;
 use common::*;
 use ros2_client::parameters::raw;
 use ros2_client::rcl_interfaces as rcl;
-use ros2_client::{Context, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
+use ros2_client::ServiceTypeName;
 
 fn double(name: &str, v: f64) -> raw::Parameter {
     raw::Parameter {
         name: name.into(),
         value: knr::ros::params::to_value(&serde_yaml_ng::Value::Number(v.into())),
     }
+}
+
+type ParamClients = (
+    ros2_client::Client<rcl::ListParametersRequest, rcl::ListParametersResponse>,
+    ros2_client::Client<rcl::GetParametersRequest, rcl::GetParametersResponse>,
+    ros2_client::Client<rcl::SetParametersRequest, rcl::SetParametersResponse>,
+    ros2_client::Client<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+);
+
+/// Clients of a node's list / get / set / describe parameter services.
+fn param_clients(node: &mut ros2_client::Node, base: &str) -> ParamClients {
+    let t = |n: &str| ServiceTypeName::new("rcl_interfaces", n);
+    (
+        client(
+            node,
+            &format!("{base}/list_parameters"),
+            t("ListParameters"),
+        ),
+        client(node, &format!("{base}/get_parameters"), t("GetParameters")),
+        client(node, &format!("{base}/set_parameters"), t("SetParameters")),
+        client(
+            node,
+            &format!("{base}/describe_parameters"),
+            t("DescribeParameters"),
+        ),
+    )
 }
 
 #[test]
@@ -24,57 +50,9 @@ fn parameters_get_set_refuse_over_the_service_wire() {
     let summary = dir.path().join("s.json");
     let ctl = Node::controller(domain, &cfg, 25.0, &summary, &dir.path().join("ctl.log"));
 
-    let ctx = Context::with_options(ros2_client::ContextOptions::new().domain_id(domain)).unwrap();
-    let mut node = ctx
-        .new_node(
-            NodeName::new("/", "param_client").unwrap(),
-            NodeOptions::new(),
-        )
-        .unwrap();
-    let q = knr::ros::qos::service;
-    let t = |n: &str| ServiceTypeName::new("rcl_interfaces", n);
-    let name = |n: &str| Name::new("/knr/controller", n).unwrap();
-    let m = ServiceMapping::Enhanced;
-    let list = node
-        .create_client::<rcl::ListParametersRequest, rcl::ListParametersResponse>(
-            m,
-            &name("list_parameters"),
-            &t("ListParameters"),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let get = node
-        .create_client::<rcl::GetParametersRequest, rcl::GetParametersResponse>(
-            m,
-            &name("get_parameters"),
-            &t("GetParameters"),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let set = node
-        .create_client::<rcl::SetParametersRequest, rcl::SetParametersResponse>(
-            m,
-            &name("set_parameters"),
-            &t("SetParameters"),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let describe = node
-        .create_client::<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>(
-            m,
-            &name("describe_parameters"),
-            &t("DescribeParameters"),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
+    let (_ctx, mut node) = peer_node(domain, "param_client");
+    let (list, get, set, describe) = param_clients(&mut node, "/knr/controller");
+    let rt = tokio_rt();
     rt.block_on(async {
         let names = call(
             &list,
@@ -163,4 +141,42 @@ fn parameters_get_set_refuse_over_the_service_wire() {
         assert_eq!(v[0].double_value, 15.0);
     });
     ctl.kill();
+}
+
+#[test]
+fn plant_parameters_are_listed_and_read_only() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 94;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::plant(domain, &cfg, 20.0, &dir.path().join("plant.log"));
+    let (_ctx, mut node) = peer_node(domain, "param_client2");
+    let (_, get, set, _) = param_clients(&mut node, "/knr/plant");
+    let rt = tokio_rt();
+    rt.block_on(async {
+        let v = call(
+            &get,
+            rcl::GetParametersRequest {
+                names: vec!["plant.rate_hz".into(), "plant.params.mu".into()],
+            },
+        )
+        .await
+        .values;
+        assert_eq!(v[0].double_value, 100.0);
+        assert_eq!(v[1].double_value, 1.0);
+        let r = call(
+            &set,
+            rcl::SetParametersRequest {
+                parameter: vec![double("plant.params.mu", 2.0)],
+            },
+        )
+        .await
+        .results;
+        assert!(
+            !r[0].successful && r[0].reason.contains("read-only"),
+            "{}",
+            r[0].reason
+        );
+    });
+    plant.terminate();
 }

@@ -5,7 +5,7 @@
 mod common;
 use common::*;
 use knr::ros::msgs::{self, ControllerStatus, SetBoolRequest, TriggerRequest, TriggerResponse};
-use ros2_client::{Context, Name, NodeName, NodeOptions, QosProfile, ServiceMapping};
+use ros2_client::{Name, QosProfile};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -52,43 +52,23 @@ fn freeze_save_and_reset_the_model() {
             .arg(format!("koopman.save_path:={}", model_file.display())),
         &dir.path().join("ctl.log"),
     );
-    let ctx = Context::with_options(ros2_client::ContextOptions::new().domain_id(domain)).unwrap();
-    let mut node = ctx
-        .new_node(
-            NodeName::new("/", "svc_client").unwrap(),
-            NodeOptions::new(),
-        )
-        .unwrap();
-    let q = knr::ros::qos::service;
-    let name = |n: &str| Name::new("/knr/controller", n).unwrap();
-    let m = ServiceMapping::Enhanced;
-    let freeze = node
-        .create_client::<SetBoolRequest, TriggerResponse>(
-            m,
-            &name("freeze_learning"),
-            &msgs::types::set_bool(),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let save = node
-        .create_client::<TriggerRequest, TriggerResponse>(
-            m,
-            &name("save_model"),
-            &msgs::types::trigger(),
-            q(),
-            q(),
-        )
-        .unwrap();
-    let reset = node
-        .create_client::<TriggerRequest, TriggerResponse>(
-            m,
-            &name("reset_model"),
-            &msgs::types::trigger(),
-            q(),
-            q(),
-        )
-        .unwrap();
+    let (_ctx, mut node) = peer_node(domain, "svc_client");
+    let base = "/knr/controller";
+    let freeze = client::<SetBoolRequest, TriggerResponse>(
+        &mut node,
+        &format!("{base}/freeze_learning"),
+        msgs::types::set_bool(),
+    );
+    let save = client::<TriggerRequest, TriggerResponse>(
+        &mut node,
+        &format!("{base}/save_model"),
+        msgs::types::trigger(),
+    );
+    let reset = client::<TriggerRequest, TriggerResponse>(
+        &mut node,
+        &format!("{base}/reset_model"),
+        msgs::types::trigger(),
+    );
     let st = node
         .create_topic(
             &Name::new("/knr", "status").unwrap(),
@@ -99,10 +79,7 @@ fn freeze_save_and_reset_the_model() {
     let status = node
         .create_subscription::<ControllerStatus>(&st, Some(QosProfile::subscription_default()))
         .unwrap();
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = tokio_rt();
     rt.block_on(async {
         // track, with refits accepted every second (gate_margin 1e9)
         let t0 = Instant::now();

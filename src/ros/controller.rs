@@ -19,7 +19,6 @@ use crate::koopman::KoopmanModel;
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::stats::{LoopStats, Summary};
 use futures::StreamExt;
-use ros2_client::rcl_interfaces as rcl;
 use ros2_client::{
     Client, Context, Node, NodeName, NodeOptions, Publisher, ServiceMapping, Subscription,
 };
@@ -120,12 +119,7 @@ type Srv<Q, P> = ros2_client::Server<Q, P>;
 
 /// The six `rcl_interfaces` parameter services of a node.
 pub(crate) struct ParamServers {
-    list: Srv<rcl::ListParametersRequest, rcl::ListParametersResponse>,
-    get: Srv<rcl::GetParametersRequest, rcl::GetParametersResponse>,
-    types: Srv<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
-    set: Srv<rcl::SetParametersRequest, rcl::SetParametersResponse>,
-    set_atomic: Srv<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
-    describe: Srv<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+    params: super::params::ParamServices,
     reset_model: Srv<TriggerRequest, TriggerResponse>,
     save_model: Srv<TriggerRequest, TriggerResponse>,
     freeze: Srv<SetBoolRequest, TriggerResponse>,
@@ -144,50 +138,8 @@ impl ParamServers {
         mapping: ServiceMapping,
     ) -> Result<Self, RosError> {
         let q = qos::service;
-        let t = |n: &str| ros2_client::ServiceTypeName::new("rcl_interfaces", n);
         Ok(ParamServers {
-            list: node.create_server(
-                mapping,
-                &names.name("~/list_parameters")?,
-                &t("ListParameters"),
-                q(),
-                q(),
-            )?,
-            get: node.create_server(
-                mapping,
-                &names.name("~/get_parameters")?,
-                &t("GetParameters"),
-                q(),
-                q(),
-            )?,
-            types: node.create_server(
-                mapping,
-                &names.name("~/get_parameter_types")?,
-                &t("GetParameterTypes"),
-                q(),
-                q(),
-            )?,
-            set: node.create_server(
-                mapping,
-                &names.name("~/set_parameters")?,
-                &t("SetParameters"),
-                q(),
-                q(),
-            )?,
-            set_atomic: node.create_server(
-                mapping,
-                &names.name("~/set_parameters_atomically")?,
-                &t("SetParametersAtomically"),
-                q(),
-                q(),
-            )?,
-            describe: node.create_server(
-                mapping,
-                &names.name("~/describe_parameters")?,
-                &t("DescribeParameters"),
-                q(),
-                q(),
-            )?,
+            params: super::params::ParamServices::new(node, names, mapping)?,
             reset_model: node.create_server(
                 mapping,
                 &names.name("~/reset_model")?,
@@ -465,12 +417,6 @@ impl ControllerNode {
         let mut sim_deadline: Option<f64> = None;
         let states = state_sub.async_stream();
         let refs = reference_sub.async_stream();
-        let p_list = param_srv.list.receive_request_stream();
-        let p_get = param_srv.get.receive_request_stream();
-        let p_types = param_srv.types.receive_request_stream();
-        let p_set = param_srv.set.receive_request_stream();
-        let p_set_atomic = param_srv.set_atomic.receive_request_stream();
-        let p_describe = param_srv.describe.receive_request_stream();
         let s_reset = param_srv.reset_model.receive_request_stream();
         let s_save = param_srv.save_model.receive_request_stream();
         let s_freeze = param_srv.freeze.receive_request_stream();
@@ -506,12 +452,6 @@ impl ControllerNode {
             states,
             refs,
             stop,
-            p_list,
-            p_get,
-            p_types,
-            p_set,
-            p_set_atomic,
-            p_describe
         );
         type ResetFut<'a> = Pin<
             Box<
@@ -560,6 +500,16 @@ impl ControllerNode {
                     }
                 }
                 Some(deadline) = ticker.tick() => {
+                    // parameter requests, answered between ticks; runtime ones apply now
+                    if let Some(new_cfg) = param_srv.params.poll(&mut params) {
+                        match lp.core.update_settings(&new_cfg) {
+                            Ok(()) => {
+                                info!(node = %name, "parameters set");
+                                lp.cfg = new_cfg;
+                            }
+                            Err(e) => warn!(node = %name, error = %e, "parameter change not applied"),
+                        }
+                    }
                     lp.stats.missed_ticks = ticker.missed();
                     lp.last_deadline = Some(deadline);
                     let now = Instant::now();
@@ -658,35 +608,6 @@ impl ControllerNode {
                         Verdict::Rejected(why) => debug!(node = %name, %why, "model rejected"),
                     }
                 }
-                Some(Ok((id, req))) = p_list.next() => {
-                    let names = params
-                        .names()
-                        .into_iter()
-                        .filter(|n| req.prefixes.is_empty() || req.prefixes.iter().any(|p| n == p || n.starts_with(&format!("{p}."))))
-                        .collect();
-                    let resp = rcl::ListParametersResponse { result: rcl::ListParametersResult { names, prefixes: Vec::new() } };
-                    let _ = param_srv.list.async_send_response(id, resp).await;
-                }
-                Some(Ok((id, req))) = p_get.next() => {
-                    let values = req.names.iter().map(|n| params.get(n)).collect();
-                    let _ = param_srv.get.async_send_response(id, rcl::GetParametersResponse { values }).await;
-                }
-                Some(Ok((id, req))) = p_types.next() => {
-                    let values = req.names.iter().map(|n| params.get(n).ptype).collect();
-                    let _ = param_srv.types.async_send_response(id, rcl::GetParameterTypesResponse { values }).await;
-                }
-                Some(Ok((id, req))) = p_describe.next() => {
-                    let values = req.names.iter().map(|n| params.describe(n)).collect();
-                    let _ = param_srv.describe.async_send_response(id, rcl::DescribeParametersResponse { values }).await;
-                }
-                Some(Ok((id, req))) = p_set.next() => {
-                    // one result per parameter, each applied on its own (rclcpp semantics)
-                    let mut results = Vec::new();
-                    for p in &req.parameter {
-                        results.push(apply_params(&mut params, &mut lp, std::slice::from_ref(p), &name));
-                    }
-                    let _ = param_srv.set.async_send_response(id, rcl::SetParametersResponse { results }).await;
-                }
                 Some(Ok((id, req))) = l_change.next() => {
                     let happened = life.change(&req.transition);
                     let ok = happened.is_some();
@@ -761,10 +682,6 @@ impl ControllerNode {
                     info!(node = %name, message = %resp.message, "save_model");
                     let _ = param_srv.save_model.async_send_response(id, resp).await;
                 }
-                Some(Ok((id, req))) = p_set_atomic.next() => {
-                    let result = apply_params(&mut params, &mut lp, &req.parameter, &name);
-                    let _ = param_srv.set_atomic.async_send_response(id, rcl::SetParametersAtomicallyResponse { result }).await;
-                }
                 res = async { reset_call.as_mut().expect("guarded").0.as_mut().await }, if reset_call.is_some() => {
                     reset_call = None;
                     let now = Instant::now();
@@ -825,34 +742,6 @@ impl ControllerNode {
             summary,
             trace: lp.trace,
             track_began: lp.track_began,
-        }
-    }
-}
-
-fn apply_params(
-    params: &mut super::params::Params,
-    lp: &mut Loop,
-    changes: &[ros2_client::parameters::raw::Parameter],
-    name: &str,
-) -> ros2_client::parameters::raw::SetParametersResult {
-    let outcome = params
-        .set(changes)
-        .and_then(|cfg| lp.core.update_settings(&cfg).map(|()| cfg));
-    match outcome {
-        Ok(cfg) => {
-            info!(node = %name, params = ?changes.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), "parameters set");
-            lp.cfg = cfg;
-            ros2_client::parameters::raw::SetParametersResult {
-                successful: true,
-                reason: String::new(),
-            }
-        }
-        Err(reason) => {
-            warn!(node = %name, %reason, "parameter change refused");
-            ros2_client::parameters::raw::SetParametersResult {
-                successful: false,
-                reason,
-            }
         }
     }
 }

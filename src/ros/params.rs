@@ -199,6 +199,7 @@ fn set_path(m: &mut Mapping, name: &str, v: Value) {
 
 /// The parameter store of one node.
 pub struct Params {
+    runtime: &'static [&'static str],
     source: std::path::PathBuf,
     params: Mapping,
     list: Vec<(String, Value)>,
@@ -207,10 +208,21 @@ pub struct Params {
 impl Params {
     /// From the node's validated config.
     pub fn new(cfg: &Config) -> Self {
+        Self::with_runtime(cfg, RUNTIME)
+    }
+
+    /// The plant node's store: every parameter read-only (nothing of the plant changes while
+    /// it runs).
+    pub fn read_only(cfg: &Config) -> Self {
+        Self::with_runtime(cfg, &[])
+    }
+
+    fn with_runtime(cfg: &Config, runtime: &'static [&'static str]) -> Self {
         let params = cfg.to_params();
         let mut list = Vec::new();
         leaves(&params, "", &mut list);
         Params {
+            runtime,
             source: cfg.source.clone(),
             params,
             list,
@@ -245,7 +257,7 @@ impl Params {
                 "not a parameter of this node".into()
             },
             additional_constraints: "validated as the params file is (file: key: reason)".into(),
-            read_only: !RUNTIME.contains(&name),
+            read_only: !self.runtime.contains(&name),
             dynamic_typing: false,
             floating_point_range: range
                 .filter(|_| ty == raw::ParameterType::DOUBLE)
@@ -267,7 +279,7 @@ impl Params {
             let Some((_, current)) = self.list.iter().find(|(n, _)| *n == p.name) else {
                 return Err(format!("{}: not a parameter of this node", p.name));
             };
-            if !RUNTIME.contains(&p.name.as_str()) {
+            if !self.runtime.contains(&p.name.as_str()) {
                 return Err(format!(
                     "{}: read-only while running (a structural setting: restart the node with the new value)",
                     p.name
@@ -297,6 +309,151 @@ impl Params {
         let mut top = Mapping::new();
         top.insert(node_fqn.into(), Value::Mapping(inner));
         serde_yaml_ng::to_string(&top).unwrap_or_default()
+    }
+}
+
+/// The six `rcl_interfaces` parameter services of a node.
+pub struct ParamServices {
+    list: ros2_client::Server<rcl::ListParametersRequest, rcl::ListParametersResponse>,
+    get: ros2_client::Server<rcl::GetParametersRequest, rcl::GetParametersResponse>,
+    types: ros2_client::Server<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
+    set: ros2_client::Server<rcl::SetParametersRequest, rcl::SetParametersResponse>,
+    set_atomic:
+        ros2_client::Server<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
+    describe: ros2_client::Server<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+}
+
+use ros2_client::rcl_interfaces as rcl;
+
+impl ParamServices {
+    /// Create them under the node's private namespace.
+    pub fn new(
+        node: &mut ros2_client::Node,
+        names: &super::args::Names,
+        mapping: ros2_client::ServiceMapping,
+    ) -> Result<Self, super::RosError> {
+        let q = super::qos::service;
+        let t = |n: &str| ros2_client::ServiceTypeName::new("rcl_interfaces", n);
+        Ok(ParamServices {
+            list: node.create_server(
+                mapping,
+                &names.name("~/list_parameters")?,
+                &t("ListParameters"),
+                q(),
+                q(),
+            )?,
+            get: node.create_server(
+                mapping,
+                &names.name("~/get_parameters")?,
+                &t("GetParameters"),
+                q(),
+                q(),
+            )?,
+            types: node.create_server(
+                mapping,
+                &names.name("~/get_parameter_types")?,
+                &t("GetParameterTypes"),
+                q(),
+                q(),
+            )?,
+            set: node.create_server(
+                mapping,
+                &names.name("~/set_parameters")?,
+                &t("SetParameters"),
+                q(),
+                q(),
+            )?,
+            set_atomic: node.create_server(
+                mapping,
+                &names.name("~/set_parameters_atomically")?,
+                &t("SetParametersAtomically"),
+                q(),
+                q(),
+            )?,
+            describe: node.create_server(
+                mapping,
+                &names.name("~/describe_parameters")?,
+                &t("DescribeParameters"),
+                q(),
+                q(),
+            )?,
+        })
+    }
+
+    /// Answer every pending request without blocking (for a node that polls, like the plant).
+    /// Sets go through `params`; a successful one returns the new config.
+    pub fn poll(&self, params: &mut Params) -> Option<Config> {
+        let mut changed = None;
+        while let Ok(Some((id, req))) = self.list.receive_request() {
+            let names = params
+                .names()
+                .into_iter()
+                .filter(|n| {
+                    req.prefixes.is_empty()
+                        || req
+                            .prefixes
+                            .iter()
+                            .any(|p| n == p || n.starts_with(&format!("{p}.")))
+                })
+                .collect();
+            let _ = self.list.send_response(
+                id,
+                rcl::ListParametersResponse {
+                    result: rcl::ListParametersResult {
+                        names,
+                        prefixes: Vec::new(),
+                    },
+                },
+            );
+        }
+        while let Ok(Some((id, req))) = self.get.receive_request() {
+            let values = req.names.iter().map(|n| params.get(n)).collect();
+            let _ = self
+                .get
+                .send_response(id, rcl::GetParametersResponse { values });
+        }
+        while let Ok(Some((id, req))) = self.types.receive_request() {
+            let values = req.names.iter().map(|n| params.get(n).ptype).collect();
+            let _ = self
+                .types
+                .send_response(id, rcl::GetParameterTypesResponse { values });
+        }
+        while let Ok(Some((id, req))) = self.describe.receive_request() {
+            let values = req.names.iter().map(|n| params.describe(n)).collect();
+            let _ = self
+                .describe
+                .send_response(id, rcl::DescribeParametersResponse { values });
+        }
+        let result = |r: Result<Config, String>, changed: &mut Option<Config>| match r {
+            Ok(c) => {
+                *changed = Some(c);
+                raw::SetParametersResult {
+                    successful: true,
+                    reason: String::new(),
+                }
+            }
+            Err(reason) => raw::SetParametersResult {
+                successful: false,
+                reason,
+            },
+        };
+        while let Ok(Some((id, req))) = self.set.receive_request() {
+            let results = req
+                .parameter
+                .iter()
+                .map(|p| result(params.set(std::slice::from_ref(p)), &mut changed))
+                .collect();
+            let _ = self
+                .set
+                .send_response(id, rcl::SetParametersResponse { results });
+        }
+        while let Ok(Some((id, req))) = self.set_atomic.receive_request() {
+            let r = result(params.set(&req.parameter), &mut changed);
+            let _ = self
+                .set_atomic
+                .send_response(id, rcl::SetParametersAtomicallyResponse { result: r });
+        }
+        changed
     }
 }
 

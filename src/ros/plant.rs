@@ -82,6 +82,7 @@ pub struct PlantNode {
     command_sub: Subscription<Float64MultiArray>,
     reset_server: Server<ResetStateRequest, ResetStateResponse>,
     clock_pub: Option<Publisher<Clock>>,
+    param_srv: super::params::ParamServices,
 }
 
 impl PlantNode {
@@ -94,7 +95,9 @@ impl PlantNode {
         .names(&opts.namespace, &opts.node_name);
         let mut node = ctx.new_node(
             NodeName::new(&opts.namespace, &opts.node_name)?,
-            NodeOptions::new().enable_rosout(true),
+            NodeOptions::new()
+                .enable_rosout(true)
+                .start_parameter_services(false),
         )?;
         super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
         let arr = msgs::types::float64_multi_array();
@@ -118,7 +121,13 @@ impl PlantNode {
         } else {
             None
         };
+        let param_srv = super::params::ParamServices::new(
+            &mut node,
+            &names,
+            super::controller::mapping(cfg.controller.service_mapping),
+        )?;
         Ok(Self {
+            param_srv,
             clock_pub,
             node,
             plant: cfg.plant.build(),
@@ -141,7 +150,9 @@ impl PlantNode {
             command_sub,
             reset_server,
             clock_pub,
+            param_srv,
         } = self;
+        let mut params = super::params::Params::read_only(&cfg);
         let name = node.fully_qualified_name();
         let (n, m) = (cfg.plant.n(), cfg.plant.m());
         let period_s = 1.0 / cfg.plant.rate_hz;
@@ -208,6 +219,8 @@ impl PlantNode {
                 _ = &mut stop => break,
                 _ = &mut end_sleep, if !opts.lockstep => break,
                 Some(deadline) = ticker.tick() => {
+                    // parameter requests (all read-only on the plant), answered between ticks
+                    let _ = param_srv.poll(&mut params);
                     if let Some(cp) = clock_pub.as_ref() {
                         if opts.lockstep {
                             if let Some(since) = awaiting {

@@ -257,3 +257,47 @@ pub fn controller_with(
         log,
     )
 }
+
+/// A ros2-client node of the test process on `domain` (keep the context alive with it).
+pub fn peer_node(domain: u16, name: &str) -> (ros2_client::Context, ros2_client::Node) {
+    let ctx =
+        ros2_client::Context::with_options(ros2_client::ContextOptions::new().domain_id(domain))
+            .unwrap();
+    let node = ctx
+        .new_node(
+            ros2_client::NodeName::new("/", name).unwrap(),
+            ros2_client::NodeOptions::new(),
+        )
+        .unwrap();
+    (ctx, node)
+}
+
+/// A service client for the fully-qualified service `fqn`, Enhanced mapping, ROS service QoS.
+pub fn client<Q, P>(
+    node: &mut ros2_client::Node,
+    fqn: &str,
+    ty: ros2_client::ServiceTypeName,
+) -> ros2_client::Client<Q, P>
+where
+    Q: ros2_client::Message + Clone + 'static,
+    P: ros2_client::Message + 'static,
+{
+    let (ns, base) = fqn.rsplit_once('/').unwrap();
+    let q = knr::ros::qos::service;
+    node.create_client(
+        ros2_client::ServiceMapping::Enhanced,
+        &ros2_client::Name::new(ns, base).unwrap(),
+        &ty,
+        q(),
+        q(),
+    )
+    .unwrap()
+}
+
+/// A current-thread tokio runtime.
+pub fn tokio_rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
