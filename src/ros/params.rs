@@ -82,7 +82,71 @@ fn describe_text(name: &str) -> (&'static str, Option<(f64, f64)>) {
             "plant node publish / integration rate (Hz)",
             Some((1e-3, 1e5)),
         ),
-        _ => ("see the README's configuration table", None),
+        "plant.params.mu" => ("Van der Pol damping mu", Some((1e-12, 1e6))),
+        "plant.params.M" => ("crane trolley mass M (kg)", Some((1e-12, 1e9))),
+        "plant.params.m" => ("crane load mass m (kg)", Some((1e-12, 1e9))),
+        "plant.params.l" => ("crane rope length l (m)", Some((1e-12, 1e6))),
+        "plant.params.g" => ("gravity g (m/s^2)", Some((1e-12, 1e3))),
+        "plant.params.rho" => ("car wheel radius rho (m)", Some((1e-12, 1e3))),
+        "plant.params.D" => ("car track width D (m)", Some((1e-12, 1e3))),
+        "plant.states" => ("state names (ode plants)", None),
+        "plant.inputs" => ("input names (ode plants)", None),
+        "plant.dynamics" => (
+            "dx_i/dt expressions of states and inputs (ode plants)",
+            None,
+        ),
+        "plant.initial_state" => ("initial state, n values (state units)", None),
+        "plant.substeps" => ("RK4 sub-steps per plant period", None),
+        "plant.noise_std" => (
+            "std of Gaussian measurement noise per state (state units)",
+            None,
+        ),
+        "plant.noise_seed" => ("seed of the measurement noise", None),
+        "controller.nr_derivative" => (
+            "dg/du of the model-based NR baseline: finite_difference | sensitivity",
+            None,
+        ),
+        "controller.rt_priority" => (
+            "SCHED_FIFO priority of ticker and loop threads, 0 = off",
+            None,
+        ),
+        "controller.reset_service" => {
+            ("the plant's reset service, relative to the namespace", None)
+        }
+        "controller.service_mapping" => ("DDS service mapping: enhanced | cyclone | basic", None),
+        "koopman.variant" => ("horizon maps: discrete (A^M) | continuous (logm)", None),
+        "koopman.explore_u_min" => ("lower input bound of the excitation (input units)", None),
+        "koopman.explore_u_max" => ("upper input bound of the excitation (input units)", None),
+        "koopman.trials" => ("trials of the paper's protocol (trials exploration)", None),
+        "koopman.trial_s" => ("length of one trial (s)", Some((1e-6, 1e6))),
+        "koopman.trial_x_min" => ("lower corner of the box of trial initial states", None),
+        "koopman.trial_x_max" => ("upper corner of the box of trial initial states", None),
+        "koopman.explore_hold_min_s" => (
+            "shortest hold of a free-exploration input step (s)",
+            Some((1e-6, 1e6)),
+        ),
+        "koopman.explore_hold_max_s" => (
+            "longest hold of a free-exploration input step (s)",
+            Some((1e-6, 1e6)),
+        ),
+        "koopman.keep_explore_data" => {
+            ("refits train on the exploration data plus the window", None)
+        }
+        "koopman.save_path" => ("file that ~/save_model writes (YAML)", None),
+        "koopman.fit_inline" => (
+            "fit inside the tick (deterministic lockstep runs only)",
+            None,
+        ),
+        "koopman.seed" => ("seed of the online excitation and trial states", None),
+        "sim.tf_s" => ("offline run length (knr sim) (s)", Some((1e-6, 1e9))),
+        "sim.runs" => ("offline runs (knr sim)", None),
+        "sim.seed" => ("offline base seed (knr sim)", None),
+        "use_sim_time" => ("run on the time of /clock (rosgraph_msgs/Clock)", None),
+        n if n.starts_with("qos.") => (
+            "QoS override of a topic: reliability, durability, depth",
+            None,
+        ),
+        _ => ("a knr setting (see the README's configuration table)", None),
     }
 }
 
@@ -508,6 +572,14 @@ mod tests {
         assert!(!d.read_only && !d.description.is_empty());
         assert_eq!(d.floating_point_range.len(), 1);
         assert!(p.describe("koopman.basis").read_only);
+        for example in ["van_der_pol", "overhead_crane", "diff_drive"] {
+            let path = format!("{}/config/{example}.yaml", env!("CARGO_MANIFEST_DIR"));
+            let all = Params::new(&Config::load(Path::new(&path)).unwrap());
+            for n in all.names() {
+                let d = all.describe(&n).description;
+                assert!(!d.contains("configuration table"), "{n} has no description");
+            }
+        }
         // the dump is a params file we load
         let text = p.dump("/knr/controller");
         let back = Config::from_str(&text, Path::new("dump.yaml")).unwrap();
