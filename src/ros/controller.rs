@@ -537,6 +537,10 @@ impl ControllerNode {
                             if !repeat {
                                 lp.pending_state = Some(msg.data);
                                 lp.process_sim_state(&job_tx);
+                            } else if lp.last_tick_t.is_some() {
+                                // the plant says its state again: our command was lost (e.g.
+                                // sent before its reader matched); send the same one again
+                                let _ = lp.command_pub.publish(lp.cmd.clone());
                             }
                         }
                         Ok((msg, info)) => {
