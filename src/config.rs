@@ -1487,3 +1487,15 @@ mod tests {
         assert_eq!(c.controller.horizon_s, 0.2);
     }
 }
+
+impl PlantModel {
+    /// The `plant.model` name (`van_der_pol`, `overhead_crane`, `diff_drive`, `ode`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            PlantModel::VanDerPol { .. } => "van_der_pol",
+            PlantModel::OverheadCrane { .. } => "overhead_crane",
+            PlantModel::DiffDrive { .. } => "diff_drive",
+            PlantModel::Ode { .. } => "ode",
+        }
+    }
+}

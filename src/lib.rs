@@ -45,6 +45,7 @@ pub mod newton;
 pub mod online;
 pub mod plant;
 pub mod plot;
+pub mod record;
 pub mod reference;
 pub mod report;
 pub mod ros;

@@ -83,6 +83,10 @@ enum Command {
         /// Write the per-tick trace (JSON) here at exit.
         #[arg(long)]
         trace: Option<PathBuf>,
+        /// Record state, reference, command, status, model and /diagnostics into this MCAP
+        /// file (rosbag2 profile; `ros2 bag info/play`, Foxglove, `knr plot`, `knr identify`).
+        #[arg(long)]
+        record: Option<PathBuf>,
         /// Print a progress line every second.
         #[arg(long)]
         progress: bool,
@@ -112,6 +116,9 @@ enum Command {
         /// With --clock: wait for the command after each state (reproducible runs).
         #[arg(long)]
         lockstep: bool,
+        /// Record state (published) and command (received) into this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
         /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
         /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
@@ -143,7 +150,54 @@ enum Command {
         /// Output directory.
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
+        /// Do not record DIR/run.mcap (the figure then comes from a per-tick trace).
+        #[arg(long)]
+        no_record: bool,
     },
+    /// Fit the Koopman model from the state and command channels of a recording (a knr
+    /// `--record` file or any rosbag2 MCAP with those topics); write a model that `knr
+    /// controller --model` starts tracking with.
+    Identify {
+        /// The recording (.mcap).
+        bag: PathBuf,
+        /// ROS 2 params file: basis, step, ridge, window (the run's config).
+        #[arg(long)]
+        config: PathBuf,
+        /// Write the model (YAML) here.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Data: `last` = what the controller's last accepted model was fit on (default when
+        /// the bag has knr's status and model channels), `all` = every usable sample.
+        #[arg(long, value_enum)]
+        data: Option<DataArg>,
+        /// State topic (default: the one Float64MultiArray channel named .../state).
+        #[arg(long)]
+        state_topic: Option<String>,
+        /// Command topic (default: .../command).
+        #[arg(long)]
+        command_topic: Option<String>,
+        /// Write the report (JSON) here too.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Figure of a recording: outputs vs reference and commands, phases shaded, accepted models
+    /// marked (states and commands for a plant-side recording).
+    Plot {
+        /// The recording (.mcap).
+        bag: PathBuf,
+        /// The PNG to write.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Figure title (default: the file name).
+        #[arg(long)]
+        title: Option<String>,
+    },
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum DataArg {
+    Last,
+    All,
 }
 
 /// The shipped example configs, bundled so `knr paper` runs from any directory.
@@ -244,6 +298,7 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             summary,
             trace,
+            record,
             progress,
             autostart,
             ros_args,
@@ -253,6 +308,7 @@ fn run(cli: Cli) -> Result<()> {
             duration,
             summary.as_deref(),
             trace.as_deref(),
+            record.as_deref(),
             progress,
             autostart,
             &ros_args,
@@ -263,6 +319,7 @@ fn run(cli: Cli) -> Result<()> {
             clock,
             speed,
             lockstep,
+            record,
             ros_args,
         } => run_plant(
             config.as_deref(),
@@ -270,13 +327,33 @@ fn run(cli: Cli) -> Result<()> {
             clock,
             speed,
             lockstep,
+            record.as_deref(),
             &ros_args,
         ),
         Command::Demo {
             example,
             duration,
             out,
-        } => run_demo(&example, duration, &out),
+            no_record,
+        } => run_demo(&example, duration, &out, !no_record),
+        Command::Identify {
+            bag,
+            config,
+            output,
+            data,
+            state_topic,
+            command_topic,
+            json,
+        } => run_identify(
+            &bag,
+            &config,
+            &output,
+            data,
+            state_topic,
+            command_topic,
+            json.as_deref(),
+        ),
+        Command::Plot { bag, output, title } => run_plot(&bag, &output, title.as_deref()),
         Command::BenchTimer {
             rate,
             duration,
@@ -402,6 +479,7 @@ fn run_controller(
     dur: Option<f64>,
     summary: Option<&Path>,
     trace: Option<&Path>,
+    record: Option<&Path>,
     progress: bool,
     autostart: bool,
     ros_args: &[String],
@@ -428,6 +506,7 @@ fn run_controller(
         trace: trace.is_some(),
         remaps,
         autostart,
+        record: record.map(Path::to_path_buf),
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;
@@ -458,6 +537,7 @@ fn run_plant(
     clock: bool,
     speed: f64,
     lockstep: bool,
+    record: Option<&Path>,
     ros_args: &[String],
 ) -> Result<()> {
     if lockstep && !clock {
@@ -476,6 +556,7 @@ fn run_plant(
         clock,
         speed,
         lockstep,
+        record: record.map(Path::to_path_buf),
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;
@@ -493,7 +574,7 @@ const DEMO_EXAMPLES: &[(&str, &str)] = &[
     ("diff_drive", include_str!("../config/diff_drive.yaml")),
 ];
 
-fn run_demo(example: &str, dur: f64, out: &Path) -> Result<()> {
+fn run_demo(example: &str, dur: f64, out: &Path, record: bool) -> Result<()> {
     let Some((_, text)) = DEMO_EXAMPLES.iter().find(|(n, _)| *n == example) else {
         bail!(
             "unknown example {example} (known: {})",
@@ -514,6 +595,7 @@ fn run_demo(example: &str, dur: f64, out: &Path) -> Result<()> {
     let exe = std::env::current_exe()?;
     let summary = out.join("summary.json");
     let trace = out.join("trace.json");
+    let bag = out.join("run.mcap");
     let _ = std::fs::remove_file(&summary);
     println!(
         "knr demo {example}: plant + controller over DDS for {dur} s (outputs in {})",
@@ -525,16 +607,19 @@ fn run_demo(example: &str, dur: f64, out: &Path) -> Result<()> {
         .args(["--duration", &format!("{}", dur + 5.0)])
         .spawn()
         .context("starting knr plant")?;
-    let status = std::process::Command::new(&exe)
+    let mut controller = std::process::Command::new(&exe);
+    controller
         .args(["controller", "--progress", "--config"])
         .arg(&config)
         .args(["--duration", &format!("{dur}")])
         .arg("--summary")
-        .arg(&summary)
-        .arg("--trace")
-        .arg(&trace)
-        .status()
-        .context("starting knr controller");
+        .arg(&summary);
+    if record {
+        controller.arg("--record").arg(&bag);
+    } else {
+        controller.arg("--trace").arg(&trace);
+    }
+    let status = controller.status().context("starting knr controller");
     // stop the plant (SIGTERM, then wait)
     let _ = std::process::Command::new("kill")
         .args(["-TERM", &plant.id().to_string()])
@@ -544,13 +629,92 @@ fn run_demo(example: &str, dur: f64, out: &Path) -> Result<()> {
     if !status.success() {
         bail!("knr controller exited with {status}");
     }
-    let tf: TraceFile = serde_json::from_str(
-        &std::fs::read_to_string(&trace).with_context(|| format!("reading {}", trace.display()))?,
-    )?;
     let png = out.join("tracking.png");
-    trace_figure(&png, &format!("knr demo {example} over DDS"), &tf)?;
+    let title = format!("knr demo {example} over DDS");
+    if record {
+        let b = knr::record::Bag::open(&bag)?;
+        knr::record::figure::figure(&b, &png, &title)?;
+        println!(
+            "wrote {}, {}, {}",
+            summary.display(),
+            bag.display(),
+            png.display()
+        );
+    } else {
+        let tf: TraceFile = serde_json::from_str(
+            &std::fs::read_to_string(&trace)
+                .with_context(|| format!("reading {}", trace.display()))?,
+        )?;
+        trace_figure(&png, &title, &tf)?;
+        println!("wrote {}, {}", summary.display(), png.display());
+    }
     let _ = cfg;
-    println!("wrote {}, {}", summary.display(), png.display());
+    Ok(())
+}
+
+fn run_identify(
+    bag: &Path,
+    config: &Path,
+    output: &Path,
+    data: Option<DataArg>,
+    state_topic: Option<String>,
+    command_topic: Option<String>,
+    json: Option<&Path>,
+) -> Result<()> {
+    use knr::record::identify::{identify, DataChoice, IdentifyOptions};
+    let cfg = Config::load(config)?;
+    let b = knr::record::Bag::open(bag)?;
+    if let Some(why) = &b.recovered {
+        eprintln!(
+            "{}: incomplete file ({why}); using the {} messages of its complete chunks",
+            bag.display(),
+            b.messages.len()
+        );
+    }
+    let opts = IdentifyOptions {
+        state_topic,
+        command_topic,
+        data: data.map(|d| match d {
+            DataArg::Last => DataChoice::Last,
+            DataArg::All => DataChoice::All,
+        }),
+    };
+    let (model, report) = identify(&b, &cfg, &opts)?;
+    write_file(output, &model.to_yaml()?)?;
+    let text = serde_json::to_string_pretty(&report)? + "\n";
+    print!("{text}");
+    if let Some(p) = json {
+        write_file(p, &text)?;
+    }
+    eprintln!(
+        "wrote {} ({} basis functions, {} pairs, condition number {:.3e})",
+        output.display(),
+        model.dim(),
+        report.pairs,
+        report.condition_number
+    );
+    Ok(())
+}
+
+fn run_plot(bag: &Path, output: &Path, title: Option<&str>) -> Result<()> {
+    let b = knr::record::Bag::open(bag)?;
+    if let Some(why) = &b.recovered {
+        eprintln!("{}: incomplete file ({why}); plotting its complete chunks", bag.display());
+    }
+    let name = bag
+        .file_name()
+        .map(|f| f.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let title = title.map(str::to_string).unwrap_or_else(|| format!("knr: {name}"));
+    let r = knr::record::figure::figure(&b, output, &title)?;
+    println!(
+        "wrote {} ({} status samples, {} state samples, {} models, {:.1} s)",
+        output.display(),
+        r.status_samples,
+        r.state_samples,
+        r.models,
+        r.duration_s
+    );
     Ok(())
 }
 

@@ -285,6 +285,7 @@ fn render_panels(
     panels: &[PanelSpec],
     shades: &[Shade],
     marks: &[f64],
+    mark_label: &str,
 ) -> Result<(), PlotError> {
     ensure_font().map_err(|e| draw_err(path, e))?;
     if panels.is_empty() {
@@ -365,9 +366,10 @@ fn render_panels(
                 });
             }
         }
+        let mut mark_labelled = false;
         for &m in marks {
             if m.is_finite() && (t0..=t1).contains(&m) {
-                chart
+                let anno = chart
                     .draw_series(DashedLineSeries::new(
                         vec![(m, y0), (m, y1)],
                         6,
@@ -375,6 +377,12 @@ fn render_panels(
                         MARK.stroke_width(2),
                     ))
                     .map_err(|e| draw_err(path, e))?;
+                if !mark_label.is_empty() && !mark_labelled {
+                    mark_labelled = true;
+                    anno.label(mark_label).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 24, y)], MARK.stroke_width(2))
+                    });
+                }
             }
         }
         for l in &panel.lines {
@@ -382,7 +390,9 @@ fn render_panels(
             draw_line(&mut chart, pts, &l.label, l.color, l.dashed)
                 .map_err(|e| draw_err(path, e))?;
         }
-        let has_legend = !labelled.is_empty() || panel.lines.iter().any(|l| !l.label.is_empty());
+        let has_legend = !labelled.is_empty()
+            || mark_labelled
+            || panel.lines.iter().any(|l| !l.label.is_empty());
         if has_legend {
             draw_legend(&mut chart).map_err(|e| draw_err(path, e))?;
         }
@@ -404,37 +414,21 @@ pub fn panels_figure(
     shades: &[Shade],
     marks: &[f64],
 ) -> Result<(), PlotError> {
-    let specs: Vec<PanelSpec> = panels
-        .iter()
-        .map(|p| {
-            let (mut solid, mut dashed) = (0, 0);
-            let lines = p
-                .series
-                .iter()
-                .map(|s| {
-                    let color = if s.dashed {
-                        dashed += 1;
-                        DASHED[(dashed - 1) % DASHED.len()]
-                    } else {
-                        solid += 1;
-                        SOLID[(solid - 1) % SOLID.len()]
-                    };
-                    Line {
-                        label: s.label.clone(),
-                        t: s.t,
-                        v: s.v.clone(),
-                        dashed: s.dashed,
-                        color,
-                    }
-                })
-                .collect();
-            PanelSpec {
-                y_label: p.y_label.to_string(),
-                lines,
-            }
-        })
-        .collect();
-    render_panels(path, title, &specs, shades, marks)
+    let specs = panel_specs(panels);
+    render_panels(path, title, &specs, shades, marks, "")
+}
+
+/// [`panels_figure`] with a legend entry `mark_label` for the vertical marks.
+pub fn panels_figure_marked(
+    path: &Path,
+    title: &str,
+    panels: &[Panel],
+    shades: &[Shade],
+    marks: &[f64],
+    mark_label: &str,
+) -> Result<(), PlotError> {
+    let specs = panel_specs(panels);
+    render_panels(path, title, &specs, shades, marks, mark_label)
 }
 
 /// Component `c` of a row-major signal with `dim` components per sample, one value per sample
@@ -547,7 +541,7 @@ pub fn tracking_figure(
             lines: bottom,
         },
     ];
-    render_panels(path, title, &panels, &[], &[])
+    render_panels(path, title, &panels, &[], &[], "")
 }
 
 /// Label, points, dashed, colour.
@@ -885,4 +879,37 @@ mod tests {
         assert_eq!(tick_label(-2.22e-16, 2.0), "0");
         assert_eq!(tick_label(1e7, 1e8), "1.00e7");
     }
+}
+
+fn panel_specs<'a>(panels: &'a [Panel<'a>]) -> Vec<PanelSpec<'a>> {
+    panels
+        .iter()
+        .map(|p| {
+            let (mut solid, mut dashed) = (0, 0);
+            let lines = p
+                .series
+                .iter()
+                .map(|s| {
+                    let color = if s.dashed {
+                        dashed += 1;
+                        DASHED[(dashed - 1) % DASHED.len()]
+                    } else {
+                        solid += 1;
+                        SOLID[(solid - 1) % SOLID.len()]
+                    };
+                    Line {
+                        label: s.label.clone(),
+                        t: s.t,
+                        v: s.v.clone(),
+                        dashed: s.dashed,
+                        color,
+                    }
+                })
+                .collect();
+            PanelSpec {
+                y_label: p.y_label.to_string(),
+                lines,
+            }
+        })
+        .collect()
 }

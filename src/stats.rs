@@ -155,6 +155,25 @@ pub struct SummaryDetails {
     pub resets: u64,
     /// Samples used for the settled MSE.
     pub settled_samples: u64,
+    /// Messages published per topic (successful `publish` calls).
+    #[serde(default)]
+    pub published: Published,
+    /// The recording (`--record`), when there was one.
+    #[serde(default)]
+    pub recording: Option<crate::record::RecordStats>,
+}
+
+/// Messages a controller published, per topic.
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize, PartialEq)]
+pub struct Published {
+    /// `command`.
+    pub command: u64,
+    /// `status`.
+    pub status: u64,
+    /// `model`.
+    pub model: u64,
+    /// `/diagnostics`.
+    pub diagnostics: u64,
 }
 
 impl Summary {
@@ -199,6 +218,8 @@ impl Summary {
                 model_version,
                 resets: counters.resets,
                 settled_samples: tracking.count_settled,
+                published: Published::default(),
+                recording: None,
             },
         }
     }

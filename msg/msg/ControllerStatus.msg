@@ -17,6 +17,8 @@ uint8 step_status
 
 float64 t_track             # s since the track phase began (the reference clock)
 float64[] state             # the state the tick used, n values
+float64[] output            # y = h(x) of that state, k values
+float64[] setpoint          # r(t), k values (what the output should be now)
 float64[] reference         # r(t + T), k values
 float64[] prediction        # g(x, u), k values
 float64[] command           # the published command, m values

@@ -17,6 +17,7 @@ use super::RosError;
 use crate::config::{Config, Trigger};
 use crate::koopman::KoopmanModel;
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
+use crate::record::{ChannelId, Recorder};
 use crate::stats::{LoopStats, Summary};
 use futures::StreamExt;
 use ros2_client::{
@@ -48,6 +49,8 @@ pub struct ControllerOptions {
     /// Configure and activate at start (REP-2006 managed node), default true; otherwise the
     /// node waits unconfigured for `ros2 lifecycle set`.
     pub autostart: bool,
+    /// Record every topic of the node into this MCAP file (rosbag2 profile).
+    pub record: Option<std::path::PathBuf>,
 }
 
 impl Default for ControllerOptions {
@@ -61,6 +64,7 @@ impl Default for ControllerOptions {
             trace: false,
             remaps: Vec::new(),
             autostart: true,
+            record: None,
         }
     }
 }
@@ -113,6 +117,7 @@ pub struct ControllerNode {
     reset_client: Option<Client<ResetStateRequest, ResetStateResponse>>,
     param_srv: ParamServers,
     clock_sub: Option<Subscription<Clock>>,
+    recorder: Option<Recorder>,
 }
 
 type Srv<Q, P> = ros2_client::Server<Q, P>;
@@ -245,24 +250,52 @@ impl ControllerNode {
         let reference_sub = node.create_subscription(&t, Some(ref_qos))?;
         let cmd_qos = qos::command_publisher(&q.command);
         let t = node.create_topic(&names.name("command")?, arr, &cmd_qos)?;
-        let command_pub = node.create_publisher(&t, Some(cmd_qos))?;
+        let command_pub = node.create_publisher(&t, Some(cmd_qos.clone()))?;
         let sq = qos::status_publisher(&q.status);
         let t = node.create_topic(
             &names.name("status")?,
             msgs::types::controller_status(),
             &sq,
         )?;
-        let status_pub = node.create_publisher(&t, Some(sq))?;
+        let status_pub = node.create_publisher(&t, Some(sq.clone()))?;
         let mq = qos::model_publisher(&q.model);
         let t = node.create_topic(&names.name("model")?, msgs::types::koopman_model(), &mq)?;
-        let model_pub = node.create_publisher(&t, Some(mq))?;
+        let model_pub = node.create_publisher(&t, Some(mq.clone()))?;
         let dq = qos::diagnostics_publisher(&q.diagnostics);
         let t = node.create_topic(
             &names.name("/diagnostics")?,
             msgs::types::diagnostic_array(),
             &dq,
         )?;
-        let diagnostics_pub = node.create_publisher(&t, Some(dq))?;
+        let diagnostics_pub = node.create_publisher(&t, Some(dq.clone()))?;
+        let recorder = match &opts.record {
+            Some(path) => {
+                use crate::record::{ChannelSpec, MsgType};
+                let spec = |rel: &str, msg, q: &ros2_client::QosProfile| ChannelSpec {
+                    topic: names.resolve(rel),
+                    msg,
+                    qos: qos::describe(q),
+                };
+                let none = crate::config::QosOverride::default();
+                // in the order of the REC_* ids; state and reference as their usual
+                // publishers offer them (knr plant, `ros2 topic pub`)
+                let channels = vec![
+                    spec("state", MsgType::Float64MultiArray, &qos::state_publisher(&none)),
+                    spec("reference", MsgType::Float64MultiArray, &ref_qos_offered()),
+                    spec("command", MsgType::Float64MultiArray, &cmd_qos),
+                    spec("status", MsgType::ControllerStatus, &sq),
+                    spec("model", MsgType::KoopmanModel, &mq),
+                    spec("/diagnostics", MsgType::DiagnosticArray, &dq),
+                ];
+                Some(super::start_recording(
+                    path,
+                    cfg,
+                    &node.fully_qualified_name(),
+                    channels,
+                )?)
+            }
+            None => None,
+        };
         let clock_sub = if cfg.use_sim_time {
             // ROS 2 publishes rosgraph_msgs/msg/Clock; ros2-client's own sim time subscribes
             // builtin_interfaces/Time, which DDS would not match (DESIGN.md section 9)
@@ -299,6 +332,7 @@ impl ControllerNode {
             reset_client,
             param_srv,
             clock_sub,
+            recorder,
         })
     }
 
@@ -323,6 +357,7 @@ impl ControllerNode {
             reset_client,
             param_srv,
             clock_sub,
+            recorder,
         } = self;
         let mut params = super::params::Params::new(&cfg);
         let name = node.fully_qualified_name();
@@ -387,6 +422,8 @@ impl ControllerNode {
             pending_state: None,
             last_state_clock: None,
             last_state_x: None,
+            rec: recorder,
+            published: crate::stats::Published::default(),
         };
         if opts.trace {
             let rows = opts
@@ -397,12 +434,8 @@ impl ControllerNode {
             lp.trace.reserve(rows);
         }
         lp.cmd.data = vec![0.0; cfg.plant.m()];
-        if lp.core.model().is_some() {
-            publish_model(
-                &lp.model_pub,
-                lp.core.model().unwrap(),
-                lp.core.model_version(),
-            );
+        if let Some(m) = lp.core.model().cloned() {
+            lp.send_model(&m);
         }
         info!(node = %name, trigger = ?cfg.controller.trigger, rate_hz = cfg.controller.rate_hz, "controller running");
 
@@ -528,7 +561,8 @@ impl ControllerNode {
                     let now = Instant::now();
                     match r {
                         Ok(_) if !lp.active => {}
-                        Ok((msg, _)) if cfg.use_sim_time => {
+                        Ok((msg, info)) if cfg.use_sim_time => {
+                            lp.record_received(REC_STATE, info.source_timestamp().map(|ts| ts.to_nanos()), &msg);
                             // on ROS time a state is stamped with the /clock of its step: keep
                             // it until that clock is here (the two topics may arrive in either
                             // order); a repeat of the state already taken is dropped
@@ -540,7 +574,7 @@ impl ControllerNode {
                             } else if lp.last_tick_t.is_some() {
                                 // the plant says its state again: our command was lost (e.g.
                                 // sent before its reader matched); send the same one again
-                                let _ = lp.command_pub.publish(lp.cmd.clone());
+                                let _ = lp.send_command();
                             }
                         }
                         Ok((msg, info)) => {
@@ -548,6 +582,7 @@ impl ControllerNode {
                             // clock): the sample time is the receive time minus it, and the
                             // command is assumed to take as long back
                             let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                            lp.record_received(REC_STATE, source_ns, &msg);
                             let latency = source_ns
                                 .map(|ns| (super::system_time_ns() - ns) as f64 * 1e-9)
                                 .filter(|l| (0.0..0.05).contains(l));
@@ -584,7 +619,8 @@ impl ControllerNode {
                 }
                 Some(r) = refs.next() => {
                     match r {
-                        Ok((msg, _)) => {
+                        Ok((msg, info)) => {
+                            lp.record_received(REC_REFERENCE, info.source_timestamp().map(|ts| ts.to_nanos()), &msg);
                             if cfg.controller.reference.is_some() {
                                 lp.warn_budget.warn(&name, "reference topic ignored: the config sets controller.reference");
                             } else if let Err(e) = lp.core.on_reference(&msg.data) {
@@ -607,7 +643,7 @@ impl ControllerNode {
                             let model = lp.core.model().expect("accepted").clone();
                             debug!(node = %name, version = lp.core.model_version(), err_new = ?en, err_current = ?ec,
                                 cond = model.stats.condition_number, "model accepted");
-                            publish_model(&lp.model_pub, &model, lp.core.model_version());
+                            lp.send_model(&model);
                         }
                         Verdict::Rejected(why) => debug!(node = %name, %why, "model rejected"),
                     }
@@ -721,12 +757,12 @@ impl ControllerNode {
             .map(|j| 0.0f64.clamp(cfg.controller.u_min[j], cfg.controller.u_max[j]))
             .collect();
         lp.cmd.data.copy_from_slice(&safe);
-        let _ = lp.command_pub.publish(lp.cmd.clone());
+        let _ = lp.send_command();
         drop(job_tx);
         let _ = worker.join();
         let run_s = start.elapsed().as_secs_f64();
         let track_s = lp.track_began.map(|t| (run_s - t).max(0.0)).unwrap_or(0.0);
-        let summary = Summary::new(
+        let mut summary = Summary::new(
             &lp.stats,
             &lp.core.counters,
             &lp.core.tracking,
@@ -740,6 +776,16 @@ impl ControllerNode {
             track_s,
             lp.core.model_version(),
         );
+        summary.details.published = lp.published.clone();
+        if let Some(r) = lp.rec.take() {
+            let stats = r.finish();
+            match &stats.error {
+                Some(e) => warn!(node = %name, path = %stats.path, error = %e, "recording failed"),
+                None => info!(node = %name, path = %stats.path, messages = stats.messages.values().sum::<u64>(),
+                    dropped = stats.dropped, bytes = stats.bytes, "recording finished"),
+            }
+            summary.details.recording = Some(stats);
+        }
         info!(node = %name, ticks = summary.ticks, mse_settled = ?summary.tracking_mse_settled, "controller stopped");
         drop(node);
         ControllerRun {
@@ -750,10 +796,21 @@ impl ControllerNode {
     }
 }
 
-fn publish_model(p: &Publisher<KoopmanModelMsg>, model: &KoopmanModel, version: u32) {
-    if let Err(e) = p.publish(convert::model_msg(model, version)) {
-        warn!(error = ?e, "model publish failed");
-    }
+/// Channel ids of a controller's recording (the order of the channel list in `new`).
+const REC_STATE: ChannelId = ChannelId(0);
+const REC_REFERENCE: ChannelId = ChannelId(1);
+const REC_COMMAND: ChannelId = ChannelId(2);
+const REC_STATUS: ChannelId = ChannelId(3);
+const REC_MODEL: ChannelId = ChannelId(4);
+const REC_DIAGNOSTICS: ChannelId = ChannelId(5);
+
+/// The QoS `ros2 topic pub` offers on `reference` (Jazzy: reliable, volatile, depth 10).
+fn ref_qos_offered() -> ros2_client::QosProfile {
+    qos::reference_subscription(&Default::default())
+}
+
+fn stamp_ns(t: &super::msgs::Time) -> u64 {
+    (t.sec.max(0) as u64) * 1_000_000_000 + t.nanosec as u64
 }
 
 /// Rate-limits repeated warnings: the first 10, then one per 100.
@@ -806,6 +863,10 @@ struct Loop {
     last_state_clock: Option<f64>,
     /// Simulated time: the last state taken.
     last_state_x: Option<Vec<f64>>,
+    /// `--record`.
+    rec: Option<Recorder>,
+    /// Messages published per topic.
+    published: crate::stats::Published,
 }
 
 impl Loop {
@@ -836,7 +897,48 @@ impl Loop {
         for j in 0..self.cmd.data.len() {
             self.cmd.data[j] = 0.0f64.clamp(c.u_min[j], c.u_max[j]);
         }
-        let _ = self.command_pub.publish(self.cmd.clone());
+        let _ = self.send_command();
+    }
+
+    /// Publish `self.cmd` (and record it).
+    fn send_command(&mut self) -> Result<(), String> {
+        let r = self.command_pub.publish(self.cmd.clone());
+        let ok = r.is_ok();
+        if ok {
+            self.published.command += 1;
+        }
+        if let Some(rec) = self.rec.as_mut() {
+            let now = super::system_time_ns() as u64;
+            rec.record(REC_COMMAND, now, now, &self.cmd);
+        }
+        r.map_err(|e| format!("{e:?}"))
+    }
+
+    /// Publish a model (latched) and record it.
+    fn send_model(&mut self, model: &KoopmanModel) {
+        let msg = convert::model_msg(model, self.core.model_version());
+        if let Some(rec) = self.rec.as_mut() {
+            let now = super::system_time_ns() as u64;
+            rec.record(REC_MODEL, now, stamp_ns(&msg.header.stamp), &msg);
+        }
+        match self.model_pub.publish(msg) {
+            Ok(()) => self.published.model += 1,
+            Err(e) => warn!(error = ?e, "model publish failed"),
+        }
+    }
+
+    /// Record a received message (log time now; publish time the writer's source timestamp).
+    fn record_received<T: serde::Serialize>(
+        &mut self,
+        ch: ChannelId,
+        source_ns: Option<i64>,
+        msg: &T,
+    ) {
+        if let Some(rec) = self.rec.as_mut() {
+            let now = super::system_time_ns() as u64;
+            let sent = source_ns.map(|ns| ns.max(0) as u64).unwrap_or(now);
+            rec.record(ch, now, sent, msg);
+        }
     }
 
     fn secs(&self, t: Instant) -> f64 {
@@ -859,10 +961,11 @@ impl Loop {
             }
         }
         self.last_tick = Some(now);
-        let report = self.core.tick(t);
-        self.cmd.data.copy_from_slice(&report.u);
+        let u = &self.core.tick(t).u;
+        self.cmd.data.copy_from_slice(u);
         // publish first: the command is the latency-critical part
-        let published = self.command_pub.publish(self.cmd.clone());
+        let published = self.send_command();
+        let report = self.core.last_report();
         let compute = now.elapsed().as_secs_f64();
         self.stats.tick_compute.record_s(compute);
         if let Some(age) = report.state_age_s {
@@ -878,7 +981,7 @@ impl Loop {
         }
         if let Err(e) = published {
             self.warn_budget
-                .warn(&self.name, &format!("command publish failed: {e:?}"));
+                .warn(&self.name, &format!("command publish failed: {e}"));
         }
         let phase = report.phase;
         if self.last_phase != Some(phase) {
@@ -915,7 +1018,7 @@ impl Loop {
                 let out = crate::online::run_fit_job(job);
                 if self.core.finish_fit(t, out) == Verdict::Accepted {
                     if let Some(m) = self.core.model().cloned() {
-                        publish_model(&self.model_pub, &m, self.core.model_version());
+                        self.send_model(&m);
                     }
                 }
             } else if jobs.send(job).is_err() {
@@ -934,6 +1037,11 @@ impl Loop {
         s.t_track = 0.0;
         s.state.clear();
         s.state.extend_from_slice(core.state());
+        let last = core.last_report();
+        s.output.clear();
+        s.output.extend_from_slice(&last.output);
+        s.setpoint.clear();
+        s.setpoint.extend_from_slice(&last.reference_now);
         s.command.clear();
         s.command.extend_from_slice(core.command());
         s.ticks = core.counters.ticks;
@@ -955,8 +1063,13 @@ impl Loop {
         s.prediction.extend_from_slice(&r.4);
         s.message.clear();
         s.message.push_str(r.5);
-        if let Err(e) = self.status_pub.publish(s.clone()) {
-            debug!(error = ?e, "status publish failed");
+        if let Some(rec) = self.rec.as_mut() {
+            let now = super::system_time_ns() as u64;
+            rec.record(REC_STATUS, now, stamp_ns(&s.header.stamp), &*s);
+        }
+        match self.status_pub.publish(s.clone()) {
+            Ok(()) => self.published.status += 1,
+            Err(e) => debug!(error = ?e, "status publish failed"),
         }
     }
 
@@ -1054,8 +1167,13 @@ impl Loop {
                 values,
             }],
         };
-        if let Err(e) = self.diagnostics_pub.publish(msg) {
-            debug!(error = ?e, "diagnostics publish failed");
+        if let Some(rec) = self.rec.as_mut() {
+            let now = super::system_time_ns() as u64;
+            rec.record(REC_DIAGNOSTICS, now, stamp_ns(&msg.header.stamp), &msg);
+        }
+        match self.diagnostics_pub.publish(msg) {
+            Ok(()) => self.published.diagnostics += 1,
+            Err(e) => debug!(error = ?e, "diagnostics publish failed"),
         }
     }
 

@@ -30,6 +30,9 @@ pub enum RosError {
     /// The core refused the setup.
     #[error(transparent)]
     Online(#[from] crate::online::OnlineError),
+    /// The recording could not start.
+    #[error("--record: {0}")]
+    Record(#[from] crate::record::RecordError),
 }
 
 impl From<ros2_client::CreateError> for RosError {
@@ -96,4 +99,39 @@ mod tests {
         let n = topic_name("/", "state").unwrap();
         assert_eq!(format!("{n}"), "/state");
     }
+}
+
+/// Start recording `channels` into `path`, with a `knr` metadata record that names the node and
+/// the plant's states, inputs, outputs and units (for `knr plot` and `knr identify`) and holds
+/// every parameter (JSON).
+pub(crate) fn start_recording(
+    path: &std::path::Path,
+    cfg: &crate::config::Config,
+    node: &str,
+    channels: Vec<crate::record::ChannelSpec>,
+) -> Result<crate::record::Recorder, RosError> {
+    let json = |v: &[String]| serde_json::to_string(v).unwrap_or_default();
+    let (su, iu) = crate::plant::builtin_units(cfg.plant.model.name())
+        .map(|(s, i)| {
+            (
+                s.iter().map(|u| u.to_string()).collect::<Vec<_>>(),
+                i.iter().map(|u| u.to_string()).collect::<Vec<_>>(),
+            )
+        })
+        .unwrap_or_default();
+    let mut kv = std::collections::BTreeMap::new();
+    kv.insert("node".to_string(), node.to_string());
+    kv.insert("plant_model".to_string(), cfg.plant.model.name().to_string());
+    kv.insert("states".to_string(), json(&cfg.plant.states));
+    kv.insert("inputs".to_string(), json(&cfg.plant.inputs));
+    kv.insert("outputs".to_string(), json(&cfg.controller.outputs));
+    kv.insert("state_units".to_string(), json(&su));
+    kv.insert("input_units".to_string(), json(&iu));
+    kv.insert(
+        "parameters".to_string(),
+        serde_json::to_string(&cfg.to_params()).unwrap_or_default(),
+    );
+    let mut opts = crate::record::RecorderOptions::new(path, channels);
+    opts.metadata.insert("knr".to_string(), kv);
+    Ok(crate::record::Recorder::create(opts)?)
 }

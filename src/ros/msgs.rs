@@ -111,6 +111,10 @@ pub struct ControllerStatus {
     pub t_track: f64,
     /// State used.
     pub state: Vec<f64>,
+    /// y = h(x) of that state.
+    pub output: Vec<f64>,
+    /// r(t).
+    pub setpoint: Vec<f64>,
     /// r(t + T).
     pub reference: Vec<f64>,
     /// g(x, u).

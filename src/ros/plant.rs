@@ -41,6 +41,8 @@ pub struct PlantOptions {
     /// With `clock`: after each state, wait for a command before the next step (at most 1 s),
     /// so plant and controller advance in lockstep and a run is reproducible.
     pub lockstep: bool,
+    /// Record `state` (published) and `command` (received) into this MCAP file.
+    pub record: Option<std::path::PathBuf>,
 }
 
 impl Default for PlantOptions {
@@ -53,6 +55,7 @@ impl Default for PlantOptions {
             clock: false,
             speed: 1.0,
             lockstep: false,
+            record: None,
         }
     }
 }
@@ -83,6 +86,7 @@ pub struct PlantNode {
     reset_server: Server<ResetStateRequest, ResetStateResponse>,
     clock_pub: Option<Publisher<Clock>>,
     param_srv: super::params::ParamServices,
+    recorder: Option<crate::record::Recorder>,
 }
 
 impl PlantNode {
@@ -103,7 +107,7 @@ impl PlantNode {
         let arr = msgs::types::float64_multi_array();
         let sq = qos::state_publisher(&cfg.qos.state);
         let t = node.create_topic(&names.name("state")?, arr.clone(), &sq)?;
-        let state_pub = node.create_publisher(&t, Some(sq))?;
+        let state_pub = node.create_publisher(&t, Some(sq.clone()))?;
         let cq = qos::command_subscription(&cfg.qos.command);
         let t = node.create_topic(&names.name("command")?, arr, &cq)?;
         let command_sub = node.create_subscription(&t, Some(cq))?;
@@ -126,7 +130,33 @@ impl PlantNode {
             &names,
             super::controller::mapping(cfg.controller.service_mapping),
         )?;
+        let recorder = match &opts.record {
+            Some(path) => {
+                use crate::record::{ChannelSpec, MsgType};
+                let channels = vec![
+                    ChannelSpec {
+                        topic: names.resolve("state"),
+                        msg: MsgType::Float64MultiArray,
+                        qos: qos::describe(&sq),
+                    },
+                    ChannelSpec {
+                        topic: names.resolve("command"),
+                        msg: MsgType::Float64MultiArray,
+                        // as knr controller offers it
+                        qos: qos::describe(&qos::command_publisher(&Default::default())),
+                    },
+                ];
+                Some(super::start_recording(
+                    path,
+                    cfg,
+                    &node.fully_qualified_name(),
+                    channels,
+                )?)
+            }
+            None => None,
+        };
         Ok(Self {
+            recorder,
             param_srv,
             clock_pub,
             node,
@@ -151,6 +181,7 @@ impl PlantNode {
             reset_server,
             clock_pub,
             param_srv,
+            recorder,
         } = self;
         let mut params = super::params::Params::read_only(&cfg);
         let name = node.fully_qualified_name();
@@ -198,9 +229,14 @@ impl PlantNode {
             layout: Default::default(),
             data: vec![0.0; n],
         };
-        let mut publish = |x: &[f64], out: &mut PlantRun, rng: &mut ChaCha8Rng| {
+        let mut rec = recorder;
+        let mut publish = |x: &[f64], out: &mut PlantRun, rng: &mut ChaCha8Rng, rec: &mut Option<crate::record::Recorder>| {
             for i in 0..n {
                 msg.data[i] = x[i] + noise[i].map(|d| d.sample(rng)).unwrap_or(0.0);
+            }
+            if let Some(r) = rec.as_mut() {
+                let now = super::system_time_ns() as u64;
+                r.record(crate::record::ChannelId(0), now, now, &msg);
             }
             if let Err(e) = state_pub.publish(msg.clone()) {
                 warn!(node = %name, error = ?e, "state publish failed");
@@ -230,7 +266,7 @@ impl PlantNode {
                                 if since.elapsed() > Duration::from_millis(100) {
                                     let ns = (t_sim * 1e9).round() as i64;
                                     let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
-                                    publish(&sim.x, &mut out, &mut rng);
+                                    publish(&sim.x, &mut out, &mut rng, &mut rec);
                                     awaiting = Some(Instant::now());
                                 }
                                 continue;
@@ -251,13 +287,18 @@ impl PlantNode {
                         // a sensor with its own clock, whatever the wake-up latency
                         sim.advance_to(deadline.min(Instant::now()));
                     }
-                    publish(&sim.x, &mut out, &mut rng);
+                    publish(&sim.x, &mut out, &mut rng, &mut rec);
                     if clock_pub.is_some() {
                         awaiting = Some(Instant::now());
                     }
                 }
                 Some(r) = commands.next() => {
                     let now = Instant::now();
+                    if let (Some(rc), Ok((c, info))) = (rec.as_mut(), &r) {
+                        let t = super::system_time_ns() as u64;
+                        let sent = info.source_timestamp().map(|ts| ts.to_nanos().max(0) as u64).unwrap_or(t);
+                        rc.record(crate::record::ChannelId(1), t, sent, c);
+                    }
                     match r {
                         Ok((c, _)) if c.data.len() == m && c.data.iter().all(|v| v.is_finite()) => {
                             if clock_pub.is_none() {
@@ -305,6 +346,13 @@ impl PlantNode {
             }
         }
         out.state = sim.x.clone();
+        if let Some(r) = rec.take() {
+            let st = r.finish();
+            match &st.error {
+                Some(e) => warn!(node = %name, path = %st.path, error = %e, "recording failed"),
+                None => info!(node = %name, path = %st.path, messages = st.messages.values().sum::<u64>(), dropped = st.dropped, "recording finished"),
+            }
+        }
         info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, "plant stopped");
         out
     }

@@ -60,6 +60,18 @@ pub fn is_reliable(q: &QosProfile) -> bool {
     matches!(q.reliability, Reliability::Reliable { .. })
 }
 
+/// A profile as a recording describes it (`offered_qos_profiles`).
+pub fn describe(q: &QosProfile) -> crate::record::QosDesc {
+    crate::record::QosDesc {
+        reliable: is_reliable(q),
+        transient_local: q.durability == Durability::TransientLocal,
+        depth: match q.history {
+            History::KeepLast { depth } => depth.max(1),
+            History::KeepAll => 1000,
+        },
+    }
+}
+
 /// Controller: `state` subscription.
 pub fn state_subscription(o: &QosOverride) -> QosProfile {
     apply(base(false, false, 1), o)

@@ -75,6 +75,8 @@ class ControllerStatus(IdlStruct, typename="knr_msgs.msg.dds_.ControllerStatus_"
     step_status: uint8 = 0
     t_track: float64 = 0.0
     state: sequence[float64] = field(default_factory=list)
+    output: sequence[float64] = field(default_factory=list)
+    setpoint: sequence[float64] = field(default_factory=list)
     reference: sequence[float64] = field(default_factory=list)
     prediction: sequence[float64] = field(default_factory=list)
     command: sequence[float64] = field(default_factory=list)

@@ -1,0 +1,234 @@
+//! Reading a bag: every channel and message of an MCAP file, from a complete file or from the
+//! complete chunks of a truncated one.
+//!
+//! A file is read whole into memory (knr runs are tens of MB). When it has no valid summary
+//! (the writer was killed), the records are scanned from the start and reading stops at the
+//! first incomplete record: every chunk the writer had flushed is recovered, and
+//! [`Bag::recovered`] says why the rest is missing.
+
+use super::RecordError;
+use mcap::read::{LinearReader, MessageStream, Options};
+use mcap::records::Record;
+use serde::de::DeserializeOwned;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// A channel of a bag.
+#[derive(Clone, Debug)]
+pub struct BagChannel {
+    /// MCAP channel id.
+    pub id: u16,
+    /// Topic name.
+    pub topic: String,
+    /// Schema name (the ROS type, `pkg/msg/Type`), empty without a schema.
+    pub schema_name: String,
+    /// Schema encoding (`ros2msg`).
+    pub schema_encoding: String,
+    /// Message encoding (`cdr`).
+    pub message_encoding: String,
+    /// Channel metadata (`offered_qos_profiles`).
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// A message of a bag.
+#[derive(Clone, Debug)]
+pub struct BagMessage {
+    /// Index into [`Bag::channels`].
+    pub channel: usize,
+    /// Sequence number within its channel.
+    pub sequence: u32,
+    /// Log time (ns since the epoch): when it was received or sent.
+    pub log_time: u64,
+    /// Publish time (ns): the sender's time where known.
+    pub publish_time: u64,
+    /// Serialized bytes (CDR with its encapsulation header).
+    pub data: Vec<u8>,
+}
+
+/// An MCAP file in memory.
+#[derive(Clone, Debug)]
+pub struct Bag {
+    /// The file.
+    pub path: String,
+    /// MCAP profile (`ros2`).
+    pub profile: String,
+    /// Channels, in the order they appear.
+    pub channels: Vec<BagChannel>,
+    /// Messages, in file order.
+    pub messages: Vec<BagMessage>,
+    /// Metadata records (name -> key/values).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// `Some(reason)` when the file was incomplete and only its complete chunks were read.
+    pub recovered: Option<String>,
+}
+
+impl Bag {
+    /// Read a bag.
+    pub fn open(path: &Path) -> Result<Bag, RecordError> {
+        let name = path.display().to_string();
+        let buf = std::fs::read(path).map_err(|e| RecordError::Io(name.clone(), e.to_string()))?;
+        Self::from_bytes(&name, &buf)
+    }
+
+    /// Read a bag from its bytes (`name` for messages).
+    pub fn from_bytes(name: &str, buf: &[u8]) -> Result<Bag, RecordError> {
+        let mc = |e: mcap::McapError| RecordError::Mcap(name.to_string(), e.to_string());
+        if buf.len() < 8 || &buf[..8] != b"\x89MCAP0\r\n" {
+            return Err(RecordError::Content(
+                name.to_string(),
+                "not an MCAP file (bad magic)".into(),
+            ));
+        }
+        let complete = mcap::read::Summary::read(buf).ok().flatten().is_some();
+        let opts = if complete {
+            enumset::EnumSet::empty()
+        } else {
+            enumset::EnumSet::only(Options::IgnoreEndMagic)
+        };
+        let mut bag = Bag {
+            path: name.to_string(),
+            profile: String::new(),
+            channels: Vec::new(),
+            messages: Vec::new(),
+            metadata: BTreeMap::new(),
+            recovered: None,
+        };
+        // header and metadata records (outside chunks)
+        let mut stop: Option<String> = None;
+        for rec in LinearReader::new_with_options(buf, opts).map_err(mc)? {
+            match rec {
+                Ok(Record::Header(h)) => bag.profile = h.profile,
+                Ok(Record::Metadata(m)) => {
+                    bag.metadata.insert(m.name, m.metadata);
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    stop = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        let mut ids: BTreeMap<u16, usize> = BTreeMap::new();
+        for m in MessageStream::new_with_options(buf, opts).map_err(mc)? {
+            let m = match m {
+                Ok(m) => m,
+                Err(e) => {
+                    stop.get_or_insert(e.to_string());
+                    break;
+                }
+            };
+            let ch = &m.channel;
+            let idx = *ids.entry(ch.id).or_insert_with(|| {
+                bag.channels.push(BagChannel {
+                    id: ch.id,
+                    topic: ch.topic.clone(),
+                    schema_name: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                    schema_encoding: ch
+                        .schema
+                        .as_ref()
+                        .map(|s| s.encoding.clone())
+                        .unwrap_or_default(),
+                    message_encoding: ch.message_encoding.clone(),
+                    metadata: ch.metadata.clone(),
+                });
+                bag.channels.len() - 1
+            });
+            bag.messages.push(BagMessage {
+                channel: idx,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                data: m.data.into_owned(),
+            });
+        }
+        if !complete {
+            bag.recovered = Some(stop.unwrap_or_else(|| "no summary section".into()));
+        }
+        if bag.recovered.is_none() {
+            // channels without messages are listed in the summary
+            if let Ok(Some(s)) = mcap::read::Summary::read(buf) {
+                for (id, ch) in &s.channels {
+                    if !ids.contains_key(id) {
+                        ids.insert(*id, bag.channels.len());
+                        bag.channels.push(BagChannel {
+                            id: *id,
+                            topic: ch.topic.clone(),
+                            schema_name: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                            schema_encoding: ch
+                                .schema
+                                .as_ref()
+                                .map(|s| s.encoding.clone())
+                                .unwrap_or_default(),
+                            message_encoding: ch.message_encoding.clone(),
+                            metadata: ch.metadata.clone(),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(bag)
+    }
+
+    /// The channel on `topic`.
+    pub fn channel(&self, topic: &str) -> Option<usize> {
+        self.channels.iter().position(|c| c.topic == topic)
+    }
+
+    /// The one channel of type `schema` whose topic is `suffix` or ends with `/suffix`
+    /// (`state` finds `/knr/state` and `/robot1/state`). An error when none or several match.
+    pub fn find(&self, schema: &str, suffix: &str) -> Result<usize, RecordError> {
+        let hits: Vec<usize> = (0..self.channels.len())
+            .filter(|&i| {
+                let c = &self.channels[i];
+                c.schema_name == schema
+                    && (c.topic == suffix || c.topic.ends_with(&format!("/{suffix}")))
+            })
+            .collect();
+        match hits.as_slice() {
+            [i] => Ok(*i),
+            [] => Err(RecordError::Content(
+                self.path.clone(),
+                format!("no {schema} channel named .../{suffix}"),
+            )),
+            _ => Err(RecordError::Content(
+                self.path.clone(),
+                format!(
+                    "several {schema} channels end with /{suffix} ({}): name one",
+                    hits.iter()
+                        .map(|&i| self.channels[i].topic.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )),
+        }
+    }
+
+    /// Messages of one channel, in log-time order.
+    pub fn on(&self, channel: usize) -> Vec<&BagMessage> {
+        let mut v: Vec<&BagMessage> = self.messages.iter().filter(|m| m.channel == channel).collect();
+        v.sort_by_key(|m| m.log_time);
+        v
+    }
+
+    /// Decode a message as `T` (CDR, either byte order).
+    pub fn decode<T: DeserializeOwned>(&self, m: &BagMessage) -> Result<T, RecordError> {
+        let err = |why: String| {
+            RecordError::Decode(
+                self.path.clone(),
+                self.channels[m.channel].topic.clone(),
+                m.sequence,
+                why,
+            )
+        };
+        if m.data.len() < 4 {
+            return Err(err("shorter than the CDR header".into()));
+        }
+        let body = &m.data[4..];
+        let r = match m.data[1] {
+            0 => cdr_encoding::from_bytes::<T, byteorder::BigEndian>(body),
+            1 => cdr_encoding::from_bytes::<T, byteorder::LittleEndian>(body),
+            e => return Err(err(format!("unsupported encapsulation 0x{e:02x}"))),
+        };
+        r.map(|(v, _)| v).map_err(|e| err(e.to_string()))
+    }
+}

@@ -1,0 +1,417 @@
+//! The recorder: an MCAP file in the rosbag2 profile, written by its own thread.
+//!
+//! The control loop only serializes a message into a buffer taken from a pool and hands it to
+//! the writer thread through a bounded channel with `try_send`: a slow disk can fill the
+//! channel, and then the message is dropped and counted, but the tick never waits. Buffers come
+//! back to the pool after writing, so recording allocates nothing per message once warm.
+//!
+//! The writer finishes a chunk and flushes it to the file every `flush_period`, so a process
+//! killed with SIGKILL leaves every chunk up to the last flush readable
+//! ([`super::reader::Bag::open`] recovers them). A normal end (drop or [`Recorder::finish`])
+//! writes the summary, the indexes and the `rosbag2` metadata record, as `ros2 bag record`
+//! does.
+
+use super::schema::MsgType;
+use super::RecordError;
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// The CDR encapsulation header of little-endian plain CDR (`CDR_LE`), as rmw writes it.
+pub const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];
+
+/// The QoS a channel was offered with, as rosbag2 stores it (`offered_qos_profiles`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct QosDesc {
+    /// Reliable (else best effort).
+    pub reliable: bool,
+    /// Transient local (else volatile).
+    pub transient_local: bool,
+    /// History depth (keep last).
+    pub depth: usize,
+}
+
+impl QosDesc {
+    /// The rosbag2 (Jazzy, metadata version 9) YAML of a one-profile list: policy names as
+    /// strings, infinite durations as `RMW_DURATION_INFINITE`.
+    pub fn yaml(&self) -> String {
+        let inf = "\n    sec: 9223372036\n    nsec: 854775807";
+        format!(
+            "- history: keep_last\n  depth: {}\n  reliability: {}\n  durability: {}\n  deadline:{inf}\n  lifespan:{inf}\n  liveliness: automatic\n  liveliness_lease_duration:{inf}\n  avoid_ros_namespace_conventions: false",
+            self.depth,
+            if self.reliable { "reliable" } else { "best_effort" },
+            if self.transient_local { "transient_local" } else { "volatile" },
+        )
+    }
+}
+
+/// One channel of a recording.
+#[derive(Clone, Debug)]
+pub struct ChannelSpec {
+    /// Fully qualified topic name (`/knr/state`).
+    pub topic: String,
+    /// Message type.
+    pub msg: MsgType,
+    /// Offered QoS.
+    pub qos: QosDesc,
+}
+
+/// Settings of a recording.
+#[derive(Clone, Debug)]
+pub struct RecorderOptions {
+    /// The `.mcap` file (created or truncated).
+    pub path: PathBuf,
+    /// The channels, in id order.
+    pub channels: Vec<ChannelSpec>,
+    /// Messages the channel to the writer holds (default 8192): at 1 kHz with four topics a
+    /// two-second stall of the disk.
+    pub queue: usize,
+    /// Finish and flush a chunk at least this often (default 1 s): what a SIGKILL can lose.
+    pub flush_period: Duration,
+    /// Extra MCAP metadata records written at the start (name -> key/values), e.g. `knr` with
+    /// the config text.
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+impl RecorderOptions {
+    /// Defaults for `path` and `channels`.
+    pub fn new(path: impl Into<PathBuf>, channels: Vec<ChannelSpec>) -> Self {
+        Self {
+            path: path.into(),
+            channels,
+            queue: 8192,
+            flush_period: Duration::from_secs(1),
+            metadata: BTreeMap::new(),
+        }
+    }
+}
+
+/// A channel of a [`Recorder`] (index into [`RecorderOptions::channels`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChannelId(pub usize);
+
+/// What a finished recording holds.
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize, PartialEq)]
+pub struct RecordStats {
+    /// The file.
+    pub path: String,
+    /// Messages written per topic.
+    pub messages: BTreeMap<String, u64>,
+    /// Messages dropped because the writer was behind (the channel was full) or had failed.
+    pub dropped: u64,
+    /// Chunks written.
+    pub chunks: u64,
+    /// File size (bytes).
+    pub bytes: u64,
+    /// The first write error, if any (the rest of the run was then dropped).
+    pub error: Option<String>,
+}
+
+struct Item {
+    channel: u16,
+    sequence: u32,
+    log_time: u64,
+    publish_time: u64,
+    data: Vec<u8>,
+}
+
+/// Records messages into an MCAP file off the caller's thread (see the module docs).
+pub struct Recorder {
+    tx: Option<SyncSender<Item>>,
+    pool: Receiver<Vec<u8>>,
+    sequences: Vec<u32>,
+    dropped: Arc<AtomicU64>,
+    thread: Option<JoinHandle<RecordStats>>,
+    path: PathBuf,
+}
+
+impl Recorder {
+    /// Create the file and write its header, schemas and channels; start the writer thread.
+    pub fn create(opts: RecorderOptions) -> Result<Self, RecordError> {
+        let path = opts.path.clone();
+        let io = |e: std::io::Error| RecordError::Io(path.display().to_string(), e.to_string());
+        let mc = |e: mcap::McapError| RecordError::Mcap(path.display().to_string(), e.to_string());
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let file = File::create(&path).map_err(io)?;
+        let mut w = WriteOptions::new()
+            .profile("ros2")
+            .library(format!("knr {}", env!("CARGO_PKG_VERSION")))
+            .compression(Some(Compression::Zstd))
+            .compression_level(1)
+            .compression_threads(0)
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .map_err(mc)?;
+        let mut schemas: BTreeMap<&str, u16> = BTreeMap::new();
+        let mut ids = Vec::with_capacity(opts.channels.len());
+        for c in &opts.channels {
+            let sid = match schemas.get(c.msg.name()) {
+                Some(&id) => id,
+                None => {
+                    let id = w
+                        .add_schema(c.msg.name(), "ros2msg", c.msg.definition().as_bytes())
+                        .map_err(mc)?;
+                    schemas.insert(c.msg.name(), id);
+                    id
+                }
+            };
+            let mut meta = BTreeMap::new();
+            meta.insert("offered_qos_profiles".to_string(), c.qos.yaml());
+            ids.push(w.add_channel(sid, &c.topic, "cdr", &meta).map_err(mc)?);
+        }
+        for (name, kv) in &opts.metadata {
+            w.write_metadata(&Metadata {
+                name: name.clone(),
+                metadata: kv.clone(),
+            })
+            .map_err(mc)?;
+        }
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(opts.queue.max(1));
+        let (pool_tx, pool) = std::sync::mpsc::sync_channel::<Vec<u8>>(opts.queue.max(1));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let d2 = dropped.clone();
+        let channels = opts.channels.clone();
+        let flush = opts.flush_period;
+        let p2 = path.clone();
+        let thread = std::thread::Builder::new()
+            .name("knr-record".into())
+            .spawn(move || write_loop(w, rx, pool_tx, d2, channels, ids, flush, p2))
+            .map_err(io)?;
+        Ok(Self {
+            tx: Some(tx),
+            pool,
+            sequences: vec![0; opts.channels.len()],
+            dropped,
+            thread: Some(thread),
+            path,
+        })
+    }
+
+    /// Record `msg` on `channel` with `log_time` (receive or publish time, ns since the epoch)
+    /// and `publish_time` (the message's own time where it has one, else `log_time`). Never
+    /// blocks; returns false when the message was dropped (counted in [`Recorder::dropped`]).
+    pub fn record<T: Serialize>(
+        &mut self,
+        channel: ChannelId,
+        log_time: u64,
+        publish_time: u64,
+        msg: &T,
+    ) -> bool {
+        let Some(tx) = &self.tx else { return false };
+        let mut data = self.pool.try_recv().unwrap_or_default();
+        data.clear();
+        data.extend_from_slice(&CDR_LE_HEADER);
+        if cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut data, msg).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
+        let seq = &mut self.sequences[channel.0];
+        *seq = seq.wrapping_add(1);
+        let item = Item {
+            channel: channel.0 as u16,
+            sequence: *seq,
+            log_time,
+            publish_time,
+            data,
+        };
+        match tx.try_send(item) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Messages dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Write everything queued, then the summary and indexes; close the file.
+    pub fn finish(mut self) -> RecordStats {
+        self.close()
+    }
+
+    fn close(&mut self) -> RecordStats {
+        drop(self.tx.take());
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(stats)) => stats,
+            Some(Err(_)) => RecordStats {
+                path: self.path.display().to_string(),
+                error: Some("the writer thread panicked".into()),
+                dropped: self.dropped(),
+                ..Default::default()
+            },
+            None => RecordStats::default(),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if self.thread.is_some() {
+            let _ = self.close();
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_loop(
+    mut w: Writer<BufWriter<File>>,
+    rx: Receiver<Item>,
+    pool: SyncSender<Vec<u8>>,
+    dropped: Arc<AtomicU64>,
+    channels: Vec<ChannelSpec>,
+    ids: Vec<u16>,
+    flush_period: Duration,
+    path: PathBuf,
+) -> RecordStats {
+    crate::record::set_background_priority();
+    let mut counts = vec![0u64; channels.len()];
+    let mut error: Option<String> = None;
+    let mut chunks = 0u64;
+    let mut dirty = false;
+    let mut next_flush = Instant::now() + flush_period;
+    let (mut t_first, mut t_last) = (u64::MAX, 0u64);
+    loop {
+        let wait = next_flush.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok(item) => {
+                if error.is_none() {
+                    let header = MessageHeader {
+                        channel_id: ids[item.channel as usize],
+                        sequence: item.sequence,
+                        log_time: item.log_time,
+                        publish_time: item.publish_time,
+                    };
+                    match w.write_to_known_channel(&header, &item.data) {
+                        Ok(()) => {
+                            counts[item.channel as usize] += 1;
+                            t_first = t_first.min(item.log_time);
+                            t_last = t_last.max(item.log_time);
+                            dirty = true;
+                        }
+                        Err(e) => error = Some(e.to_string()),
+                    }
+                }
+                if error.is_some() {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                let _ = pool.try_send(item.data);
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if Instant::now() >= next_flush {
+            next_flush = Instant::now() + flush_period;
+            if dirty && error.is_none() {
+                match w.flush() {
+                    Ok(()) => chunks += 1,
+                    Err(e) => error = Some(e.to_string()),
+                }
+                dirty = false;
+            }
+        }
+    }
+    if dirty {
+        chunks += 1;
+    }
+    let file_name = path
+        .file_name()
+        .map(|f| f.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if t_first == u64::MAX {
+        t_first = 0;
+    }
+    if error.is_none() {
+        let mut kv = BTreeMap::new();
+        kv.insert(
+            "serialized_metadata".to_string(),
+            bag_metadata_yaml(&file_name, &channels, &counts, t_first, t_last),
+        );
+        kv.insert("ROS_DISTRO".to_string(), "jazzy".to_string());
+        let finished = w
+            .write_metadata(&Metadata {
+                name: "rosbag2".into(),
+                metadata: kv,
+            })
+            .and_then(|_| w.finish().map(|_| ()));
+        if let Err(e) = finished {
+            error = Some(e.to_string());
+        }
+    }
+    let inner = w.into_inner();
+    match inner.into_inner() {
+        Ok(f) => {
+            if let Err(e) = f.sync_all() {
+                error.get_or_insert(e.to_string());
+            }
+        }
+        Err(e) => {
+            error.get_or_insert(e.error().to_string());
+        }
+    }
+    RecordStats {
+        path: path.display().to_string(),
+        messages: channels
+            .iter()
+            .zip(&counts)
+            .map(|(c, n)| (c.topic.clone(), *n))
+            .collect(),
+        dropped: dropped.load(Ordering::Relaxed),
+        chunks,
+        bytes: std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0),
+        error,
+    }
+}
+
+/// rosbag2's `metadata.yaml` content (version 9), which `ros2 bag record` also stores in the
+/// MCAP file as the `rosbag2` metadata record.
+fn bag_metadata_yaml(
+    file: &str,
+    channels: &[ChannelSpec],
+    counts: &[u64],
+    t0: u64,
+    t1: u64,
+) -> String {
+    let total: u64 = counts.iter().sum();
+    let duration = t1.saturating_sub(t0);
+    let mut s = String::new();
+    s.push_str("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n");
+    s.push_str(&format!(
+        "  duration:\n    nanoseconds: {duration}\n  starting_time:\n    nanoseconds_since_epoch: {t0}\n  message_count: {total}\n  topics_with_message_count:\n"
+    ));
+    for (c, n) in channels.iter().zip(counts) {
+        let qos: String = c
+            .qos
+            .yaml()
+            .lines()
+            .map(|l| format!("          {l}\n"))
+            .collect();
+        s.push_str(&format!(
+            "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        offered_qos_profiles:\n{qos}        type_description_hash: \"\"\n      message_count: {n}\n",
+            c.topic,
+            c.msg.name()
+        ));
+    }
+    s.push_str(&format!(
+        "  compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {file}\n  files:\n    - path: {file}\n      starting_time:\n        nanoseconds_since_epoch: {t0}\n      duration:\n        nanoseconds: {duration}\n      message_count: {total}\n  custom_data: ~\n  ros_distro: jazzy\n"
+    ));
+    s
+}
