@@ -232,3 +232,119 @@ impl Bag {
         r.map(|(v, _)| v).map_err(|e| err(e.to_string()))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::writer::{ChannelSpec, QosDesc, Recorder, RecorderOptions};
+    use super::super::MsgType;
+    use super::*;
+    use crate::ros::msgs::{ControllerStatus, Float64MultiArray};
+    use rand::{Rng, SeedableRng};
+
+    fn channels() -> Vec<ChannelSpec> {
+        let q = QosDesc {
+            reliable: true,
+            transient_local: false,
+            depth: 1,
+        };
+        vec![
+            ChannelSpec {
+                topic: "/knr/state".into(),
+                msg: MsgType::Float64MultiArray,
+                qos: q,
+            },
+            ChannelSpec {
+                topic: "/knr/status".into(),
+                msg: MsgType::ControllerStatus,
+                qos: q,
+            },
+        ]
+    }
+
+    fn record(path: &Path, count: u64, finish: bool) -> Option<Vec<u8>> {
+        let mut opts = RecorderOptions::new(path, channels());
+        // a chunk per flush: flush often so that the file has many chunks
+        opts.flush_period = std::time::Duration::from_millis(1);
+        let mut r = Recorder::create(opts).unwrap();
+        for k in 0..count {
+            let x = Float64MultiArray {
+                layout: Default::default(),
+                data: vec![k as f64, -(k as f64)],
+            };
+            assert!(r.record(super::super::ChannelId(0), 1000 + k, 999 + k, &x));
+            let s = ControllerStatus {
+                phase: (k % 3) as u8,
+                message: format!("tick {k}"),
+                ..Default::default()
+            };
+            assert!(r.record(super::super::ChannelId(1), 1000 + k, 1000 + k, &s));
+            if k % 50 == 49 {
+                std::thread::sleep(std::time::Duration::from_millis(3));
+            }
+        }
+        if finish {
+            let st = r.finish();
+            assert_eq!(st.error, None);
+            assert_eq!(st.messages["/knr/state"], count);
+            assert_eq!(st.dropped, 0);
+            None
+        } else {
+            // what a SIGKILL leaves: the bytes on disk before the summary is written
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            let bytes = std::fs::read(path).unwrap();
+            std::mem::forget(r);
+            Some(bytes)
+        }
+    }
+
+    #[test]
+    fn a_finished_recording_reads_back_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.mcap");
+        record(&p, 500, true);
+        let bag = Bag::open(&p).unwrap();
+        assert_eq!(bag.profile, "ros2");
+        assert!(bag.recovered.is_none());
+        assert_eq!(bag.channels.len(), 2);
+        let st = bag.find("std_msgs/msg/Float64MultiArray", "state").unwrap();
+        let msgs = bag.on(st);
+        assert_eq!(msgs.len(), 500);
+        for (k, m) in msgs.iter().enumerate() {
+            assert_eq!(m.sequence, k as u32 + 1);
+            assert_eq!(m.log_time, 1000 + k as u64);
+            assert_eq!(m.publish_time, 999 + k as u64);
+            let x: Float64MultiArray = bag.decode(m).unwrap();
+            assert_eq!(x.data, vec![k as f64, -(k as f64)]);
+        }
+        let sc = bag.find("knr_msgs/msg/ControllerStatus", "status").unwrap();
+        let s: ControllerStatus = bag.decode(bag.on(sc)[7]).unwrap();
+        assert_eq!((s.phase, s.message.as_str()), (1, "tick 7"));
+        assert!(bag.metadata.contains_key("rosbag2"));
+        assert!(bag.metadata["rosbag2"]["serialized_metadata"].contains("message_count: 1000"));
+    }
+
+    #[test]
+    fn a_killed_recording_gives_back_every_complete_chunk() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("k.mcap");
+        let bytes = record(&p, 400, false).unwrap();
+        let full = Bag::from_bytes("k", &bytes).unwrap();
+        assert!(full.recovered.is_some());
+        assert!(full.messages.len() >= 2, "{} messages on disk", full.messages.len());
+        // cut anywhere (seeded): what is read is a prefix of the stream, decodable, in order
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut last = 0;
+        let mut cuts: Vec<usize> = (0..40).map(|_| rng.random_range(8..=bytes.len())).collect();
+        cuts.sort();
+        for cut in cuts {
+            let b = Bag::from_bytes("cut", &bytes[..cut]).unwrap();
+            assert!(b.messages.len() >= last, "more bytes, fewer messages");
+            last = b.messages.len();
+            for (i, m) in b.messages.iter().enumerate() {
+                let f = &full.messages[i];
+                assert_eq!((m.channel, m.sequence, &m.data), (f.channel, f.sequence, &f.data));
+            }
+        }
+        assert!(Bag::from_bytes("x", b"not an mcap").is_err());
+    }
+}

@@ -561,8 +561,7 @@ impl ControllerNode {
                     let now = Instant::now();
                     match r {
                         Ok(_) if !lp.active => {}
-                        Ok((msg, info)) if cfg.use_sim_time => {
-                            lp.record_received(REC_STATE, info.source_timestamp().map(|ts| ts.to_nanos()), &msg);
+                        Ok((msg, _)) if cfg.use_sim_time => {
                             // on ROS time a state is stamped with the /clock of its step: keep
                             // it until that clock is here (the two topics may arrive in either
                             // order); a repeat of the state already taken is dropped
@@ -880,6 +879,13 @@ impl Loop {
             return;
         };
         self.last_state_clock = Some(ts);
+        // recorded when taken, at the clock of its step
+        let msg = Float64MultiArray {
+            layout: Default::default(),
+            data: x,
+        };
+        self.record_received(REC_STATE, None, &msg);
+        let x = msg.data;
         let result = self.core.on_state(ts, &x);
         self.last_state_x = Some(x);
         match result {
@@ -907,8 +913,8 @@ impl Loop {
         if ok {
             self.published.command += 1;
         }
+        let now = self.rec_now();
         if let Some(rec) = self.rec.as_mut() {
-            let now = super::system_time_ns() as u64;
             rec.record(REC_COMMAND, now, now, &self.cmd);
         }
         r.map_err(|e| format!("{e:?}"))
@@ -917,9 +923,9 @@ impl Loop {
     /// Publish a model (latched) and record it.
     fn send_model(&mut self, model: &KoopmanModel) {
         let msg = convert::model_msg(model, self.core.model_version());
+        let (now, sent) = self.rec_times(&msg.header.stamp);
         if let Some(rec) = self.rec.as_mut() {
-            let now = super::system_time_ns() as u64;
-            rec.record(REC_MODEL, now, stamp_ns(&msg.header.stamp), &msg);
+            rec.record(REC_MODEL, now, sent, &msg);
         }
         match self.model_pub.publish(msg) {
             Ok(()) => self.published.model += 1,
@@ -934,10 +940,32 @@ impl Loop {
         source_ns: Option<i64>,
         msg: &T,
     ) {
+        let now = self.rec_now();
         if let Some(rec) = self.rec.as_mut() {
-            let now = super::system_time_ns() as u64;
-            let sent = source_ns.map(|ns| ns.max(0) as u64).unwrap_or(now);
+            let sent = match source_ns {
+                Some(ns) if !self.cfg.use_sim_time => ns.max(0) as u64,
+                _ => now,
+            };
             rec.record(ch, now, sent, msg);
+        }
+    }
+
+    /// Log time of a recorded message: ROS time (`/clock` with `use_sim_time`, as rosbag2's
+    /// `--use-sim-time`), else the system clock (ns).
+    fn rec_now(&self) -> u64 {
+        match self.sim_now {
+            Some(t) if self.cfg.use_sim_time => (t * 1e9).round().max(0.0) as u64,
+            _ => super::system_time_ns().max(0) as u64,
+        }
+    }
+
+    /// Log and publish times of a sent message with a header stamp.
+    fn rec_times(&self, stamp: &super::msgs::Time) -> (u64, u64) {
+        let now = self.rec_now();
+        if self.cfg.use_sim_time {
+            (now, now)
+        } else {
+            (now, stamp_ns(stamp))
         }
     }
 
@@ -1063,9 +1091,10 @@ impl Loop {
         s.prediction.extend_from_slice(&r.4);
         s.message.clear();
         s.message.push_str(r.5);
+        let (now, sent) = self.rec_times(&self.status.header.stamp);
+        let s = &mut self.status;
         if let Some(rec) = self.rec.as_mut() {
-            let now = super::system_time_ns() as u64;
-            rec.record(REC_STATUS, now, stamp_ns(&s.header.stamp), &*s);
+            rec.record(REC_STATUS, now, sent, &*s);
         }
         match self.status_pub.publish(s.clone()) {
             Ok(()) => self.published.status += 1,
@@ -1167,9 +1196,9 @@ impl Loop {
                 values,
             }],
         };
+        let (now, sent) = self.rec_times(&msg.header.stamp);
         if let Some(rec) = self.rec.as_mut() {
-            let now = super::system_time_ns() as u64;
-            rec.record(REC_DIAGNOSTICS, now, stamp_ns(&msg.header.stamp), &msg);
+            rec.record(REC_DIAGNOSTICS, now, sent, &msg);
         }
         match self.diagnostics_pub.publish(msg) {
             Ok(()) => self.published.diagnostics += 1,

@@ -230,12 +230,21 @@ impl PlantNode {
             data: vec![0.0; n],
         };
         let mut rec = recorder;
-        let mut publish = |x: &[f64], out: &mut PlantRun, rng: &mut ChaCha8Rng, rec: &mut Option<crate::record::Recorder>| {
+        // log times of a recording: simulated time with --clock, else the system clock
+        let sim_clock = clock_pub.is_some();
+        let rec_ns = move |t_sim: f64| -> u64 {
+            if sim_clock {
+                (t_sim * 1e9).round().max(0.0) as u64
+            } else {
+                super::system_time_ns().max(0) as u64
+            }
+        };
+        let mut publish = |x: &[f64], out: &mut PlantRun, rng: &mut ChaCha8Rng, rec: &mut Option<crate::record::Recorder>, t_sim: f64| {
             for i in 0..n {
                 msg.data[i] = x[i] + noise[i].map(|d| d.sample(rng)).unwrap_or(0.0);
             }
             if let Some(r) = rec.as_mut() {
-                let now = super::system_time_ns() as u64;
+                let now = rec_ns(t_sim);
                 r.record(crate::record::ChannelId(0), now, now, &msg);
             }
             if let Err(e) = state_pub.publish(msg.clone()) {
@@ -266,7 +275,7 @@ impl PlantNode {
                                 if since.elapsed() > Duration::from_millis(100) {
                                     let ns = (t_sim * 1e9).round() as i64;
                                     let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
-                                    publish(&sim.x, &mut out, &mut rng, &mut rec);
+                                    publish(&sim.x, &mut out, &mut rng, &mut rec, t_sim);
                                     awaiting = Some(Instant::now());
                                 }
                                 continue;
@@ -287,7 +296,7 @@ impl PlantNode {
                         // a sensor with its own clock, whatever the wake-up latency
                         sim.advance_to(deadline.min(Instant::now()));
                     }
-                    publish(&sim.x, &mut out, &mut rng, &mut rec);
+                    publish(&sim.x, &mut out, &mut rng, &mut rec, t_sim);
                     if clock_pub.is_some() {
                         awaiting = Some(Instant::now());
                     }
@@ -295,8 +304,11 @@ impl PlantNode {
                 Some(r) = commands.next() => {
                     let now = Instant::now();
                     if let (Some(rc), Ok((c, info))) = (rec.as_mut(), &r) {
-                        let t = super::system_time_ns() as u64;
-                        let sent = info.source_timestamp().map(|ts| ts.to_nanos().max(0) as u64).unwrap_or(t);
+                        let t = rec_ns(t_sim);
+                        let sent = match info.source_timestamp() {
+                            Some(ts) if !sim_clock => ts.to_nanos().max(0) as u64,
+                            _ => t,
+                        };
                         rc.record(crate::record::ChannelId(1), t, sent, c);
                     }
                     match r {
