@@ -1460,6 +1460,18 @@ fn qos_entry(key: &str, e: Option<RawQosEntry>) -> VResult<QosOverride> {
     })
 }
 
+impl PlantModel {
+    /// The `plant.model` name (`van_der_pol`, `overhead_crane`, `diff_drive`, `ode`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            PlantModel::VanDerPol { .. } => "van_der_pol",
+            PlantModel::OverheadCrane { .. } => "overhead_crane",
+            PlantModel::DiffDrive { .. } => "diff_drive",
+            PlantModel::Ode { .. } => "ode",
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1485,17 +1497,5 @@ mod tests {
         .unwrap();
         assert_eq!(c.controller.alpha, 15.0);
         assert_eq!(c.controller.horizon_s, 0.2);
-    }
-}
-
-impl PlantModel {
-    /// The `plant.model` name (`van_der_pol`, `overhead_crane`, `diff_drive`, `ode`).
-    pub fn name(&self) -> &'static str {
-        match self {
-            PlantModel::VanDerPol { .. } => "van_der_pol",
-            PlantModel::OverheadCrane { .. } => "overhead_crane",
-            PlantModel::DiffDrive { .. } => "diff_drive",
-            PlantModel::Ode { .. } => "ode",
-        }
     }
 }

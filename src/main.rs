@@ -699,13 +699,18 @@ fn run_identify(
 fn run_plot(bag: &Path, output: &Path, title: Option<&str>) -> Result<()> {
     let b = knr::record::Bag::open(bag)?;
     if let Some(why) = &b.recovered {
-        eprintln!("{}: incomplete file ({why}); plotting its complete chunks", bag.display());
+        eprintln!(
+            "{}: incomplete file ({why}); plotting its complete chunks",
+            bag.display()
+        );
     }
     let name = bag
         .file_name()
         .map(|f| f.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let title = title.map(str::to_string).unwrap_or_else(|| format!("knr: {name}"));
+    let title = title
+        .map(str::to_string)
+        .unwrap_or_else(|| format!("knr: {name}"));
     let r = knr::record::figure::figure(&b, output, &title)?;
     println!(
         "wrote {} ({} status samples, {} state samples, {} models, {:.1} s)",

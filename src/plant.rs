@@ -407,6 +407,17 @@ pub fn finite_difference_jacobians(
     (fx, fu)
 }
 
+/// Units of the states and inputs of a built-in plant model (for figure labels): `(states,
+/// inputs)`, empty strings for dimensionless ones. `None` for `ode` and unknown names.
+pub fn builtin_units(model: &str) -> Option<(&'static [&'static str], &'static [&'static str])> {
+    match model {
+        "van_der_pol" => Some((&["", ""], &[""])),
+        "overhead_crane" => Some((&["m", "m/s", "rad", "rad/s"], &["N"])),
+        "diff_drive" => Some((&["m", "m", "rad"], &["rad/s", "rad/s"])),
+        _ => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -498,16 +509,5 @@ mod tests {
         let mut x = [0.0, 3.0, 0.0];
         Rk4::new(3).advance(&car, &mut x, &[2.0, 2.0], 1.0, 10);
         assert!((x[0] - 0.2).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-15 && x[2] == 0.0);
-    }
-}
-
-/// Units of the states and inputs of a built-in plant model (for figure labels): `(states,
-/// inputs)`, empty strings for dimensionless ones. `None` for `ode` and unknown names.
-pub fn builtin_units(model: &str) -> Option<(&'static [&'static str], &'static [&'static str])> {
-    match model {
-        "van_der_pol" => Some((&["", ""], &[""])),
-        "overhead_crane" => Some((&["m", "m/s", "rad", "rad/s"], &["N"])),
-        "diff_drive" => Some((&["m", "m", "rad"], &["rad/s", "rad/s"])),
-        _ => None,
     }
 }

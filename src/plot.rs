@@ -224,9 +224,18 @@ fn draw_line<'a, 'b: 'a>(
             chart
                 .draw_series(DashedLineSeries::new(run, 10, 6, style))
                 .map_err(|e| e.to_string())?
-        } else {
+        } else if run.len() < 2 {
             chart
                 .draw_series(LineSeries::new(run, style))
+                .map_err(|e| e.to_string())?
+        } else {
+            // one path per segment: plotters joins a thick polyline with miters, which spike
+            // far out of the axes where a noisy signal reverses sharply (exploration inputs)
+            chart
+                .draw_series(
+                    run.windows(2)
+                        .map(|w| PathElement::new(vec![w[0], w[1]], style)),
+                )
                 .map_err(|e| e.to_string())?
         };
         if i == 0 && !label.is_empty() {
@@ -380,7 +389,12 @@ fn render_panels(
                 if !mark_label.is_empty() && !mark_labelled {
                     mark_labelled = true;
                     anno.label(mark_label).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 24, y)], MARK.stroke_width(2))
+                        DashedPathElement::new(
+                            vec![(x, y), (x + 24, y)],
+                            6,
+                            4,
+                            MARK.stroke_width(2),
+                        )
                     });
                 }
             }
@@ -618,6 +632,39 @@ pub fn xy_path_figure(path: &Path, title: &str, traces: &[Labeled]) -> Result<()
     draw_legend(&mut chart).map_err(|e| draw_err(path, e))?;
     root.present().map_err(|e| draw_err(path, e))?;
     Ok(())
+}
+
+fn panel_specs<'a>(panels: &'a [Panel<'a>]) -> Vec<PanelSpec<'a>> {
+    panels
+        .iter()
+        .map(|p| {
+            let (mut solid, mut dashed) = (0, 0);
+            let lines = p
+                .series
+                .iter()
+                .map(|s| {
+                    let color = if s.dashed {
+                        dashed += 1;
+                        DASHED[(dashed - 1) % DASHED.len()]
+                    } else {
+                        solid += 1;
+                        SOLID[(solid - 1) % SOLID.len()]
+                    };
+                    Line {
+                        label: s.label.clone(),
+                        t: s.t,
+                        v: s.v.clone(),
+                        dashed: s.dashed,
+                        color,
+                    }
+                })
+                .collect();
+            PanelSpec {
+                y_label: p.y_label.to_string(),
+                lines,
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -879,37 +926,4 @@ mod tests {
         assert_eq!(tick_label(-2.22e-16, 2.0), "0");
         assert_eq!(tick_label(1e7, 1e8), "1.00e7");
     }
-}
-
-fn panel_specs<'a>(panels: &'a [Panel<'a>]) -> Vec<PanelSpec<'a>> {
-    panels
-        .iter()
-        .map(|p| {
-            let (mut solid, mut dashed) = (0, 0);
-            let lines = p
-                .series
-                .iter()
-                .map(|s| {
-                    let color = if s.dashed {
-                        dashed += 1;
-                        DASHED[(dashed - 1) % DASHED.len()]
-                    } else {
-                        solid += 1;
-                        SOLID[(solid - 1) % SOLID.len()]
-                    };
-                    Line {
-                        label: s.label.clone(),
-                        t: s.t,
-                        v: s.v.clone(),
-                        dashed: s.dashed,
-                        color,
-                    }
-                })
-                .collect();
-            PanelSpec {
-                y_label: p.y_label.to_string(),
-                lines,
-            }
-        })
-        .collect()
 }

@@ -70,6 +70,8 @@ pub struct LoopStats {
     pub period_jitter: MicrosHistogram,
     /// Compute time of a tick (state in to command out).
     pub tick_compute: MicrosHistogram,
+    /// Whole tick: command, status, diagnostics and their recording (before any fit job).
+    pub tick_total: MicrosHistogram,
     /// Age of the state each tick used.
     pub state_age: MicrosHistogram,
     /// Timer deadlines skipped because the loop was late.
@@ -155,6 +157,9 @@ pub struct SummaryDetails {
     pub resets: u64,
     /// Samples used for the settled MSE.
     pub settled_samples: u64,
+    /// Whole tick time (us): command, status, diagnostics and their recording.
+    #[serde(default)]
+    pub tick_total_us: Option<Percentiles>,
     /// Messages published per topic (successful `publish` calls).
     #[serde(default)]
     pub published: Published,
@@ -218,6 +223,7 @@ impl Summary {
                 model_version,
                 resets: counters.resets,
                 settled_samples: tracking.count_settled,
+                tick_total_us: Some(loop_stats.tick_total.summary()),
                 published: Published::default(),
                 recording: None,
             },

@@ -179,7 +179,11 @@ impl Steps {
         let mut t = a;
         let mut cur: Option<&Vec<f64>> = if i > 0 { Some(&self.u[i - 1]) } else { None };
         while t < b {
-            let next = if i < self.t.len() { self.t[i].min(b) } else { b };
+            let next = if i < self.t.len() {
+                self.t[i].min(b)
+            } else {
+                b
+            };
             if let Some(u) = cur {
                 for j in 0..self.m {
                     out[j] += u[j] * (next - t);
@@ -236,9 +240,9 @@ pub fn identify(
     let dt = cfg.controller.dt();
     let pick = |given: &Option<String>, suffix: &str| -> Result<usize, RecordError> {
         match given {
-            Some(t) => bag.channel(t).ok_or_else(|| {
-                RecordError::Content(bag.path.clone(), format!("no channel {t}"))
-            }),
+            Some(t) => bag
+                .channel(t)
+                .ok_or_else(|| RecordError::Content(bag.path.clone(), format!("no channel {t}"))),
             None => bag.find(ARR, suffix),
         }
     };
@@ -317,7 +321,11 @@ pub fn identify(
         Some(ch) => bag
             .on(ch)
             .into_iter()
-            .filter_map(|msg| bag.decode::<ControllerStatus>(msg).ok().map(|s| (msg.log_time, s)))
+            .filter_map(|msg| {
+                bag.decode::<ControllerStatus>(msg)
+                    .ok()
+                    .map(|s| (msg.log_time, s))
+            })
             .collect(),
         None => Vec::new(),
     };
@@ -356,15 +364,21 @@ pub fn identify(
         Some(ch) => bag
             .on(ch)
             .into_iter()
-            .filter_map(|msg| bag.decode::<KoopmanModelMsg>(msg).ok().map(|s| (msg.log_time, s)))
+            .filter_map(|msg| {
+                bag.decode::<KoopmanModelMsg>(msg)
+                    .ok()
+                    .map(|s| (msg.log_time, s))
+            })
             .collect(),
         None => Vec::new(),
     };
-    let choice = opts.data.unwrap_or(if !models.is_empty() && !statuses.is_empty() {
-        DataChoice::Last
-    } else {
-        DataChoice::All
-    });
+    let choice = opts
+        .data
+        .unwrap_or(if !models.is_empty() && !statuses.is_empty() {
+            DataChoice::Last
+        } else {
+            DataChoice::All
+        });
     if choice == DataChoice::Last && (models.is_empty() || statuses.is_empty()) {
         return Err(IdentifyError::Data(format!(
             "{}: --data last needs knr's model and status channels; use --data all",
@@ -389,9 +403,8 @@ pub fn identify(
                     if h < 0.5 * dt {
                         continue; // faster than the model step: not a sample
                     }
-                    let broken = h > 1.5 * dt
-                        || (p + 1..k).any(|j| !samples[j].keep)
-                        || samples[p].cut;
+                    let broken =
+                        h > 1.5 * dt || (p + 1..k).any(|j| !samples[j].keep) || samples[p].cut;
                     if broken {
                         d.begin_segment(&s.x);
                     } else {
@@ -470,15 +483,7 @@ pub fn identify(
         Some((_, rec)) if rec.basis == model.basis => {
             let recorded = model_from_msg(rec).map_err(IdentifyError::Data)?;
             Some(compare(
-                &model,
-                &recorded,
-                rec,
-                cfg,
-                &basis,
-                &samples,
-                &steps,
-                dt,
-                &build,
+                &model, &recorded, rec, cfg, &basis, &samples, &steps, dt, &build,
             )?)
         }
         _ => None,

@@ -122,7 +122,11 @@ impl Bag {
                 bag.channels.push(BagChannel {
                     id: ch.id,
                     topic: ch.topic.clone(),
-                    schema_name: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                    schema_name: ch
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
                     schema_encoding: ch
                         .schema
                         .as_ref()
@@ -153,7 +157,11 @@ impl Bag {
                         bag.channels.push(BagChannel {
                             id: *id,
                             topic: ch.topic.clone(),
-                            schema_name: ch.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                            schema_name: ch
+                                .schema
+                                .as_ref()
+                                .map(|s| s.name.clone())
+                                .unwrap_or_default(),
                             schema_encoding: ch
                                 .schema
                                 .as_ref()
@@ -205,7 +213,11 @@ impl Bag {
 
     /// Messages of one channel, in log-time order.
     pub fn on(&self, channel: usize) -> Vec<&BagMessage> {
-        let mut v: Vec<&BagMessage> = self.messages.iter().filter(|m| m.channel == channel).collect();
+        let mut v: Vec<&BagMessage> = self
+            .messages
+            .iter()
+            .filter(|m| m.channel == channel)
+            .collect();
         v.sort_by_key(|m| m.log_time);
         v
     }
@@ -330,7 +342,11 @@ mod tests {
         let bytes = record(&p, 400, false).unwrap();
         let full = Bag::from_bytes("k", &bytes).unwrap();
         assert!(full.recovered.is_some());
-        assert!(full.messages.len() >= 2, "{} messages on disk", full.messages.len());
+        assert!(
+            full.messages.len() >= 2,
+            "{} messages on disk",
+            full.messages.len()
+        );
         // cut anywhere (seeded): what is read is a prefix of the stream, decodable, in order
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let mut last = 0;
@@ -342,7 +358,10 @@ mod tests {
             last = b.messages.len();
             for (i, m) in b.messages.iter().enumerate() {
                 let f = &full.messages[i];
-                assert_eq!((m.channel, m.sequence, &m.data), (f.channel, f.sequence, &f.data));
+                assert_eq!(
+                    (m.channel, m.sequence, &m.data),
+                    (f.channel, f.sequence, &f.data)
+                );
             }
         }
         assert!(Bag::from_bytes("x", b"not an mcap").is_err());

@@ -20,7 +20,8 @@ uint32 size    # size of given dimension (in type units)\n\
 uint32 stride  # stride of given dimension\n";
 
 /// `std_msgs/msg/MultiArrayLayout`.
-const MULTI_ARRAY_LAYOUT: &str = "# The multiarray declares a generic multi-dimensional array of a\n\
+const MULTI_ARRAY_LAYOUT: &str =
+    "# The multiarray declares a generic multi-dimensional array of a\n\
 # particular data type.\n\
 MultiArrayDimension[] dim # Array of dimension properties\n\
 uint32 data_offset        # padding elements at front of data\n";
@@ -39,7 +40,8 @@ string key\n\
 string value\n";
 
 /// `diagnostic_msgs/msg/DiagnosticStatus`.
-const DIAGNOSTIC_STATUS: &str = "# This message holds the status of an individual component of the robot.\n\
+const DIAGNOSTIC_STATUS: &str =
+    "# This message holds the status of an individual component of the robot.\n\
 \n\
 # Possible levels of operations.\n\
 byte OK=0\n\
@@ -59,7 +61,8 @@ string hardware_id\n\
 KeyValue[] values\n";
 
 /// `diagnostic_msgs/msg/DiagnosticArray`.
-const DIAGNOSTIC_ARRAY: &str = "# This message is used to send diagnostic information about the state of the robot.\n\
+const DIAGNOSTIC_ARRAY: &str =
+    "# This message is used to send diagnostic information about the state of the robot.\n\
 std_msgs/Header header # for timestamp\n\
 DiagnosticStatus[] status # an array of components being reported on\n";
 

@@ -280,7 +280,11 @@ impl ControllerNode {
                 // in the order of the REC_* ids; state and reference as their usual
                 // publishers offer them (knr plant, `ros2 topic pub`)
                 let channels = vec![
-                    spec("state", MsgType::Float64MultiArray, &qos::state_publisher(&none)),
+                    spec(
+                        "state",
+                        MsgType::Float64MultiArray,
+                        &qos::state_publisher(&none),
+                    ),
                     spec("reference", MsgType::Float64MultiArray, &ref_qos_offered()),
                     spec("command", MsgType::Float64MultiArray, &cmd_qos),
                     spec("status", MsgType::ControllerStatus, &sq),
@@ -760,7 +764,9 @@ impl ControllerNode {
         drop(job_tx);
         let _ = worker.join();
         let run_s = start.elapsed().as_secs_f64();
-        let track_s = lp.track_began.map(|t| (run_s - t).max(0.0)).unwrap_or(0.0);
+        // in the controller's own time (ROS time with use_sim_time)
+        let t_end = lp.core_time(Instant::now());
+        let track_s = lp.track_began.map(|t| (t_end - t).max(0.0)).unwrap_or(0.0);
         let mut summary = Summary::new(
             &lp.stats,
             &lp.core.counters,
@@ -780,8 +786,10 @@ impl ControllerNode {
             let stats = r.finish();
             match &stats.error {
                 Some(e) => warn!(node = %name, path = %stats.path, error = %e, "recording failed"),
-                None => info!(node = %name, path = %stats.path, messages = stats.messages.values().sum::<u64>(),
-                    dropped = stats.dropped, bytes = stats.bytes, "recording finished"),
+                None => {
+                    info!(node = %name, path = %stats.path, messages = stats.messages.values().sum::<u64>(),
+                    dropped = stats.dropped, bytes = stats.bytes, "recording finished")
+                }
             }
             summary.details.recording = Some(stats);
         }
@@ -1040,6 +1048,7 @@ impl Loop {
             self.last_progress = now;
             self.print_progress(t);
         }
+        self.stats.tick_total.record_s(now.elapsed().as_secs_f64());
         if let Some(job) = self.core.take_fit_job(t) {
             if self.cfg.koopman.fit_inline {
                 // deterministic runs: the fit is part of this tick (the plant waits in lockstep)

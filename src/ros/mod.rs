@@ -86,21 +86,6 @@ pub fn context() -> Result<ros2_client::Context, RosError> {
         .map_err(RosError::from)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn names_resolve_in_the_namespace() {
-        let n = topic_name("/knr", "state").unwrap();
-        assert_eq!(format!("{n}"), "/knr/state");
-        let n = topic_name("/knr", "plant/reset_state").unwrap();
-        assert_eq!(format!("{n}"), "/knr/plant/reset_state");
-        let n = topic_name("/", "state").unwrap();
-        assert_eq!(format!("{n}"), "/state");
-    }
-}
-
 /// Start recording `channels` into `path`, with a `knr` metadata record that names the node and
 /// the plant's states, inputs, outputs and units (for `knr plot` and `knr identify`) and holds
 /// every parameter (JSON).
@@ -121,7 +106,10 @@ pub(crate) fn start_recording(
         .unwrap_or_default();
     let mut kv = std::collections::BTreeMap::new();
     kv.insert("node".to_string(), node.to_string());
-    kv.insert("plant_model".to_string(), cfg.plant.model.name().to_string());
+    kv.insert(
+        "plant_model".to_string(),
+        cfg.plant.model.name().to_string(),
+    );
     kv.insert("states".to_string(), json(&cfg.plant.states));
     kv.insert("inputs".to_string(), json(&cfg.plant.inputs));
     kv.insert("outputs".to_string(), json(&cfg.controller.outputs));
@@ -134,4 +122,19 @@ pub(crate) fn start_recording(
     let mut opts = crate::record::RecorderOptions::new(path, channels);
     opts.metadata.insert("knr".to_string(), kv);
     Ok(crate::record::Recorder::create(opts)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_resolve_in_the_namespace() {
+        let n = topic_name("/knr", "state").unwrap();
+        assert_eq!(format!("{n}"), "/knr/state");
+        let n = topic_name("/knr", "plant/reset_state").unwrap();
+        assert_eq!(format!("{n}"), "/knr/plant/reset_state");
+        let n = topic_name("/", "state").unwrap();
+        assert_eq!(format!("{n}"), "/state");
+    }
 }

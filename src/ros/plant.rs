@@ -239,7 +239,11 @@ impl PlantNode {
                 super::system_time_ns().max(0) as u64
             }
         };
-        let mut publish = |x: &[f64], out: &mut PlantRun, rng: &mut ChaCha8Rng, rec: &mut Option<crate::record::Recorder>, t_sim: f64| {
+        let mut publish = |x: &[f64],
+                           out: &mut PlantRun,
+                           rng: &mut ChaCha8Rng,
+                           rec: &mut Option<crate::record::Recorder>,
+                           t_sim: f64| {
             for i in 0..n {
                 msg.data[i] = x[i] + noise[i].map(|d| d.sample(rng)).unwrap_or(0.0);
             }
@@ -362,7 +366,9 @@ impl PlantNode {
             let st = r.finish();
             match &st.error {
                 Some(e) => warn!(node = %name, path = %st.path, error = %e, "recording failed"),
-                None => info!(node = %name, path = %st.path, messages = st.messages.values().sum::<u64>(), dropped = st.dropped, "recording finished"),
+                None => {
+                    info!(node = %name, path = %st.path, messages = st.messages.values().sum::<u64>(), dropped = st.dropped, "recording finished")
+                }
             }
         }
         info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, "plant stopped");

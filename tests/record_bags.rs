@@ -1,0 +1,411 @@
+//! Recordings (`--record`, `knr demo`'s `run.mcap`) checked with readers we did not write: the
+//! `mcap` Python package validates the file (summary, indexes, CRCs) and `rosbags` lists and
+//! deserializes every message (tests/peers/check_bag.py). Kill tests for SIGINT and SIGKILL;
+//! `knr identify` against the model the controller ended with, and a warm start from it;
+//! `knr plot` for each example. All DDS runs inside the private network namespace.
+
+mod common;
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn check_bag(bag: &Path, truncated: bool) -> Value {
+    let mut c = Command::new("python3");
+    c.arg(root().join("tests/peers/check_bag.py")).arg(bag);
+    if truncated {
+        c.arg("--truncated");
+    }
+    let out = c.output().expect("python3");
+    assert!(
+        out.status.success(),
+        "check_bag.py failed on {}: {}",
+        bag.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn knr(args: &[&str]) -> String {
+    let out = Command::new(KNR).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "knr {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+const TYPES: [(&str, &str); 6] = [
+    ("/knr/state", "std_msgs/msg/Float64MultiArray"),
+    ("/knr/reference", "std_msgs/msg/Float64MultiArray"),
+    ("/knr/command", "std_msgs/msg/Float64MultiArray"),
+    ("/knr/status", "knr_msgs/msg/ControllerStatus"),
+    ("/knr/model", "knr_msgs/msg/KoopmanModel"),
+    ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+];
+
+/// The recording holds every channel with its type, every message decodes, and the counts are
+/// what the controller says it published.
+fn check_demo_bag(dir: &Path, example: &str) {
+    let bag = dir.join("run.mcap");
+    let v = check_bag(&bag, false);
+    let s = summary(&dir.join("summary.json"));
+    let rb = &v["rosbags"];
+    for (topic, ty) in TYPES {
+        assert_eq!(rb[topic]["type"], ty, "{example}: {topic}");
+    }
+    assert_eq!(rb.as_object().unwrap().len(), 6, "{example}: {rb}");
+    let pubd = &s["details"]["published"];
+    for (topic, key) in [
+        ("/knr/command", "command"),
+        ("/knr/status", "status"),
+        ("/knr/model", "model"),
+        ("/diagnostics", "diagnostics"),
+    ] {
+        assert_eq!(
+            rb[topic]["count"], pubd[key],
+            "{example}: {topic} in the bag vs published"
+        );
+        assert!(
+            rb[topic]["own_definition_ok"].as_bool().unwrap_or(false) || rb[topic]["count"] == 0
+        );
+    }
+    let rec = &s["details"]["recording"];
+    assert_eq!(rec["dropped"], 0, "{example}: {rec}");
+    assert_eq!(rec["error"], Value::Null);
+    for (topic, _) in TYPES {
+        assert_eq!(
+            rec["messages"][topic], rb[topic]["count"],
+            "{example}: {topic}"
+        );
+    }
+    // states arrive at the plant's rate (best-effort reader: a few may be missed)
+    let states = rb["/knr/state"]["count"].as_u64().unwrap();
+    let ticks = f(&s, "ticks");
+    assert!(
+        states as f64 > 0.9 * ticks,
+        "{example}: {states} states, {ticks} ticks"
+    );
+    let m = &v["mcap"]["summary"];
+    assert_eq!(m["chunk_count"], m["chunk_indexes"]);
+    eprintln!(
+        "{example}: {} messages in {} chunks; state {states}, command {}, status {}, model {}, diagnostics {}; settled MSE {}",
+        m["message_count"],
+        m["chunk_count"],
+        rb["/knr/command"]["count"],
+        rb["/knr/status"]["count"],
+        rb["/knr/model"]["count"],
+        rb["/diagnostics"]["count"],
+        s["tracking_mse_settled"]
+    );
+}
+
+fn demo(dir: &Path, example: &str, duration: f64, domain: u16) {
+    std::fs::create_dir_all(dir).unwrap();
+    let log = dir.join("demo.log");
+    let f = std::fs::File::create(&log).unwrap();
+    let st = Command::new(KNR)
+        .args([
+            "demo",
+            example,
+            "--duration",
+            &duration.to_string(),
+            "--out",
+        ])
+        .arg(dir)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .status()
+        .unwrap();
+    assert!(st.success(), "knr demo {example}: {}", tail(&log));
+}
+
+#[test]
+fn demo_recordings_of_each_example_read_in_rosbags_and_mcap_and_plot() {
+    require_isolation();
+    require_cyclonedds();
+    let base = tempfile::tempdir().unwrap();
+    // the trials examples explore about 25 s; 40 s leaves 15 s of tracking
+    for (i, (example, dur)) in [
+        ("van_der_pol", 30.0),
+        ("overhead_crane", 40.0),
+        ("diff_drive", 40.0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let dir = base.path().join(example);
+        demo(&dir, example, dur, 110 + i as u16);
+        check_demo_bag(&dir, example);
+        let png = dir.join("again.png");
+        let out = knr(&[
+            "plot",
+            dir.join("run.mcap").to_str().unwrap(),
+            "-o",
+            png.to_str().unwrap(),
+        ]);
+        assert!(out.contains("status samples"), "{out}");
+        for p in [&png, &dir.join("tracking.png")] {
+            let len = std::fs::metadata(p).unwrap().len();
+            assert!(len > 20_000, "{}: {len} bytes", p.display());
+        }
+        if let Ok(keep) = std::env::var("KNR_KEEP_PLOTS") {
+            let _ = std::fs::create_dir_all(&keep);
+            let _ = std::fs::copy(&png, Path::new(&keep).join(format!("{example}.png")));
+        }
+    }
+}
+
+/// Plant and controller (real time) with the controller recording; returns the controller.
+fn recording_pair(dir: &Path, domain: u16, tag: &str) -> (Node, Node) {
+    let cfg = write(dir, "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::plant(domain, &cfg, 60.0, &dir.join(format!("{tag}.plant.log")));
+    let bag = dir.join(format!("{tag}.mcap"));
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        60.0,
+        &dir.join(format!("{tag}.json")),
+        &["--record", bag.to_str().unwrap()],
+        &dir.join(format!("{tag}.ctl.log")),
+    );
+    (plant, ctl)
+}
+
+#[test]
+fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+
+    // SIGINT: a complete, valid file whose counts are the published ones
+    let (plant, ctl) = recording_pair(d, 113, "int");
+    std::thread::sleep(Duration::from_secs(8));
+    let _ = Command::new("kill")
+        .args(["-INT", &ctl.child.id().to_string()])
+        .status();
+    assert!(
+        ctl.wait(Duration::from_secs(10)),
+        "{}",
+        tail(&d.join("int.ctl.log"))
+    );
+    plant.terminate();
+    let v = check_bag(&d.join("int.mcap"), false);
+    let s = summary(&d.join("int.json"));
+    let rb = &v["rosbags"];
+    assert_eq!(
+        rb["/knr/command"]["count"],
+        s["details"]["published"]["command"]
+    );
+    assert_eq!(
+        rb["/knr/status"]["count"],
+        s["details"]["published"]["status"]
+    );
+    assert!(rb["/knr/state"]["count"].as_u64().unwrap() > 600, "{rb}");
+    eprintln!(
+        "SIGINT after 8 s: valid file, {} messages, {} chunks",
+        v["mcap"]["summary"]["message_count"], v["mcap"]["summary"]["chunk_count"]
+    );
+
+    // SIGKILL: no summary, but every chunk flushed so far (one per second) is there, with
+    // no gap in any channel's sequence numbers
+    let (plant, ctl) = recording_pair(d, 114, "kill");
+    let t_start = std::time::SystemTime::now();
+    std::thread::sleep(Duration::from_secs(8));
+    let pid = ctl.child.id();
+    let t_kill = std::time::SystemTime::now();
+    let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+    let t0 = Instant::now();
+    ctl.wait(Duration::from_secs(5));
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    plant.terminate();
+    let bag = d.join("kill.mcap");
+    let r = check_bag(&bag, true);
+    let chunks = r["chunks"].as_u64().unwrap();
+    assert!(chunks >= 5, "{r}");
+    for (topic, gap) in r["sequence_gaps"].as_object().unwrap() {
+        assert_eq!(gap, &Value::Bool(false), "{topic}: {r}");
+    }
+    let kill_ns = t_kill
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as f64;
+    let last = r["last_log_time"].as_f64().unwrap();
+    let lost_s = (kill_ns - last) * 1e-9;
+    // the writer flushes a chunk every second
+    assert!(
+        lost_s < 2.5,
+        "the file ends {lost_s:.2} s before the kill: {r}"
+    );
+    let start_ns = t_start
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as f64;
+    assert!(last > start_ns);
+    // our reader recovers the same messages
+    let png = d.join("kill.png");
+    let out = knr(&["plot", bag.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    let status = r["messages"]["/knr/status"].as_u64().unwrap();
+    assert!(
+        out.contains(&format!("({status} status samples")),
+        "ours: {out}; mcap: {r}"
+    );
+    eprintln!(
+        "SIGKILL after 8 s: {chunks} complete chunks, {status} status messages, the last {lost_s:.2} s lost"
+    );
+}
+
+/// A deterministic run: plant and controller in lockstep on simulated time.
+fn lockstep(dir: &Path, domain: u16, tag: &str, duration: f64, extra: &[&str]) -> Value {
+    let cfg = write(dir, "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        Command::new(KNR)
+            .args([
+                "plant",
+                "--clock",
+                "--lockstep",
+                "--speed",
+                "20",
+                "--duration",
+                &(duration + 10.0).to_string(),
+                "--config",
+            ])
+            .arg(&cfg),
+        &dir.join(format!("{tag}.plant.log")),
+    );
+    let summary_path = dir.join(format!("{tag}.json"));
+    let bag = dir.join(format!("{tag}.mcap"));
+    let mut args = vec!["--record", bag.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&[
+        "--ros-args",
+        "-p",
+        "use_sim_time:=true",
+        "-p",
+        "controller.trigger:=state",
+        "-p",
+        "koopman.fit_inline:=true",
+    ]);
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        duration,
+        &summary_path,
+        &args,
+        &dir.join(format!("{tag}.ctl.log")),
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(120)),
+        "{}",
+        tail(&dir.join(format!("{tag}.ctl.log")))
+    );
+    plant.terminate();
+    summary(&summary_path)
+}
+
+#[test]
+fn identify_reproduces_the_last_model_and_a_warm_start_tracks_at_once() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let s1 = lockstep(d, 115, "first", 35.0, &[]);
+    let bag = d.join("first.mcap");
+    let model = d.join("model.yaml");
+    let cfg = d.join("vdp.yaml");
+    let out = knr(&[
+        "identify",
+        bag.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "-o",
+        model.to_str().unwrap(),
+    ]);
+    let rep: Value = serde_json::from_str(&out).unwrap();
+    let c = &rep["comparison"];
+    eprintln!("identify: {out}");
+    assert_eq!(rep["data"], "last");
+    assert_eq!(c["version"], s1["details"]["model_version"]);
+    // the same model: matrices, horizon predictions and their input derivatives
+    for (key, tol) in [
+        ("a_rel_diff", 1e-2),
+        ("b_rel_diff", 5e-2),
+        ("g_rel_diff", 1e-2),
+        ("jac_rel_diff", 1e-2),
+    ] {
+        let v = c[key].as_f64().unwrap();
+        assert!(v < tol, "{key} = {v}: {c}");
+    }
+    assert!(c["samples"].as_u64().unwrap() > 500, "{c}");
+
+    // warm start: no exploration, tracking from the first tick
+    let s2 = lockstep(d, 116, "warm", 20.0, &["--model", model.to_str().unwrap()]);
+    let explore = s2["explore_s"].as_f64().unwrap_or(0.0);
+    assert!(explore < 1e-9, "explore_s {explore}");
+    let v = check_bag(&d.join("warm.mcap"), false);
+    assert_eq!(v["samples"]["/knr/status"]["phase"], 1, "{}", v["samples"]);
+    let (m1, m2) = (f(&s1, "tracking_mse"), f(&s2, "tracking_mse"));
+    let (q1, q2) = (
+        f(&s1, "tracking_mse_settled"),
+        f(&s2, "tracking_mse_settled"),
+    );
+    eprintln!(
+        "tracking MSE: first run {m1:.3e} (settled {q1:.3e}, {} s tracked), warm start {m2:.3e} (settled {q2:.3e}, {} s tracked)",
+        s1["details"]["track_s"], s2["details"]["track_s"]
+    );
+    assert!(m2 <= 2.0 * m1, "warm {m2} vs first {m1}");
+    assert!(q2 <= 2.0 * q1, "warm settled {q2} vs first {q1}");
+}
+
+#[test]
+fn a_plant_side_recording_identifies_and_plots() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg = write(d, "vdp.yaml", &config_text("van_der_pol"));
+    let bag = d.join("plant.mcap");
+    let plant = Node::spawn(
+        "knr plant",
+        117,
+        Command::new(KNR)
+            .args(["plant", "--duration", "40", "--record"])
+            .arg(&bag)
+            .arg("--config")
+            .arg(&cfg),
+        &d.join("plant.log"),
+    );
+    let ctl = Node::controller(117, &cfg, 25.0, &d.join("s.json"), &d.join("ctl.log"));
+    assert!(
+        ctl.wait(Duration::from_secs(60)),
+        "{}",
+        tail(&d.join("ctl.log"))
+    );
+    plant.terminate();
+    let v = check_bag(&bag, false);
+    assert_eq!(v["rosbags"].as_object().unwrap().len(), 2, "{v}");
+    // no status channel: every sample, commands at the plant's receive time
+    let model = d.join("m.yaml");
+    let out = knr(&[
+        "identify",
+        bag.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "-o",
+        model.to_str().unwrap(),
+    ]);
+    let rep: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(rep["data"], "all");
+    assert!(rep["pairs"].as_u64().unwrap() > 2000, "{rep}");
+    let rms = rep["one_step_state_rms"].as_f64().unwrap();
+    assert!(rms < 1e-2, "{rep}");
+    let png = d.join("p.png");
+    let out = knr(&["plot", bag.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    assert!(out.contains("state samples"), "{out}");
+    assert!(std::fs::metadata(&png).unwrap().len() > 20_000);
+}
