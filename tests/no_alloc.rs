@@ -153,3 +153,65 @@ fn online_controller_ticks_do_not_allocate() {
     }
     assert_eq!(total, 0, "allocations in 300 online ticks");
 }
+
+#[test]
+fn recording_a_message_does_not_allocate_once_warm() {
+    use knr::record::{ChannelId, ChannelSpec, MsgType, QosDesc, Recorder, RecorderOptions};
+    use knr::ros::msgs::{ControllerStatus, Float64MultiArray};
+    let dir = tempfile::tempdir().unwrap();
+    let q = QosDesc {
+        reliable: true,
+        transient_local: false,
+        depth: 1,
+    };
+    let mut opts = RecorderOptions::new(
+        dir.path().join("a.mcap"),
+        vec![
+            ChannelSpec {
+                topic: "/knr/command".into(),
+                msg: MsgType::Float64MultiArray,
+                qos: q,
+            },
+            ChannelSpec {
+                topic: "/knr/status".into(),
+                msg: MsgType::ControllerStatus,
+                qos: q,
+            },
+        ],
+    );
+    opts.queue = 64;
+    let mut r = Recorder::create(opts).unwrap();
+    let cmd = Float64MultiArray {
+        layout: Default::default(),
+        data: vec![0.5, -0.25],
+    };
+    let status = ControllerStatus {
+        state: vec![0.1, 0.2, 0.3],
+        output: vec![0.1],
+        setpoint: vec![0.2],
+        reference: vec![0.2],
+        prediction: vec![0.15],
+        command: vec![0.5, -0.25],
+        message: "tracking".into(),
+        ..Default::default()
+    };
+    let tick = |r: &mut Recorder, k: u64| {
+        r.record(ChannelId(0), k, k, &cmd);
+        r.record(ChannelId(1), k, k, &status);
+    };
+    // warm: the pool fills with buffers the writer hands back
+    for k in 0..200 {
+        tick(&mut r, k);
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+    let before = allocs();
+    for k in 200..1200 {
+        tick(&mut r, k);
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+    let n = allocs() - before;
+    // a buffer is allocated only when the writer has not handed one back yet (a slow disk)
+    assert!(n <= 20, "{n} allocations in 2000 recorded messages");
+    let st = r.finish();
+    assert_eq!(st.messages["/knr/command"] + st.dropped, 1200);
+}

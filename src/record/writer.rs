@@ -21,10 +21,14 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+/// How often the writer thread drains the queue (5 ms: 15 messages at 1 kHz with three topics,
+/// far below the queue's capacity).
+const POLL: Duration = Duration::from_millis(5);
 
 /// The CDR encapsulation header of little-endian plain CDR (`CDR_LE`), as rmw writes it.
 pub const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];
@@ -129,6 +133,8 @@ pub struct Recorder {
     tx: Option<SyncSender<Item>>,
     pool: Receiver<Vec<u8>>,
     sequences: Vec<u32>,
+    /// The buffer of the last dropped message, reused for the next one.
+    spare: Option<Vec<u8>>,
     dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<RecordStats>>,
     path: PathBuf,
@@ -191,6 +197,7 @@ impl Recorder {
             tx: Some(tx),
             pool,
             sequences: vec![0; opts.channels.len()],
+            spare: None,
             dropped,
             thread: Some(thread),
             path,
@@ -208,11 +215,16 @@ impl Recorder {
         msg: &T,
     ) -> bool {
         let Some(tx) = &self.tx else { return false };
-        let mut data = self.pool.try_recv().unwrap_or_default();
+        let mut data = self
+            .spare
+            .take()
+            .or_else(|| self.pool.try_recv().ok())
+            .unwrap_or_default();
         data.clear();
         data.extend_from_slice(&CDR_LE_HEADER);
         if cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut data, msg).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
+            self.spare = Some(data);
             return false;
         }
         let seq = &mut self.sequences[channel.0];
@@ -226,8 +238,9 @@ impl Recorder {
         };
         match tx.try_send(item) {
             Ok(()) => true,
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+            Err(TrySendError::Full(item)) | Err(TrySendError::Disconnected(item)) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
+                self.spare = Some(item.data);
                 false
             }
         }
@@ -289,34 +302,41 @@ fn write_loop(
     let mut dirty = false;
     let mut next_flush = Instant::now() + flush_period;
     let (mut t_first, mut t_last) = (u64::MAX, 0u64);
-    loop {
-        let wait = next_flush.saturating_duration_since(Instant::now());
-        match rx.recv_timeout(wait) {
-            Ok(item) => {
-                if error.is_none() {
-                    let header = MessageHeader {
-                        channel_id: ids[item.channel as usize],
-                        sequence: item.sequence,
-                        log_time: item.log_time,
-                        publish_time: item.publish_time,
-                    };
-                    match w.write_to_known_channel(&header, &item.data) {
-                        Ok(()) => {
-                            counts[item.channel as usize] += 1;
-                            t_first = t_first.min(item.log_time);
-                            t_last = t_last.max(item.log_time);
-                            dirty = true;
+    // the writer polls the queue instead of blocking on it: a sender then never has to wake a
+    // sleeping receiver (a futex call per message from the control loop)
+    let mut open = true;
+    while open {
+        loop {
+            match rx.try_recv() {
+                Ok(item) => {
+                    if error.is_none() {
+                        let header = MessageHeader {
+                            channel_id: ids[item.channel as usize],
+                            sequence: item.sequence,
+                            log_time: item.log_time,
+                            publish_time: item.publish_time,
+                        };
+                        match w.write_to_known_channel(&header, &item.data) {
+                            Ok(()) => {
+                                counts[item.channel as usize] += 1;
+                                t_first = t_first.min(item.log_time);
+                                t_last = t_last.max(item.log_time);
+                                dirty = true;
+                            }
+                            Err(e) => error = Some(e.to_string()),
                         }
-                        Err(e) => error = Some(e.to_string()),
                     }
+                    if error.is_some() {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    let _ = pool.try_send(item.data);
                 }
-                if error.is_some() {
-                    dropped.fetch_add(1, Ordering::Relaxed);
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    open = false;
+                    break;
                 }
-                let _ = pool.try_send(item.data);
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
         }
         if Instant::now() >= next_flush {
             next_flush = Instant::now() + flush_period;
@@ -327,6 +347,9 @@ fn write_loop(
                 }
                 dirty = false;
             }
+        }
+        if open {
+            std::thread::sleep(POLL);
         }
     }
     if dirty {
