@@ -31,7 +31,7 @@ pub enum RosError {
     #[error(transparent)]
     Online(#[from] crate::online::OnlineError),
     /// The recording could not start.
-    #[error("--record: {0}")]
+    #[error("--record")]
     Record(#[from] crate::record::RecordError),
 }
 
