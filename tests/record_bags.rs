@@ -408,4 +408,34 @@ fn a_plant_side_recording_identifies_and_plots() {
     let out = knr(&["plot", bag.to_str().unwrap(), "-o", png.to_str().unwrap()]);
     assert!(out.contains("state samples"), "{out}");
     assert!(std::fs::metadata(&png).unwrap().len() > 20_000);
+
+    // the same messages in a rosbag2 bag written by rosbags (a writer we did not write; its
+    // publish time is the log time): identify reads it and finds the same data
+    let out = Command::new("python3")
+        .arg(root().join("tests/peers/check_bag.py"))
+        .arg(&bag)
+        .arg("--rewrite")
+        .arg(d.join("copy"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let w: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let copy = w["path"].as_str().unwrap();
+    let out = knr(&[
+        "identify",
+        copy,
+        "--config",
+        cfg.to_str().unwrap(),
+        "-o",
+        d.join("m2.yaml").to_str().unwrap(),
+    ]);
+    let rep2: Value = serde_json::from_str(&out).unwrap();
+    let (p1, p2) = (
+        rep["pairs"].as_f64().unwrap(),
+        rep2["pairs"].as_f64().unwrap(),
+    );
+    assert!((p1 - p2).abs() <= 0.01 * p1, "{p1} vs {p2} pairs");
+    let rms2 = rep2["one_step_state_rms"].as_f64().unwrap();
+    eprintln!("plant-side bag: {p1} pairs, one-step RMS {rms:.3e}; rosbags copy: {p2} pairs, {rms2:.3e}");
+    assert!(rms2 < 2.0 * rms && rms < 2.0 * rms2, "{rms} vs {rms2}");
 }

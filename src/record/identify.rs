@@ -434,6 +434,13 @@ pub fn identify(
             let explored = statuses
                 .iter()
                 .any(|(l, s)| *l <= *first_log && s.phase == 0);
+            if models.len() == 1 && !explored {
+                return Err(IdentifyError::Data(format!(
+                    "{}: the only model in the bag was given at start (--model), not fit from \
+                     this run; use --data all",
+                    bag.path
+                )));
+            }
             let t_first = sample_t_at(*first_log);
             let mut data = Dataset::new(n, m);
             if explored && cfg.koopman.keep_explore_data {

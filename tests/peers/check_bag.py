@@ -3,6 +3,8 @@
 
     check_bag.py BAG --msg-dir msg            a complete file: validate, list, decode all
     check_bag.py BAG --truncated              a file whose writer was killed: read what is there
+    check_bag.py BAG --rewrite DIR            copy every message into a rosbag2 bag written by
+                                              rosbags (storage mcap); prints the .mcap path
 
 Complete files:
 - the `mcap` package's StreamReader with validate_crcs=True reads every record (chunk CRCs,
@@ -177,12 +179,40 @@ def recover(path):
     return {"chunks": chunks, "messages": counts, "last_log_time": last_log, "error": error, "sequence_gaps": gaps}
 
 
+def rewrite(path, out_dir, msg_dir):
+    """Copy a bag with rosbags' own rosbag2 writer: a recording by a writer we did not write."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for f in sorted(Path(msg_dir, "msg").glob("*.msg")):
+        types.update(get_types_from_msg(f.read_text(), f"knr_msgs/msg/{f.stem}"))
+    store.register(types)
+    out = Path(out_dir)
+    with AnyReader([Path(path)], default_typestore=store) as reader, Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+        for c in reader.connections:
+            conns[c.id] = writer.add_connection(c.topic, c.msgtype, typestore=store)
+        n = 0
+        for c, ts, raw in reader.messages():
+            writer.write(conns[c.id], ts, raw)
+            n += 1
+    mcaps = sorted(out.glob("*.mcap"))
+    print(json.dumps({"path": str(mcaps[0]), "messages": n}))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("bag")
     ap.add_argument("--msg-dir", default=str(Path(__file__).resolve().parents[2] / "msg"))
     ap.add_argument("--truncated", action="store_true")
+    ap.add_argument("--rewrite")
     a = ap.parse_args()
+    if a.rewrite:
+        rewrite(a.bag, a.rewrite, a.msg_dir)
+        return
     if a.truncated:
         print(json.dumps(recover(a.bag)))
         return
