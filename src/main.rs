@@ -87,6 +87,13 @@ enum Command {
         /// file (rosbag2 profile; `ros2 bag info/play`, Foxglove, `knr plot`, `knr identify`).
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Split the recording into FILE_0.mcap, FILE_1.mcap, ... at this size (MB), like
+        /// `ros2 bag record --max-bag-size`; each file is complete.
+        #[arg(long, requires = "record")]
+        record_split_mb: Option<f64>,
+        /// Split the recording every this many seconds of log time (`--max-bag-duration`).
+        #[arg(long, requires = "record")]
+        record_split_s: Option<f64>,
         /// Print a progress line every second.
         #[arg(long)]
         progress: bool,
@@ -119,6 +126,13 @@ enum Command {
         /// Record state (published) and command (received) into this MCAP file.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Split the recording into FILE_0.mcap, FILE_1.mcap, ... at this size (MB), like
+        /// `ros2 bag record --max-bag-size`; each file is complete.
+        #[arg(long, requires = "record")]
+        record_split_mb: Option<f64>,
+        /// Split the recording every this many seconds of log time (`--max-bag-duration`).
+        #[arg(long, requires = "record")]
+        record_split_s: Option<f64>,
         /// ROS 2 arguments, as rcl parses them: `-r [node:]from:=to` (`__ns`, `__node`, topics),
         /// `-p name:=value`, `--params-file FILE`, `--log-level [name:=]LEVEL`.
         #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true)]
@@ -158,8 +172,9 @@ enum Command {
     /// `--record` file or any rosbag2 MCAP with those topics); write a model that `knr
     /// controller --model` starts tracking with.
     Identify {
-        /// The recording (.mcap).
-        bag: PathBuf,
+        /// The recording (.mcap; the files of a split recording, in any order).
+        #[arg(required = true, num_args = 1..)]
+        bag: Vec<PathBuf>,
         /// ROS 2 params file: basis, step, ridge, window (the run's config).
         #[arg(long)]
         config: PathBuf,
@@ -183,8 +198,9 @@ enum Command {
     /// Figure of a recording: outputs vs reference and commands, phases shaded, accepted models
     /// marked (states and commands for a plant-side recording).
     Plot {
-        /// The recording (.mcap).
-        bag: PathBuf,
+        /// The recording (.mcap; the files of a split recording, in any order).
+        #[arg(required = true, num_args = 1..)]
+        bag: Vec<PathBuf>,
         /// The PNG to write.
         #[arg(short = 'o', long = "output")]
         output: PathBuf,
@@ -299,6 +315,8 @@ fn run(cli: Cli) -> Result<()> {
             summary,
             trace,
             record,
+            record_split_mb,
+            record_split_s,
             progress,
             autostart,
             ros_args,
@@ -309,6 +327,7 @@ fn run(cli: Cli) -> Result<()> {
             summary.as_deref(),
             trace.as_deref(),
             record.as_deref(),
+            split(record_split_mb, record_split_s)?,
             progress,
             autostart,
             &ros_args,
@@ -320,6 +339,8 @@ fn run(cli: Cli) -> Result<()> {
             speed,
             lockstep,
             record,
+            record_split_mb,
+            record_split_s,
             ros_args,
         } => run_plant(
             config.as_deref(),
@@ -328,6 +349,7 @@ fn run(cli: Cli) -> Result<()> {
             speed,
             lockstep,
             record.as_deref(),
+            split(record_split_mb, record_split_s)?,
             &ros_args,
         ),
         Command::Demo {
@@ -480,6 +502,7 @@ fn run_controller(
     summary: Option<&Path>,
     trace: Option<&Path>,
     record: Option<&Path>,
+    record_split: knr::record::writer::Split,
     progress: bool,
     autostart: bool,
     ros_args: &[String],
@@ -507,6 +530,7 @@ fn run_controller(
         remaps,
         autostart,
         record: record.map(Path::to_path_buf),
+        record_split,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;
@@ -531,6 +555,7 @@ fn run_controller(
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_plant(
     config: Option<&Path>,
     dur: Option<f64>,
@@ -538,6 +563,7 @@ fn run_plant(
     speed: f64,
     lockstep: bool,
     record: Option<&Path>,
+    record_split: knr::record::writer::Split,
     ros_args: &[String],
 ) -> Result<()> {
     if lockstep && !clock {
@@ -557,6 +583,7 @@ fn run_plant(
         speed,
         lockstep,
         record: record.map(Path::to_path_buf),
+        record_split,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;
@@ -652,8 +679,22 @@ fn run_demo(example: &str, dur: f64, out: &Path, record: bool) -> Result<()> {
     Ok(())
 }
 
+fn split(mb: Option<f64>, s: Option<f64>) -> Result<knr::record::writer::Split> {
+    for (name, v) in [("--record-split-mb", mb), ("--record-split-s", s)] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("{name} must be positive, got {v}");
+            }
+        }
+    }
+    Ok(knr::record::writer::Split {
+        max_bytes: mb.map(|m| (m * 1e6) as u64),
+        max_duration_s: s,
+    })
+}
+
 fn run_identify(
-    bag: &Path,
+    bag: &[PathBuf],
     config: &Path,
     output: &Path,
     data: Option<DataArg>,
@@ -663,11 +704,11 @@ fn run_identify(
 ) -> Result<()> {
     use knr::record::identify::{identify, DataChoice, IdentifyOptions};
     let cfg = Config::load(config)?;
-    let b = knr::record::Bag::open(bag)?;
+    let b = knr::record::Bag::open_many(bag)?;
     if let Some(why) = &b.recovered {
         eprintln!(
             "{}: incomplete file ({why}); using the {} messages of its complete chunks",
-            bag.display(),
+            b.path,
             b.messages.len()
         );
     }
@@ -696,15 +737,15 @@ fn run_identify(
     Ok(())
 }
 
-fn run_plot(bag: &Path, output: &Path, title: Option<&str>) -> Result<()> {
-    let b = knr::record::Bag::open(bag)?;
+fn run_plot(bag: &[PathBuf], output: &Path, title: Option<&str>) -> Result<()> {
+    let b = knr::record::Bag::open_many(bag)?;
     if let Some(why) = &b.recovered {
         eprintln!(
             "{}: incomplete file ({why}); plotting its complete chunks",
-            bag.display()
+            b.path
         );
     }
-    let name = bag
+    let name = bag[0]
         .file_name()
         .map(|f| f.to_string_lossy().into_owned())
         .unwrap_or_default();

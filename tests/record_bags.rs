@@ -257,6 +257,56 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
     eprintln!(
         "SIGKILL after 8 s: {chunks} complete chunks, {status} status messages, the last {lost_s:.2} s lost"
     );
+
+    // split every 3 s of log time (as `ros2 bag record --max-bag-duration 3`): complete files
+    // whose counts add up to what was published
+    let cfg = d.join("vdp.yaml");
+    let plant = Node::plant(118, &cfg, 60.0, &d.join("split.plant.log"));
+    let bag = d.join("split.mcap");
+    let ctl = controller_with(
+        118,
+        &cfg,
+        8.0,
+        &d.join("split.json"),
+        &["--record", bag.to_str().unwrap(), "--record-split-s", "3"],
+        &d.join("split.ctl.log"),
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(30)),
+        "{}",
+        tail(&d.join("split.ctl.log"))
+    );
+    plant.terminate();
+    let s = summary(&d.join("split.json"));
+    let files: Vec<String> = s["details"]["recording"]["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap().to_string())
+        .collect();
+    assert!(files.len() >= 3, "{files:?}");
+    let mut commands = 0;
+    for (i, f) in files.iter().enumerate() {
+        assert!(f.ends_with(&format!("split_{i}.mcap")), "{files:?}");
+        let v = check_bag(Path::new(f), false);
+        commands += v["rosbags"]["/knr/command"]["count"].as_u64().unwrap();
+    }
+    assert_eq!(
+        commands,
+        s["details"]["published"]["command"].as_u64().unwrap()
+    );
+    let png = d.join("split.png");
+    let mut args = vec!["plot".to_string()];
+    args.extend(files.iter().cloned());
+    args.extend(["-o".to_string(), png.to_str().unwrap().to_string()]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = knr(&args);
+    let status = s["details"]["published"]["status"].as_u64().unwrap();
+    assert!(out.contains(&format!("({status} status samples")), "{out}");
+    eprintln!(
+        "split every 3 s: {} files, {commands} commands in all",
+        files.len()
+    );
 }
 
 /// A deterministic run: plant and controller in lockstep on simulated time.
@@ -418,7 +468,11 @@ fn a_plant_side_recording_identifies_and_plots() {
         .arg(d.join("copy"))
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let w: Value = serde_json::from_slice(&out.stdout).unwrap();
     let copy = w["path"].as_str().unwrap();
     let out = knr(&[
@@ -436,6 +490,8 @@ fn a_plant_side_recording_identifies_and_plots() {
     );
     assert!((p1 - p2).abs() <= 0.01 * p1, "{p1} vs {p2} pairs");
     let rms2 = rep2["one_step_state_rms"].as_f64().unwrap();
-    eprintln!("plant-side bag: {p1} pairs, one-step RMS {rms:.3e}; rosbags copy: {p2} pairs, {rms2:.3e}");
+    eprintln!(
+        "plant-side bag: {p1} pairs, one-step RMS {rms:.3e}; rosbags copy: {p2} pairs, {rms2:.3e}"
+    );
     assert!(rms2 < 2.0 * rms && rms < 2.0 * rms2, "{rms} vs {rms2}");
 }

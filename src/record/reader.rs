@@ -177,6 +177,65 @@ impl Bag {
         Ok(bag)
     }
 
+    /// Read several files of one recording (a split one: `run_0.mcap`, `run_1.mcap`, ...) as
+    /// one bag: channels are matched by topic and type, messages kept in log-time order.
+    pub fn open_many(paths: &[impl AsRef<Path>]) -> Result<Bag, RecordError> {
+        let mut bags = paths
+            .iter()
+            .map(|p| Bag::open(p.as_ref()))
+            .collect::<Result<Vec<_>, _>>()?;
+        if bags.len() == 1 {
+            return Ok(bags.pop().expect("one"));
+        }
+        let mut out = Bag {
+            path: bags
+                .iter()
+                .map(|b| b.path.as_str())
+                .collect::<Vec<_>>()
+                .join(" + "),
+            profile: bags.first().map(|b| b.profile.clone()).unwrap_or_default(),
+            channels: Vec::new(),
+            messages: Vec::new(),
+            metadata: BTreeMap::new(),
+            recovered: None,
+        };
+        let mut why = Vec::new();
+        for b in bags {
+            let map: Vec<usize> = b
+                .channels
+                .iter()
+                .map(|c| {
+                    match out
+                        .channels
+                        .iter()
+                        .position(|o| o.topic == c.topic && o.schema_name == c.schema_name)
+                    {
+                        Some(i) => i,
+                        None => {
+                            out.channels.push(c.clone());
+                            out.channels.len() - 1
+                        }
+                    }
+                })
+                .collect();
+            for mut m in b.messages {
+                m.channel = map[m.channel];
+                out.messages.push(m);
+            }
+            for (k, v) in b.metadata {
+                out.metadata.entry(k).or_insert(v);
+            }
+            if let Some(r) = b.recovered {
+                why.push(format!("{}: {r}", b.path));
+            }
+        }
+        out.messages.sort_by_key(|m| m.log_time);
+        if !why.is_empty() {
+            out.recovered = Some(why.join("; "));
+        }
+        Ok(out)
+    }
+
     /// The channel on `topic`.
     pub fn channel(&self, topic: &str) -> Option<usize> {
         self.channels.iter().position(|c| c.topic == topic)
@@ -333,6 +392,43 @@ mod tests {
         assert_eq!((s.phase, s.message.as_str()), (1, "tick 7"));
         assert!(bag.metadata.contains_key("rosbag2"));
         assert!(bag.metadata["rosbag2"]["serialized_metadata"].contains("message_count: 1000"));
+    }
+
+    #[test]
+    fn a_split_recording_is_complete_files_that_read_back_as_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("s.mcap");
+        let mut opts = RecorderOptions::new(&p, channels());
+        opts.flush_period = std::time::Duration::from_millis(5);
+        opts.split.max_duration_s = Some(100e-9); // 100 ns of log time per file
+        let mut r = Recorder::create(opts).unwrap();
+        let x = Float64MultiArray {
+            layout: Default::default(),
+            data: vec![1.0, 2.0],
+        };
+        for k in 0..600u64 {
+            assert!(r.record(super::super::ChannelId(0), k, k, &x));
+            if k % 100 == 99 {
+                // past a flush, where files are split
+                std::thread::sleep(std::time::Duration::from_millis(40));
+            }
+        }
+        let st = r.finish();
+        assert_eq!(st.error, None);
+        assert!(st.files.len() >= 3, "{:?}", st.files);
+        assert!(st.files[0].ends_with("s_0.mcap"), "{:?}", st.files);
+        let mut total = 0;
+        for f in &st.files {
+            let b = Bag::open(Path::new(f)).unwrap();
+            assert!(b.recovered.is_none(), "{f} incomplete");
+            assert_eq!(b.channels.len(), 2);
+            total += b.messages.len();
+        }
+        assert_eq!(total, 600);
+        let all = Bag::open_many(&st.files).unwrap();
+        let seq: Vec<u32> = all.messages.iter().map(|m| m.sequence).collect();
+        assert_eq!(seq, (1..=600).collect::<Vec<u32>>());
+        assert_eq!(st.messages["/knr/state"], 600);
     }
 
     #[test]

@@ -81,9 +81,28 @@ pub struct RecorderOptions {
     pub queue: usize,
     /// Finish and flush a chunk at least this often (default 1 s): what a SIGKILL can lose.
     pub flush_period: Duration,
-    /// Extra MCAP metadata records written at the start (name -> key/values), e.g. `knr` with
-    /// the config text.
+    /// Extra MCAP metadata records written at the start of every file (name -> key/values),
+    /// e.g. `knr` with the parameters.
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Split into `<stem>_0.mcap`, `<stem>_1.mcap`, ... like `ros2 bag record
+    /// --max-bag-size/--max-bag-duration`; each file is complete on its own. Default: one file.
+    pub split: Split,
+}
+
+/// When to start the next file (checked at every chunk flush, about once a second).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Split {
+    /// At this file size (bytes).
+    pub max_bytes: Option<u64>,
+    /// At this much log time in one file (s).
+    pub max_duration_s: Option<f64>,
+}
+
+impl Split {
+    /// Whether any limit is set.
+    pub fn enabled(&self) -> bool {
+        self.max_bytes.is_some() || self.max_duration_s.is_some()
+    }
 }
 
 impl RecorderOptions {
@@ -95,6 +114,7 @@ impl RecorderOptions {
             queue: 8192,
             flush_period: Duration::from_secs(1),
             metadata: BTreeMap::new(),
+            split: Split::default(),
         }
     }
 }
@@ -118,6 +138,9 @@ pub struct RecordStats {
     pub bytes: u64,
     /// The first write error, if any (the rest of the run was then dropped).
     pub error: Option<String>,
+    /// The files written (one unless splitting).
+    #[serde(default)]
+    pub files: Vec<String>,
 }
 
 struct Item {
@@ -145,53 +168,23 @@ impl Recorder {
     pub fn create(opts: RecorderOptions) -> Result<Self, RecordError> {
         let path = opts.path.clone();
         let io = |e: std::io::Error| RecordError::Io(path.display().to_string(), e.to_string());
-        let mc = |e: mcap::McapError| RecordError::Mcap(path.display().to_string(), e.to_string());
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
-        let file = File::create(&path).map_err(io)?;
-        let mut w = WriteOptions::new()
-            .profile("ros2")
-            .library(format!("knr {}", env!("CARGO_PKG_VERSION")))
-            .compression(Some(Compression::Zstd))
-            .compression_level(1)
-            .compression_threads(0)
-            .create(BufWriter::with_capacity(1 << 16, file))
-            .map_err(mc)?;
-        let mut schemas: BTreeMap<&str, u16> = BTreeMap::new();
-        let mut ids = Vec::with_capacity(opts.channels.len());
-        for c in &opts.channels {
-            let sid = match schemas.get(c.msg.name()) {
-                Some(&id) => id,
-                None => {
-                    let id = w
-                        .add_schema(c.msg.name(), "ros2msg", c.msg.definition().as_bytes())
-                        .map_err(mc)?;
-                    schemas.insert(c.msg.name(), id);
-                    id
-                }
-            };
-            let mut meta = BTreeMap::new();
-            meta.insert("offered_qos_profiles".to_string(), c.qos.yaml());
-            ids.push(w.add_channel(sid, &c.topic, "cdr", &meta).map_err(mc)?);
-        }
-        for (name, kv) in &opts.metadata {
-            w.write_metadata(&Metadata {
-                name: name.clone(),
-                metadata: kv.clone(),
-            })
-            .map_err(mc)?;
-        }
+        let first = FileWriter::open(
+            &split_path(&path, opts.split.enabled().then_some(0)),
+            &opts.channels,
+            &opts.metadata,
+        )?;
         let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(opts.queue.max(1));
         let (pool_tx, pool) = std::sync::mpsc::sync_channel::<Vec<u8>>(opts.queue.max(1));
         let dropped = Arc::new(AtomicU64::new(0));
         let d2 = dropped.clone();
-        let channels = opts.channels.clone();
-        let flush = opts.flush_period;
+        let o2 = opts.clone();
         let p2 = path.clone();
         let thread = std::thread::Builder::new()
             .name("knr-record".into())
-            .spawn(move || write_loop(w, rx, pool_tx, d2, channels, ids, flush, p2))
+            .spawn(move || write_loop(first, rx, pool_tx, d2, o2, p2))
             .map_err(io)?;
         Ok(Self {
             tx: Some(tx),
@@ -284,24 +277,210 @@ impl Drop for Recorder {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// `run.mcap` itself, or `run_<i>.mcap` when splitting.
+fn split_path(path: &Path, index: Option<usize>) -> PathBuf {
+    match index {
+        None => path.to_path_buf(),
+        Some(i) => {
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "bag".into());
+            path.with_file_name(format!("{stem}_{i}.mcap"))
+        }
+    }
+}
+
+/// One open MCAP file.
+struct FileWriter {
+    w: Writer<BufWriter<File>>,
+    path: PathBuf,
+    ids: Vec<u16>,
+    counts: Vec<u64>,
+    t_first: u64,
+    t_last: u64,
+    chunks: u64,
+    dirty: bool,
+}
+
+impl FileWriter {
+    /// Create the file: header, schemas, channels, metadata records.
+    fn open(
+        path: &Path,
+        channels: &[ChannelSpec],
+        metadata: &BTreeMap<String, BTreeMap<String, String>>,
+    ) -> Result<Self, RecordError> {
+        let io = |e: std::io::Error| RecordError::Io(path.display().to_string(), e.to_string());
+        let mc = |e: mcap::McapError| RecordError::Mcap(path.display().to_string(), e.to_string());
+        let file = File::create(path).map_err(io)?;
+        let mut w = WriteOptions::new()
+            .profile("ros2")
+            .library(format!("knr {}", env!("CARGO_PKG_VERSION")))
+            .compression(Some(Compression::Zstd))
+            .compression_level(1)
+            .compression_threads(0)
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .map_err(mc)?;
+        let mut schemas: BTreeMap<&str, u16> = BTreeMap::new();
+        let mut ids = Vec::with_capacity(channels.len());
+        for c in channels {
+            let sid = match schemas.get(c.msg.name()) {
+                Some(&id) => id,
+                None => {
+                    let id = w
+                        .add_schema(c.msg.name(), "ros2msg", c.msg.definition().as_bytes())
+                        .map_err(mc)?;
+                    schemas.insert(c.msg.name(), id);
+                    id
+                }
+            };
+            let mut meta = BTreeMap::new();
+            meta.insert("offered_qos_profiles".to_string(), c.qos.yaml());
+            ids.push(w.add_channel(sid, &c.topic, "cdr", &meta).map_err(mc)?);
+        }
+        for (name, kv) in metadata {
+            w.write_metadata(&Metadata {
+                name: name.clone(),
+                metadata: kv.clone(),
+            })
+            .map_err(mc)?;
+        }
+        Ok(Self {
+            w,
+            path: path.to_path_buf(),
+            ids,
+            counts: vec![0; channels.len()],
+            t_first: u64::MAX,
+            t_last: 0,
+            chunks: 0,
+            dirty: false,
+        })
+    }
+
+    fn write(&mut self, item: &Item) -> Result<(), String> {
+        let header = MessageHeader {
+            channel_id: self.ids[item.channel as usize],
+            sequence: item.sequence,
+            log_time: item.log_time,
+            publish_time: item.publish_time,
+        };
+        self.w
+            .write_to_known_channel(&header, &item.data)
+            .map_err(|e| e.to_string())?;
+        self.counts[item.channel as usize] += 1;
+        self.t_first = self.t_first.min(item.log_time);
+        self.t_last = self.t_last.max(item.log_time);
+        self.dirty = true;
+        Ok(())
+    }
+
+    /// Finish the current chunk and hand it to the OS (what survives a SIGKILL).
+    fn flush(&mut self) -> Result<(), String> {
+        if self.dirty {
+            self.w.flush().map_err(|e| e.to_string())?;
+            self.chunks += 1;
+            self.dirty = false;
+        }
+        Ok(())
+    }
+
+    fn bytes(&self) -> u64 {
+        std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0)
+    }
+
+    /// Summary, indexes and the `rosbag2` record; sync. Returns the first error.
+    fn finish(mut self, channels: &[ChannelSpec], healthy: bool) -> (FileDone, Option<String>) {
+        let mut error = None;
+        if self.dirty {
+            self.chunks += 1;
+        }
+        if healthy {
+            let file_name = self
+                .path
+                .file_name()
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let t0 = if self.t_first == u64::MAX {
+                0
+            } else {
+                self.t_first
+            };
+            let mut kv = BTreeMap::new();
+            kv.insert(
+                "serialized_metadata".to_string(),
+                bag_metadata_yaml(&file_name, channels, &self.counts, t0, self.t_last),
+            );
+            kv.insert("ROS_DISTRO".to_string(), "jazzy".to_string());
+            let finished = self
+                .w
+                .write_metadata(&Metadata {
+                    name: "rosbag2".into(),
+                    metadata: kv,
+                })
+                .and_then(|_| self.w.finish().map(|_| ()));
+            if let Err(e) = finished {
+                error = Some(e.to_string());
+            }
+        }
+        match self.w.into_inner().into_inner() {
+            Ok(f) => {
+                if let Err(e) = f.sync_all() {
+                    error.get_or_insert(e.to_string());
+                }
+            }
+            Err(e) => {
+                error.get_or_insert(e.error().to_string());
+            }
+        }
+        let bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        let done = FileDone {
+            path: self.path,
+            counts: self.counts,
+            chunks: self.chunks,
+            bytes,
+        };
+        (done, error)
+    }
+}
+
+/// A closed file.
+struct FileDone {
+    path: PathBuf,
+    counts: Vec<u64>,
+    chunks: u64,
+    bytes: u64,
+}
+
 fn write_loop(
-    mut w: Writer<BufWriter<File>>,
+    first: FileWriter,
     rx: Receiver<Item>,
     pool: SyncSender<Vec<u8>>,
     dropped: Arc<AtomicU64>,
-    channels: Vec<ChannelSpec>,
-    ids: Vec<u16>,
-    flush_period: Duration,
+    opts: RecorderOptions,
     path: PathBuf,
 ) -> RecordStats {
     crate::record::set_background_priority();
-    let mut counts = vec![0u64; channels.len()];
-    let mut error: Option<String> = None;
+    let channels = &opts.channels;
+    let mut file = Some(first);
+    let mut index = 0usize;
+    let mut totals = vec![0u64; channels.len()];
+    let mut files: Vec<String> = Vec::new();
     let mut chunks = 0u64;
-    let mut dirty = false;
-    let mut next_flush = Instant::now() + flush_period;
-    let (mut t_first, mut t_last) = (u64::MAX, 0u64);
+    let mut bytes = 0u64;
+    let mut error: Option<String> = None;
+    let mut next_flush = Instant::now() + opts.flush_period;
+    let mut close = |f: FileWriter, error: &mut Option<String>| {
+        let (f, e) = f.finish(channels, error.is_none());
+        if let Some(e) = e {
+            error.get_or_insert(e);
+        }
+        for (t, n) in totals.iter_mut().zip(&f.counts) {
+            *t += n;
+        }
+        chunks += f.chunks;
+        bytes += f.bytes;
+        files.push(f.path.display().to_string());
+    };
     // the writer polls the queue instead of blocking on it: a sender then never has to wake a
     // sleeping receiver (a futex call per message from the control loop)
     let mut open = true;
@@ -309,22 +488,13 @@ fn write_loop(
         loop {
             match rx.try_recv() {
                 Ok(item) => {
-                    if error.is_none() {
-                        let header = MessageHeader {
-                            channel_id: ids[item.channel as usize],
-                            sequence: item.sequence,
-                            log_time: item.log_time,
-                            publish_time: item.publish_time,
-                        };
-                        match w.write_to_known_channel(&header, &item.data) {
-                            Ok(()) => {
-                                counts[item.channel as usize] += 1;
-                                t_first = t_first.min(item.log_time);
-                                t_last = t_last.max(item.log_time);
-                                dirty = true;
+                    match file.as_mut() {
+                        Some(f) if error.is_none() => {
+                            if let Err(e) = f.write(&item) {
+                                error = Some(e);
                             }
-                            Err(e) => error = Some(e.to_string()),
                         }
+                        _ => {}
                     }
                     if error.is_some() {
                         dropped.fetch_add(1, Ordering::Relaxed);
@@ -339,68 +509,51 @@ fn write_loop(
             }
         }
         if Instant::now() >= next_flush {
-            next_flush = Instant::now() + flush_period;
-            if dirty && error.is_none() {
-                match w.flush() {
-                    Ok(()) => chunks += 1,
+            next_flush = Instant::now() + opts.flush_period;
+            if let Some(f) = file.as_mut().filter(|_| error.is_none()) {
+                if let Err(e) = f.flush() {
+                    error = Some(e);
+                }
+            }
+            // split at a chunk boundary
+            let full = file.as_ref().is_some_and(|f| {
+                opts.split.max_bytes.is_some_and(|b| f.bytes() >= b)
+                    || opts.split.max_duration_s.is_some_and(|d| {
+                        f.t_first != u64::MAX
+                            && (f.t_last.saturating_sub(f.t_first)) as f64 * 1e-9 >= d
+                    })
+            });
+            if full && open && error.is_none() {
+                close(file.take().expect("open file"), &mut error);
+                index += 1;
+                match FileWriter::open(&split_path(&path, Some(index)), channels, &opts.metadata) {
+                    Ok(f) => file = Some(f),
                     Err(e) => error = Some(e.to_string()),
                 }
-                dirty = false;
             }
         }
         if open {
             std::thread::sleep(POLL);
         }
     }
-    if dirty {
-        chunks += 1;
-    }
-    let file_name = path
-        .file_name()
-        .map(|f| f.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    if t_first == u64::MAX {
-        t_first = 0;
-    }
-    if error.is_none() {
-        let mut kv = BTreeMap::new();
-        kv.insert(
-            "serialized_metadata".to_string(),
-            bag_metadata_yaml(&file_name, &channels, &counts, t_first, t_last),
-        );
-        kv.insert("ROS_DISTRO".to_string(), "jazzy".to_string());
-        let finished = w
-            .write_metadata(&Metadata {
-                name: "rosbag2".into(),
-                metadata: kv,
-            })
-            .and_then(|_| w.finish().map(|_| ()));
-        if let Err(e) = finished {
-            error = Some(e.to_string());
-        }
-    }
-    let inner = w.into_inner();
-    match inner.into_inner() {
-        Ok(f) => {
-            if let Err(e) = f.sync_all() {
-                error.get_or_insert(e.to_string());
-            }
-        }
-        Err(e) => {
-            error.get_or_insert(e.error().to_string());
-        }
+    if let Some(f) = file.take() {
+        close(f, &mut error);
     }
     RecordStats {
-        path: path.display().to_string(),
+        path: files
+            .first()
+            .cloned()
+            .unwrap_or_else(|| path.display().to_string()),
         messages: channels
             .iter()
-            .zip(&counts)
+            .zip(&totals)
             .map(|(c, n)| (c.topic.clone(), *n))
             .collect(),
         dropped: dropped.load(Ordering::Relaxed),
         chunks,
-        bytes: std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0),
+        bytes,
         error,
+        files,
     }
 }
 

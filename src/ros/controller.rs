@@ -51,6 +51,8 @@ pub struct ControllerOptions {
     pub autostart: bool,
     /// Record every topic of the node into this MCAP file (rosbag2 profile).
     pub record: Option<std::path::PathBuf>,
+    /// Split the recording into several files.
+    pub record_split: crate::record::writer::Split,
 }
 
 impl Default for ControllerOptions {
@@ -65,6 +67,7 @@ impl Default for ControllerOptions {
             remaps: Vec::new(),
             autostart: true,
             record: None,
+            record_split: Default::default(),
         }
     }
 }
@@ -296,6 +299,7 @@ impl ControllerNode {
                     cfg,
                     &node.fully_qualified_name(),
                     channels,
+                    opts.record_split,
                 )?)
             }
             None => None,

@@ -94,6 +94,7 @@ pub(crate) fn start_recording(
     cfg: &crate::config::Config,
     node: &str,
     channels: Vec<crate::record::ChannelSpec>,
+    split: crate::record::writer::Split,
 ) -> Result<crate::record::Recorder, RosError> {
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_default();
     let (su, iu) = crate::plant::builtin_units(cfg.plant.model.name())
@@ -120,6 +121,7 @@ pub(crate) fn start_recording(
         serde_json::to_string(&cfg.to_params()).unwrap_or_default(),
     );
     let mut opts = crate::record::RecorderOptions::new(path, channels);
+    opts.split = split;
     opts.metadata.insert("knr".to_string(), kv);
     Ok(crate::record::Recorder::create(opts)?)
 }

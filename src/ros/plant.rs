@@ -43,6 +43,8 @@ pub struct PlantOptions {
     pub lockstep: bool,
     /// Record `state` (published) and `command` (received) into this MCAP file.
     pub record: Option<std::path::PathBuf>,
+    /// Split the recording into several files.
+    pub record_split: crate::record::writer::Split,
 }
 
 impl Default for PlantOptions {
@@ -56,6 +58,7 @@ impl Default for PlantOptions {
             speed: 1.0,
             lockstep: false,
             record: None,
+            record_split: Default::default(),
         }
     }
 }
@@ -151,6 +154,7 @@ impl PlantNode {
                     cfg,
                     &node.fully_qualified_name(),
                     channels,
+                    opts.record_split,
                 )?)
             }
             None => None,
