@@ -30,6 +30,20 @@ pub struct BagChannel {
     pub metadata: BTreeMap<String, String>,
 }
 
+impl BagChannel {
+    fn of(ch: &mcap::Channel) -> Self {
+        let schema = ch.schema.as_ref();
+        BagChannel {
+            id: ch.id,
+            topic: ch.topic.clone(),
+            schema_name: schema.map(|s| s.name.clone()).unwrap_or_default(),
+            schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
+            message_encoding: ch.message_encoding.clone(),
+            metadata: ch.metadata.clone(),
+        }
+    }
+}
+
 /// A message of a bag.
 #[derive(Clone, Debug)]
 pub struct BagMessage {
@@ -119,22 +133,7 @@ impl Bag {
             };
             let ch = &m.channel;
             let idx = *ids.entry(ch.id).or_insert_with(|| {
-                bag.channels.push(BagChannel {
-                    id: ch.id,
-                    topic: ch.topic.clone(),
-                    schema_name: ch
-                        .schema
-                        .as_ref()
-                        .map(|s| s.name.clone())
-                        .unwrap_or_default(),
-                    schema_encoding: ch
-                        .schema
-                        .as_ref()
-                        .map(|s| s.encoding.clone())
-                        .unwrap_or_default(),
-                    message_encoding: ch.message_encoding.clone(),
-                    metadata: ch.metadata.clone(),
-                });
+                bag.channels.push(BagChannel::of(ch));
                 bag.channels.len() - 1
             });
             bag.messages.push(BagMessage {
@@ -154,22 +153,7 @@ impl Bag {
                 for (id, ch) in &s.channels {
                     if !ids.contains_key(id) {
                         ids.insert(*id, bag.channels.len());
-                        bag.channels.push(BagChannel {
-                            id: *id,
-                            topic: ch.topic.clone(),
-                            schema_name: ch
-                                .schema
-                                .as_ref()
-                                .map(|s| s.name.clone())
-                                .unwrap_or_default(),
-                            schema_encoding: ch
-                                .schema
-                                .as_ref()
-                                .map(|s| s.encoding.clone())
-                                .unwrap_or_default(),
-                            message_encoding: ch.message_encoding.clone(),
-                            metadata: ch.metadata.clone(),
-                        });
+                        bag.channels.push(BagChannel::of(ch));
                     }
                 }
             }
