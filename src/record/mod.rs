@@ -42,5 +42,5 @@ pub enum RecordError {
 }
 
 fn set_background_priority() {
-    crate::ros::ticker::set_background();
+    crate::ros::ticker::set_idle();
 }

@@ -2,7 +2,9 @@
 //!
 //! The control loop only serializes a message into a buffer taken from a pool and hands it to
 //! the writer thread through a bounded channel with `try_send`: a slow disk can fill the
-//! channel, and then the message is dropped and counted, but the tick never waits. Buffers come
+//! channel, and then the message is dropped and counted, but the tick never waits. The writer
+//! runs as `SCHED_IDLE` (only on an otherwise idle CPU), so its compression and writes never
+//! hold a CPU that the ticker or the loop wants. Buffers come
 //! back to the pool after writing, so recording allocates nothing per message once warm.
 //!
 //! The writer finishes a chunk and flushes it to the file every `flush_period`, so a process

@@ -103,6 +103,18 @@ pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
     }
 }
 
+/// Run the calling thread only when a CPU is otherwise idle (`SCHED_IDLE`): any other thread
+/// that wakes preempts it at once. For work that may lag but must never delay a tick, such as
+/// the recorder's writer. Falls back to [`set_background`] if refused.
+pub fn set_idle() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_IDLE, &param) };
+    if rc != 0 {
+        set_background();
+    }
+}
+
 /// Lower the calling thread's priority (nice), for background work such as fits.
 pub fn set_background() {
     // SAFETY: gettid has no preconditions; setpriority on our own thread id.
