@@ -258,7 +258,8 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
         "SIGKILL after 8 s: {chunks} complete chunks, {status} status messages, the last {lost_s:.2} s lost"
     );
 
-    // split every 3 s of log time (as `ros2 bag record --max-bag-duration 3`): complete files
+    // split every 2 s of log time (as `ros2 bag record --max-bag-duration 2`); a file spans 2-3 s
+    // (the check runs at each 1 s flush), so 8 s make at least 3 files: complete files
     // whose counts add up to what was published
     let cfg = d.join("vdp.yaml");
     let plant = Node::plant(118, &cfg, 60.0, &d.join("split.plant.log"));
@@ -268,7 +269,7 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
         &cfg,
         8.0,
         &d.join("split.json"),
-        &["--record", bag.to_str().unwrap(), "--record-split-s", "3"],
+        &["--record", bag.to_str().unwrap(), "--record-split-s", "2"],
         &d.join("split.ctl.log"),
     );
     assert!(
@@ -304,7 +305,7 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
     let status = s["details"]["published"]["status"].as_u64().unwrap();
     assert!(out.contains(&format!("({status} status samples")), "{out}");
     eprintln!(
-        "split every 3 s: {} files, {commands} commands in all",
+        "split every 2 s: {} files, {commands} commands in all",
         files.len()
     );
 }
