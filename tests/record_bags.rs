@@ -27,6 +27,19 @@ fn check_bag(bag: &Path, truncated: bool) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// `knr identify BAG --config CFG -o MODEL`: the JSON report.
+fn identify(bag: &Path, cfg: &Path, model: &Path) -> (Value, String) {
+    let out = knr(&[
+        "identify",
+        bag.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "-o",
+        model.to_str().unwrap(),
+    ]);
+    (serde_json::from_str(&out).unwrap(), out)
+}
+
 fn knr(args: &[&str]) -> String {
     let out = Command::new(KNR).args(args).output().unwrap();
     assert!(
@@ -370,15 +383,7 @@ fn identify_reproduces_the_last_model_and_a_warm_start_tracks_at_once() {
     let bag = d.join("first.mcap");
     let model = d.join("model.yaml");
     let cfg = d.join("vdp.yaml");
-    let out = knr(&[
-        "identify",
-        bag.to_str().unwrap(),
-        "--config",
-        cfg.to_str().unwrap(),
-        "-o",
-        model.to_str().unwrap(),
-    ]);
-    let rep: Value = serde_json::from_str(&out).unwrap();
+    let (rep, out) = identify(&bag, &cfg, &model);
     let c = &rep["comparison"];
     eprintln!("identify: {out}");
     assert_eq!(rep["data"], "last");
@@ -441,16 +446,7 @@ fn a_plant_side_recording_identifies_and_plots() {
     let v = check_bag(&bag, false);
     assert_eq!(v["rosbags"].as_object().unwrap().len(), 2, "{v}");
     // no status channel: every sample, commands at the plant's receive time
-    let model = d.join("m.yaml");
-    let out = knr(&[
-        "identify",
-        bag.to_str().unwrap(),
-        "--config",
-        cfg.to_str().unwrap(),
-        "-o",
-        model.to_str().unwrap(),
-    ]);
-    let rep: Value = serde_json::from_str(&out).unwrap();
+    let (rep, _) = identify(&bag, &cfg, &d.join("m.yaml"));
     assert_eq!(rep["data"], "all");
     assert!(rep["pairs"].as_u64().unwrap() > 2000, "{rep}");
     let rms = rep["one_step_state_rms"].as_f64().unwrap();
@@ -476,15 +472,7 @@ fn a_plant_side_recording_identifies_and_plots() {
     );
     let w: Value = serde_json::from_slice(&out.stdout).unwrap();
     let copy = w["path"].as_str().unwrap();
-    let out = knr(&[
-        "identify",
-        copy,
-        "--config",
-        cfg.to_str().unwrap(),
-        "-o",
-        d.join("m2.yaml").to_str().unwrap(),
-    ]);
-    let rep2: Value = serde_json::from_str(&out).unwrap();
+    let (rep2, _) = identify(Path::new(copy), &cfg, &d.join("m2.yaml"));
     let (p1, p2) = (
         rep["pairs"].as_f64().unwrap(),
         rep2["pairs"].as_f64().unwrap(),

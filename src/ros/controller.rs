@@ -824,6 +824,41 @@ fn stamp_ns(t: &super::msgs::Time) -> u64 {
     (t.sec.max(0) as u64) * 1_000_000_000 + t.nanosec as u64
 }
 
+/// The publish time of a recorded message.
+enum Sent {
+    /// Sent by us now.
+    Now,
+    /// Received; the writer's DDS source timestamp (ns) where known.
+    Source(Option<i64>),
+    /// Sent by us with this header stamp.
+    Stamp(super::msgs::Time),
+}
+
+/// Record `msg` if recording. Log time: ROS time (`/clock` with `use_sim_time`, as rosbag2's
+/// `--use-sim-time`), else the system clock; on ROS time the publish time is the log time.
+/// Reads no clock when not recording.
+fn record<T: serde::Serialize>(
+    rec: &mut Option<Recorder>,
+    sim_now: Option<f64>,
+    use_sim_time: bool,
+    ch: ChannelId,
+    sent: Sent,
+    msg: &T,
+) {
+    let Some(rec) = rec.as_mut() else { return };
+    let now = match sim_now {
+        Some(t) if use_sim_time => (t * 1e9).round().max(0.0) as u64,
+        _ => super::system_time_ns().max(0) as u64,
+    };
+    let publish = match sent {
+        _ if use_sim_time => now,
+        Sent::Source(Some(ns)) => ns.max(0) as u64,
+        Sent::Stamp(t) => stamp_ns(&t),
+        Sent::Now | Sent::Source(None) => now,
+    };
+    rec.record(ch, now, publish, msg);
+}
+
 /// Rate-limits repeated warnings: the first 10, then one per 100.
 #[derive(Default)]
 struct WarnBudget {
@@ -925,20 +960,29 @@ impl Loop {
         if ok {
             self.published.command += 1;
         }
-        let now = self.rec_now();
-        if let Some(rec) = self.rec.as_mut() {
-            rec.record(REC_COMMAND, now, now, &self.cmd);
-        }
+        record(
+            &mut self.rec,
+            self.sim_now,
+            self.cfg.use_sim_time,
+            REC_COMMAND,
+            Sent::Now,
+            &self.cmd,
+        );
         r.map_err(|e| format!("{e:?}"))
     }
 
     /// Publish a model (latched) and record it.
     fn send_model(&mut self, model: &KoopmanModel) {
         let msg = convert::model_msg(model, self.core.model_version());
-        let (now, sent) = self.rec_times(&msg.header.stamp);
-        if let Some(rec) = self.rec.as_mut() {
-            rec.record(REC_MODEL, now, sent, &msg);
-        }
+        let sent = Sent::Stamp(msg.header.stamp);
+        record(
+            &mut self.rec,
+            self.sim_now,
+            self.cfg.use_sim_time,
+            REC_MODEL,
+            sent,
+            &msg,
+        );
         match self.model_pub.publish(msg) {
             Ok(()) => self.published.model += 1,
             Err(e) => warn!(error = ?e, "model publish failed"),
@@ -952,33 +996,15 @@ impl Loop {
         source_ns: Option<i64>,
         msg: &T,
     ) {
-        let now = self.rec_now();
-        if let Some(rec) = self.rec.as_mut() {
-            let sent = match source_ns {
-                Some(ns) if !self.cfg.use_sim_time => ns.max(0) as u64,
-                _ => now,
-            };
-            rec.record(ch, now, sent, msg);
-        }
-    }
-
-    /// Log time of a recorded message: ROS time (`/clock` with `use_sim_time`, as rosbag2's
-    /// `--use-sim-time`), else the system clock (ns).
-    fn rec_now(&self) -> u64 {
-        match self.sim_now {
-            Some(t) if self.cfg.use_sim_time => (t * 1e9).round().max(0.0) as u64,
-            _ => super::system_time_ns().max(0) as u64,
-        }
-    }
-
-    /// Log and publish times of a sent message with a header stamp.
-    fn rec_times(&self, stamp: &super::msgs::Time) -> (u64, u64) {
-        let now = self.rec_now();
-        if self.cfg.use_sim_time {
-            (now, now)
-        } else {
-            (now, stamp_ns(stamp))
-        }
+        let sent = Sent::Source(source_ns);
+        record(
+            &mut self.rec,
+            self.sim_now,
+            self.cfg.use_sim_time,
+            ch,
+            sent,
+            msg,
+        );
     }
 
     fn secs(&self, t: Instant) -> f64 {
@@ -1104,11 +1130,17 @@ impl Loop {
         s.prediction.extend_from_slice(&r.4);
         s.message.clear();
         s.message.push_str(r.5);
-        let (now, sent) = self.rec_times(&self.status.header.stamp);
+        let sent = Sent::Stamp(self.status.header.stamp);
+        let sim = self.cfg.use_sim_time;
+        record(
+            &mut self.rec,
+            self.sim_now,
+            sim,
+            REC_STATUS,
+            sent,
+            &self.status,
+        );
         let s = &mut self.status;
-        if let Some(rec) = self.rec.as_mut() {
-            rec.record(REC_STATUS, now, sent, &*s);
-        }
         match self.status_pub.publish(s.clone()) {
             Ok(()) => self.published.status += 1,
             Err(e) => debug!(error = ?e, "status publish failed"),
@@ -1209,10 +1241,16 @@ impl Loop {
                 values,
             }],
         };
-        let (now, sent) = self.rec_times(&msg.header.stamp);
-        if let Some(rec) = self.rec.as_mut() {
-            rec.record(REC_DIAGNOSTICS, now, sent, &msg);
-        }
+        let sent = Sent::Stamp(msg.header.stamp);
+        let sim = self.cfg.use_sim_time;
+        record(
+            &mut self.rec,
+            self.sim_now,
+            sim,
+            REC_DIAGNOSTICS,
+            sent,
+            &msg,
+        );
         match self.diagnostics_pub.publish(msg) {
             Ok(()) => self.published.diagnostics += 1,
             Err(e) => debug!(error = ?e, "diagnostics publish failed"),
