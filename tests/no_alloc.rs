@@ -199,19 +199,28 @@ fn recording_a_message_does_not_allocate_once_warm() {
         r.record(ChannelId(0), k, k, &cmd);
         r.record(ChannelId(1), k, k, &status);
     };
-    // warm: the pool fills with buffers the writer hands back
-    for k in 0..200 {
+    // the first messages: nothing is lazily set up on the caller's side either
+    for k in 0..10 {
         tick(&mut r, k);
-        std::thread::sleep(std::time::Duration::from_micros(200));
     }
     let before = allocs();
-    for k in 200..1200 {
+    // paced, so buffers go round the pool many times (queue 64, 2000 messages)
+    for k in 10..1010 {
         tick(&mut r, k);
         std::thread::sleep(std::time::Duration::from_micros(200));
     }
+    // a burst far faster than the writer polls: when every buffer is queued, a message is
+    // dropped, never given a fresh buffer
+    for k in 1010..3010 {
+        tick(&mut r, k);
+    }
     let n = allocs() - before;
-    // a buffer is allocated only when the writer has not handed one back yet (a slow disk)
-    assert!(n <= 20, "{n} allocations in 2000 recorded messages");
+    assert_eq!(n, 0, "allocations in 6000 recorded messages");
+    let dropped = r.dropped();
     let st = r.finish();
-    assert_eq!(st.messages["/knr/command"] + st.dropped, 1200);
+    assert_eq!(st.dropped, dropped);
+    assert_eq!(
+        st.messages["/knr/command"] + st.messages["/knr/status"] + st.dropped,
+        6020
+    );
 }

@@ -4,8 +4,11 @@
 //! the writer thread through a bounded channel with `try_send`: a slow disk can fill the
 //! channel, and then the message is dropped and counted, but the tick never waits. The writer
 //! runs as `SCHED_IDLE` (only on an otherwise idle CPU), so its compression and writes never
-//! hold a CPU that the ticker or the loop wants. Buffers come
-//! back to the pool after writing, so recording allocates nothing per message once warm.
+//! hold a CPU that the ticker or the loop wants. The pool holds one buffer per queue slot,
+//! allocated when the recorder is created ([`BUFFER_BYTES`] each); the writer hands each back
+//! after writing. So recording never allocates per message: when the writer is starved and
+//! every buffer is queued, the message is dropped and counted like a full queue. (Only a
+//! message larger than a buffer grows it, once; the grown buffer is kept.)
 //!
 //! The writer finishes a chunk and flushes it to the file every `flush_period`, so a process
 //! killed with SIGKILL leaves every chunk up to the last flush readable
@@ -31,6 +34,10 @@ use std::time::{Duration, Instant};
 /// How often the writer thread drains the queue (5 ms: 15 messages at 1 kHz with three topics,
 /// far below the queue's capacity).
 const POLL: Duration = Duration::from_millis(5);
+
+/// The initial capacity of each pooled buffer (bytes): a command or status message of the
+/// shipped examples is 100-300 bytes; a model message grows its buffer once.
+pub const BUFFER_BYTES: usize = 512;
 
 /// The CDR encapsulation header of little-endian plain CDR (`CDR_LE`), as rmw writes it.
 pub const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];
@@ -79,7 +86,8 @@ pub struct RecorderOptions {
     /// The channels, in id order.
     pub channels: Vec<ChannelSpec>,
     /// Messages the channel to the writer holds (default 8192): at 1 kHz with four topics a
-    /// two-second stall of the disk.
+    /// two-second stall of the disk. As many buffers of [`BUFFER_BYTES`] are allocated up
+    /// front (4 MiB at the default).
     pub queue: usize,
     /// Finish and flush a chunk at least this often (default 1 s): what a SIGKILL can lose.
     pub flush_period: Duration,
@@ -180,6 +188,10 @@ impl Recorder {
         )?;
         let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(opts.queue.max(1));
         let (pool_tx, pool) = std::sync::mpsc::sync_channel::<Vec<u8>>(opts.queue.max(1));
+        for _ in 0..opts.queue.max(1) {
+            // cannot fail: the pool's capacity is the number of buffers
+            let _ = pool_tx.try_send(Vec::with_capacity(BUFFER_BYTES));
+        }
         let dropped = Arc::new(AtomicU64::new(0));
         let d2 = dropped.clone();
         let o2 = opts.clone();
@@ -210,11 +222,11 @@ impl Recorder {
         msg: &T,
     ) -> bool {
         let Some(tx) = &self.tx else { return false };
-        let mut data = self
-            .spare
-            .take()
-            .or_else(|| self.pool.try_recv().ok())
-            .unwrap_or_default();
+        // every buffer queued (a starved writer): drop rather than allocate
+        let Some(mut data) = self.spare.take().or_else(|| self.pool.try_recv().ok()) else {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return false;
+        };
         data.clear();
         data.extend_from_slice(&CDR_LE_HEADER);
         if cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut data, msg).is_err() {
