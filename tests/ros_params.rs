@@ -180,3 +180,106 @@ fn plant_parameters_are_listed_and_read_only() {
     });
     plant.terminate();
 }
+
+/// `ros2 param set` under rmw_cyclonedds_cpp, from a Cyclone DDS peer that speaks rmw_cyclonedds's
+/// request/reply mapping (written from its definition in `tests/peers/params_cyclone.py`), and
+/// `/parameter_events` as rqt_reconfigure reads it: an accepted change is published with the
+/// new value, a refused one is not.
+#[test]
+fn cyclone_peer_sets_a_parameter_and_sees_the_parameter_event() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 93;
+    let text = insert_after(
+        &config_text("van_der_pol"),
+        "controller",
+        "service_mapping: cyclone",
+    );
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let summary = dir.path().join("s.json");
+    let ctl = Node::controller(domain, &cfg, 40.0, &summary, &dir.path().join("ctl.log"));
+    let out = std::process::Command::new("python3")
+        .arg(root().join("tests/peers/params_cyclone.py"))
+        .args([
+            "--domain",
+            &domain.to_string(),
+            "--node",
+            "/knr/controller",
+            "--name",
+            "controller.alpha",
+            "--values",
+            "15,15.5,16,16.5,17",
+            "--refuse",
+            "-1",
+            "--final",
+            "12",
+        ])
+        .output()
+        .unwrap();
+    let log = dir.path().join("ctl.log");
+    ctl.kill();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}\ncontroller: {}",
+        String::from_utf8_lossy(&out.stderr),
+        tail(&log)
+    );
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    eprintln!("cyclone peer: {v}");
+    // get: the config's value, typed double
+    assert_eq!(v["initial"], serde_json::json!([20.0]), "{v}");
+    assert_eq!(v["initial_type"], serde_json::json!([3]), "{v}");
+    // every set before the event was accepted; the event reports the value of the set it
+    // followed, from this node, as a change (not new, not deleted)
+    for a in v["attempts"].as_array().unwrap() {
+        assert_eq!(a["successful"], serde_json::json!([true]), "{v}");
+    }
+    let first = &v["first_event"];
+    assert!(first.is_object(), "no parameter event within 5 sets: {v}");
+    let value = v["first_event_for"].as_f64().unwrap();
+    assert_eq!(
+        first["changed"],
+        serde_json::json!([["controller.alpha", 3, value]]),
+        "{v}"
+    );
+    assert_eq!(first["new"], serde_json::json!([]), "{v}");
+    assert_eq!(first["deleted"], 0, "{v}");
+    assert!(
+        first["stamp"].as_f64().unwrap() > 1e9,
+        "wall-clock stamp: {v}"
+    );
+    // refused with the config's reason, and no event for it: the next one is the final value
+    assert_eq!(v["refused"][0]["successful"], false, "{v}");
+    let reason = v["refused"][0]["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("controller.alpha") && reason.contains("positive"),
+        "{reason}"
+    );
+    assert_eq!(v["final_set"], serde_json::json!([true]), "{v}");
+    let after = v["events_after_refused"].as_array().unwrap();
+    let changes: Vec<_> = after
+        .iter()
+        .filter(|e| e["changed"] != serde_json::json!([]))
+        .collect();
+    assert_eq!(changes.len(), 1, "{v}");
+    assert_eq!(
+        changes[0]["changed"],
+        serde_json::json!([["controller.alpha", 3, 12.0]]),
+        "{v}"
+    );
+    assert_eq!(v["final"], serde_json::json!([12.0]), "{v}");
+    // set_parameters_atomically: one event with both changes
+    assert_eq!(v["atomic_set"], true, "{v}");
+    let atomic = v["atomic_events"].as_array().unwrap();
+    assert_eq!(atomic.len(), 1, "{v}");
+    assert_eq!(
+        atomic[0]["changed"],
+        serde_json::json!([
+            ["controller.alpha", 3, 13.0],
+            ["controller.damping", 3, 0.002]
+        ]),
+        "{v}"
+    );
+}

@@ -141,13 +141,14 @@ pub(crate) struct ParamServers {
 
 impl ParamServers {
     pub(crate) fn new(
+        ctx: &Context,
         node: &mut Node,
         names: &super::args::Names,
         mapping: ServiceMapping,
     ) -> Result<Self, RosError> {
         let q = qos::service;
         Ok(ParamServers {
-            params: super::params::ParamServices::new(node, names, mapping)?,
+            params: super::params::ParamServices::new(ctx, node, names, mapping)?,
             reset_model: node.create_server(
                 mapping,
                 &names.name("~/reset_model")?,
@@ -241,8 +242,12 @@ impl ControllerNode {
                 .start_parameter_services(false),
         )?;
         super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
-        let param_srv =
-            ParamServers::new(&mut node, &names, mapping(cfg.controller.service_mapping))?;
+        let param_srv = ParamServers::new(
+            ctx,
+            &mut node,
+            &names,
+            mapping(cfg.controller.service_mapping),
+        )?;
         let q = &cfg.qos;
         let arr = msgs::types::float64_multi_array();
         let state_qos = qos::state_subscription(&q.state);
@@ -368,6 +373,15 @@ impl ControllerNode {
             recorder,
         } = self;
         let mut params = super::params::Params::new(&cfg);
+        // on ROS time the clock is 0 until the first /clock, as rclcpp's
+        param_srv.params.announce(
+            &params,
+            if cfg.use_sim_time {
+                0
+            } else {
+                super::system_time_ns()
+            },
+        );
         let name = node.fully_qualified_name();
         let period_s = cfg.controller.dt();
         let period = Duration::from_secs_f64(period_s);
@@ -542,7 +556,12 @@ impl ControllerNode {
                 }
                 Some(deadline) = ticker.tick() => {
                     // parameter requests, answered between ticks; runtime ones apply now
-                    if let Some(new_cfg) = param_srv.params.poll(&mut params) {
+                    let stamp = match lp.sim_now {
+                        Some(t) if cfg.use_sim_time => (t * 1e9).round() as i64,
+                        _ if cfg.use_sim_time => 0,
+                        _ => super::system_time_ns(),
+                    };
+                    if let Some(new_cfg) = param_srv.params.poll(&mut params, stamp) {
                         match lp.core.update_settings(&new_cfg) {
                             Ok(()) => {
                                 info!(node = %name, "parameters set");

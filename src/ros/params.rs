@@ -6,6 +6,12 @@
 //! description, the unit, the range and `read_only`. A set request is validated by running the
 //! whole config validation on the candidate (so the reasons are the config's own); structural
 //! parameters (rates, dimensions, basis, plant, exploration) are read-only at runtime.
+//!
+//! Every accepted change is published on `/parameter_events` (`rcl_interfaces/msg/
+//! ParameterEvent`), as rclcpp does, so `ros2 topic echo /parameter_events`, rqt_reconfigure and
+//! parameter-event handlers of other nodes see it: one event per parameter for
+//! `set_parameters`, one for all of them for `set_parameters_atomically`, none for a refused
+//! set. The declared parameters are announced once (`new_parameters`) when the node starts.
 
 use crate::config::{Config, ConfigError};
 use ros2_client::parameters::raw;
@@ -376,8 +382,11 @@ impl Params {
     }
 }
 
-/// The six `rcl_interfaces` parameter services of a node.
+/// The six `rcl_interfaces` parameter services of a node, and its `/parameter_events`
+/// publisher.
 pub struct ParamServices {
+    events: ros2_client::Publisher<raw::ParameterEvent>,
+    node_fqn: String,
     list: ros2_client::Server<rcl::ListParametersRequest, rcl::ListParametersResponse>,
     get: ros2_client::Server<rcl::GetParametersRequest, rcl::GetParametersResponse>,
     types: ros2_client::Server<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse>,
@@ -392,6 +401,7 @@ use ros2_client::rcl_interfaces as rcl;
 impl ParamServices {
     /// Create them under the node's private namespace.
     pub fn new(
+        ctx: &ros2_client::Context,
         node: &mut ros2_client::Node,
         names: &super::args::Names,
         mapping: ros2_client::ServiceMapping,
@@ -399,6 +409,11 @@ impl ParamServices {
         let q = super::qos::service;
         let t = |n: &str| ros2_client::ServiceTypeName::new("rcl_interfaces", n);
         Ok(ParamServices {
+            events: node.create_publisher(
+                &ctx.get_parameter_events_topic(),
+                Some(super::qos::parameter_events()),
+            )?,
+            node_fqn: node.fully_qualified_name(),
             list: node.create_server(
                 mapping,
                 &names.name("~/list_parameters")?,
@@ -444,9 +459,39 @@ impl ParamServices {
         })
     }
 
+    /// Publish a `ParameterEvent` (stamped `stamp_ns`, ns of the node's clock) with these
+    /// new and changed parameters at their current values.
+    fn publish_event(&self, params: &Params, new: &[String], changed: &[String], stamp_ns: i64) {
+        let list = |names: &[String]| {
+            names
+                .iter()
+                .map(|n| raw::Parameter {
+                    name: n.clone(),
+                    value: params.get(n),
+                })
+                .collect()
+        };
+        let event = raw::ParameterEvent {
+            stamp: ros2_client::builtin_interfaces::Time::from_nanos(stamp_ns),
+            node: self.node_fqn.clone(),
+            new_parameters: list(new),
+            changed_parameters: list(changed),
+            deleted_parameters: Vec::new(),
+        };
+        if let Err(e) = self.events.publish(event) {
+            tracing::warn!(node = %self.node_fqn, error = ?e, "parameter event not published");
+        }
+    }
+
+    /// Announce every declared parameter (`new_parameters`), once when the node starts.
+    pub fn announce(&self, params: &Params, stamp_ns: i64) {
+        self.publish_event(params, &params.names(), &[], stamp_ns);
+    }
+
     /// Answer every pending request without blocking (for a node that polls, like the plant).
-    /// Sets go through `params`; a successful one returns the new config.
-    pub fn poll(&self, params: &mut Params) -> Option<Config> {
+    /// Sets go through `params`; a successful one returns the new config and is published on
+    /// `/parameter_events`, stamped `stamp_ns` (ns of the node's clock).
+    pub fn poll(&self, params: &mut Params, stamp_ns: i64) -> Option<Config> {
         let mut changed = None;
         while let Ok(Some((id, req))) = self.list.receive_request() {
             let names = params
@@ -501,11 +546,19 @@ impl ParamServices {
                 reason,
             },
         };
+        let names = |ps: &[raw::Parameter]| ps.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
         while let Ok(Some((id, req))) = self.set.receive_request() {
             let results = req
                 .parameter
                 .iter()
-                .map(|p| result(params.set(std::slice::from_ref(p)), &mut changed))
+                .map(|p| {
+                    let one = std::slice::from_ref(p);
+                    let r = result(params.set(one), &mut changed);
+                    if r.successful {
+                        self.publish_event(params, &[], &names(one), stamp_ns);
+                    }
+                    r
+                })
                 .collect();
             let _ = self
                 .set
@@ -513,6 +566,9 @@ impl ParamServices {
         }
         while let Ok(Some((id, req))) = self.set_atomic.receive_request() {
             let r = result(params.set(&req.parameter), &mut changed);
+            if r.successful {
+                self.publish_event(params, &[], &names(&req.parameter), stamp_ns);
+            }
             let _ = self
                 .set_atomic
                 .send_response(id, rcl::SetParametersAtomicallyResponse { result: r });

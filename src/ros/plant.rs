@@ -129,6 +129,7 @@ impl PlantNode {
             None
         };
         let param_srv = super::params::ParamServices::new(
+            ctx,
             &mut node,
             &names,
             super::controller::mapping(cfg.controller.service_mapping),
@@ -188,6 +189,15 @@ impl PlantNode {
             recorder,
         } = self;
         let mut params = super::params::Params::read_only(&cfg);
+        // with --clock the plant's time starts at 0
+        param_srv.announce(
+            &params,
+            if clock_pub.is_some() {
+                0
+            } else {
+                super::system_time_ns()
+            },
+        );
         let name = node.fully_qualified_name();
         let (n, m) = (cfg.plant.n(), cfg.plant.m());
         let period_s = 1.0 / cfg.plant.rate_hz;
@@ -273,7 +283,8 @@ impl PlantNode {
                 _ = &mut end_sleep, if !opts.lockstep => break,
                 Some(deadline) = ticker.tick() => {
                     // parameter requests (all read-only on the plant), answered between ticks
-                    let _ = param_srv.poll(&mut params);
+                    let stamp = if clock_pub.is_some() { (t_sim * 1e9).round() as i64 } else { super::system_time_ns() };
+                    let _ = param_srv.poll(&mut params, stamp);
                     if let Some(cp) = clock_pub.as_ref() {
                         if opts.lockstep {
                             if let Some(since) = awaiting {

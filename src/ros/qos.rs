@@ -12,6 +12,7 @@
 //! - `status`: reliable, depth 1 (`ros2 topic echo` adapts to the publisher's QoS).
 //! - `model`: reliable, transient local, depth 1: latched, a late subscriber gets the model.
 //! - `/diagnostics`: reliable, volatile, depth 10 (as `diagnostic_updater`).
+//! - `/parameter_events`: reliable, volatile, depth 1000 (rclcpp's parameter events profile).
 //! - The plant's `state` publisher: reliable, depth 1 (matches both kinds of readers); its
 //!   `command` subscription: best effort, depth 1.
 
@@ -103,6 +104,12 @@ pub fn state_publisher(o: &QosOverride) -> QosProfile {
 /// Plant: `command` subscription.
 pub fn command_subscription(o: &QosOverride) -> QosProfile {
     apply(base(false, false, 1), o)
+}
+/// `/parameter_events` publisher: reliable, volatile, depth 1000, as rclcpp's
+/// `rmw_qos_profile_parameter_events` (a `ros2 topic echo` or rqt reader of either
+/// reliability matches).
+pub fn parameter_events() -> QosProfile {
+    base(true, false, 1000)
 }
 /// Services (both ends): reliable, volatile, depth 10, as ROS 2's services default.
 pub fn service() -> QosProfile {
