@@ -400,6 +400,41 @@ fn identify_reproduces_the_last_model_and_a_warm_start_tracks_at_once() {
     }
     assert!(c["samples"].as_u64().unwrap() > 500, "{c}");
 
+    // on ROS time every header is stamped with ROS time (the /clock of its tick), which is also
+    // the message's log time, as rclcpp's node clock would stamp it
+    let b = knr::record::Bag::open(&bag).unwrap();
+    let ns = |t: &knr::ros::msgs::Time| t.sec as u64 * 1_000_000_000 + t.nanosec as u64;
+    let mut n = 0;
+    for topic in ["/knr/status", "/knr/model", "/diagnostics"] {
+        let ch = b.channel(topic).unwrap();
+        for m in b.on(ch) {
+            let stamp = match topic {
+                "/knr/status" => ns(&b
+                    .decode::<knr::ros::msgs::ControllerStatus>(m)
+                    .unwrap()
+                    .header
+                    .stamp),
+                "/knr/model" => ns(&b
+                    .decode::<knr::ros::msgs::KoopmanModelMsg>(m)
+                    .unwrap()
+                    .header
+                    .stamp),
+                _ => ns(&b
+                    .decode::<knr::ros::msgs::DiagnosticArray>(m)
+                    .unwrap()
+                    .header
+                    .stamp),
+            };
+            assert_eq!(stamp, m.log_time, "{topic} #{}", m.sequence);
+            assert!(
+                stamp < 60_000_000_000,
+                "{topic}: {stamp} ns is not ROS time of a 35 s run"
+            );
+            n += 1;
+        }
+    }
+    assert!(n > 1000, "{n} stamped messages");
+
     // warm start: no exploration, tracking from the first tick
     let s2 = lockstep(d, 116, "warm", 20.0, &["--model", model.to_str().unwrap()]);
     let explore = s2["explore_s"].as_f64().unwrap_or(0.0);

@@ -8,7 +8,7 @@
 //! value: create as many as you like on one [`Context`] (one DDS participant) and run them
 //! side by side.
 
-use super::convert::{self, now_stamp};
+use super::convert;
 use super::lifecycle::{self as lc, Lifecycle, Primary};
 use super::msgs::{self, *};
 use super::qos;
@@ -556,12 +556,7 @@ impl ControllerNode {
                 }
                 Some(deadline) = ticker.tick() => {
                     // parameter requests, answered between ticks; runtime ones apply now
-                    let stamp = match lp.sim_now {
-                        Some(t) if cfg.use_sim_time => (t * 1e9).round() as i64,
-                        _ if cfg.use_sim_time => 0,
-                        _ => super::system_time_ns(),
-                    };
-                    if let Some(new_cfg) = param_srv.params.poll(&mut params, stamp) {
+                    if let Some(new_cfg) = param_srv.params.poll(&mut params, lp.stamp_ns()) {
                         match lp.core.update_settings(&new_cfg) {
                             Ok(()) => {
                                 info!(node = %name, "parameters set");
@@ -992,7 +987,7 @@ impl Loop {
 
     /// Publish a model (latched) and record it.
     fn send_model(&mut self, model: &KoopmanModel) {
-        let msg = convert::model_msg(model, self.core.model_version());
+        let msg = convert::model_msg(model, self.core.model_version(), self.stamp());
         let sent = Sent::Stamp(msg.header.stamp);
         record(
             &mut self.rec,
@@ -1028,6 +1023,21 @@ impl Loop {
 
     fn secs(&self, t: Instant) -> f64 {
         (t - self.start).as_secs_f64()
+    }
+
+    /// The stamp of a message we publish, in ns: ROS time, i.e. the last `/clock` with
+    /// `use_sim_time` (0 before the first, as rclcpp's clock), else the system clock.
+    fn stamp_ns(&self) -> i64 {
+        match self.sim_now {
+            Some(t) if self.cfg.use_sim_time => (t * 1e9).round() as i64,
+            _ if self.cfg.use_sim_time => 0,
+            _ => super::system_time_ns(),
+        }
+    }
+
+    /// [`Self::stamp_ns`] as a header stamp.
+    fn stamp(&self) -> super::msgs::Time {
+        convert::stamp(self.stamp_ns())
     }
 
     /// The controller's time: `/clock` seconds with `use_sim_time`, else steady seconds.
@@ -1115,9 +1125,10 @@ impl Loop {
 
     fn publish_status(&mut self, compute_s: f64) {
         let r = self.last_report_fields();
+        let stamp = self.stamp();
         let core = &self.core;
         let s = &mut self.status;
-        s.header.stamp = now_stamp();
+        s.header.stamp = stamp;
         s.phase = core.phase() as u8;
         s.step_status = 0;
         s.t_track = 0.0;
@@ -1249,7 +1260,7 @@ impl Loop {
         }
         let msg = DiagnosticArray {
             header: Header {
-                stamp: now_stamp(),
+                stamp: self.stamp(),
                 frame_id: String::new(),
             },
             status: vec![DiagnosticStatus {

@@ -3,9 +3,8 @@
 use super::msgs::{Float64MultiArray, Header, KoopmanModelMsg, Time};
 use crate::koopman::KoopmanModel;
 
-/// Wall-clock stamp for headers (ROS time = system time when not simulated).
-pub fn now_stamp() -> Time {
-    let ns = super::system_time_ns();
+/// A header stamp of ns since the epoch (of ROS time).
+pub fn stamp(ns: i64) -> Time {
     Time {
         sec: (ns.div_euclid(1_000_000_000)) as i32,
         nanosec: ns.rem_euclid(1_000_000_000) as u32,
@@ -30,8 +29,8 @@ fn row_major(m: &nalgebra::DMatrix<f64>) -> Vec<f64> {
     v
 }
 
-/// The `model` message of a model.
-pub fn model_msg(model: &KoopmanModel, version: u32) -> KoopmanModelMsg {
+/// The `model` message of a model, stamped `stamp`.
+pub fn model_msg(model: &KoopmanModel, version: u32, stamp: Time) -> KoopmanModelMsg {
     let (n, nn) = (model.states.len(), model.dim());
     let mut c = vec![0.0; n * nn];
     for i in 0..n {
@@ -39,7 +38,7 @@ pub fn model_msg(model: &KoopmanModel, version: u32) -> KoopmanModelMsg {
     }
     KoopmanModelMsg {
         header: Header {
-            stamp: now_stamp(),
+            stamp,
             frame_id: String::new(),
         },
         version,
