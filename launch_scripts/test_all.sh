@@ -14,7 +14,8 @@ cargo clippy --all-targets -- -D warnings
 echo "== build (release, all targets)"
 cargo build --release --all-targets
 echo "== tests (isolated network namespace, offline)"
-launch_scripts/isolated.sh cargo test --release --offline --all-targets
+# one test at a time: the real-time DDS tests must not load each other on two cores
+RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --all-targets
 launch_scripts/isolated.sh cargo test --release --offline --doc
 echo "== Python peer self-test and syntax of the ROS 2 scripts"
 launch_scripts/isolated.sh python3 tests/peers/selftest.py

@@ -1399,6 +1399,16 @@ impl OnlineController {
                 self.buffer.trim_before(self.first_data_until + 1e-9);
             }
         }
+        if self.frozen {
+            // a fit that was running when learning was frozen: the model in use stays
+            self.counters.fits_rejected += 1;
+            let why = "learning frozen while the fit ran".to_string();
+            self.last_rejection = Some(why.clone());
+            if self.model.is_none() {
+                self.next_refit = now + self.cfg.koopman.refit_period_s;
+            }
+            return Verdict::Rejected(why);
+        }
         match (outcome.verdict, outcome.model) {
             (Verdict::Accepted, Some((model, pred))) => {
                 self.counters.fits_accepted += 1;
@@ -1491,8 +1501,9 @@ impl OnlineController {
         Ok(())
     }
 
-    /// Freeze (true) or resume (false) learning: while frozen no fit job is handed out and the
-    /// model in use stays (`~/freeze_learning`).
+    /// Freeze (true) or resume (false) learning: while frozen no fit job is handed out, a fit
+    /// that was already running is discarded when it comes back, and the model in use stays
+    /// (`~/freeze_learning`).
     pub fn freeze_learning(&mut self, frozen: bool) {
         self.frozen = frozen;
     }

@@ -224,55 +224,65 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
         v["mcap"]["summary"]["message_count"], v["mcap"]["summary"]["chunk_count"]
     );
 
-    // SIGKILL: no summary, but every chunk flushed so far (one per second) is there, with
-    // no gap in any channel's sequence numbers
+    // SIGKILL: no summary, but every chunk flushed so far is there, with no gap in any
+    // channel's sequence numbers. The file is read while the node runs until it holds 5 s of
+    // status messages; whatever was on disk then must still be there after the kill.
     let (plant, ctl) = recording_pair(d, 114, "kill");
-    let t_start = std::time::SystemTime::now();
-    std::thread::sleep(Duration::from_secs(8));
-    let pid = ctl.child.id();
-    let t_kill = std::time::SystemTime::now();
-    let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
-    let t0 = Instant::now();
-    ctl.wait(Duration::from_secs(5));
-    assert!(t0.elapsed() < Duration::from_secs(5));
-    plant.terminate();
     let bag = d.join("kill.mcap");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let seen = loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let b = std::fs::read(&bag)
+            .ok()
+            .and_then(|bytes| knr::record::Bag::from_bytes("kill", &bytes).ok());
+        let n = b.as_ref().map_or(0, |b| {
+            b.channel("/knr/status").map_or(0, |ch| b.on(ch).len())
+        });
+        if n >= 500 {
+            break n as u64;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{n} status messages on disk after 60 s"
+        );
+    };
+    let mut child = ctl.child;
+    let _ = Command::new("kill")
+        .args(["-9", &child.id().to_string()])
+        .status();
+    let t_kill = std::time::SystemTime::now();
+    let exit = child.wait().unwrap();
+    assert!(!exit.success(), "killed: {exit:?}");
+    plant.terminate();
     let r = check_bag(&bag, true);
     let chunks = r["chunks"].as_u64().unwrap();
+    let status = r["messages"]["/knr/status"].as_u64().unwrap();
+    assert!(
+        status >= seen,
+        "{status} status messages after the kill, {seen} before: {r}"
+    );
     assert!(chunks >= 5, "{r}");
     for (topic, gap) in r["sequence_gaps"].as_object().unwrap() {
         assert_eq!(gap, &Value::Bool(false), "{topic}: {r}");
     }
-    let kill_ns = t_kill
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as f64;
-    let last = r["last_log_time"].as_f64().unwrap();
-    let lost_s = (kill_ns - last) * 1e-9;
-    // the writer flushes a chunk every second
-    assert!(
-        lost_s < 2.5,
-        "the file ends {lost_s:.2} s before the kill: {r}"
-    );
-    let start_ns = t_start
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos() as f64;
-    assert!(last > start_ns);
     // our reader recovers the same messages
     let png = d.join("kill.png");
     let out = knr(&["plot", bag.to_str().unwrap(), "-o", png.to_str().unwrap()]);
-    let status = r["messages"]["/knr/status"].as_u64().unwrap();
     assert!(
         out.contains(&format!("({status} status samples")),
         "ours: {out}; mcap: {r}"
     );
+    // what was lost: the time since the last flush (reported, not a test of the clock)
+    let kill_ns = t_kill
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as f64;
+    let lost_s = (kill_ns - r["last_log_time"].as_f64().unwrap()) * 1e-9;
     eprintln!(
-        "SIGKILL after 8 s: {chunks} complete chunks, {status} status messages, the last {lost_s:.2} s lost"
+        "SIGKILL: {seen} status messages on disk before, {status} after; {chunks} complete chunks; the last {lost_s:.2} s lost"
     );
 
-    // split every 2 s of log time (as `ros2 bag record --max-bag-duration 2`); a file spans 2-3 s
-    // (the check runs at each 1 s flush), so 8 s make at least 3 files: complete files
+    // split every 2 s of log time (as `ros2 bag record --max-bag-duration 2`): complete files
     // whose counts add up to what was published
     let cfg = d.join("vdp.yaml");
     let plant = Node::plant(118, &cfg, 60.0, &d.join("split.plant.log"));
@@ -298,7 +308,41 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
         .iter()
         .map(|f| f.as_str().unwrap().to_string())
         .collect();
-    assert!(files.len() >= 3, "{files:?}");
+    // the files follow the messages' log times: a file spans less than 2 s of them, the next
+    // starts 2 s after the first message of the one before (so 8 s make 4 or 5 files, however
+    // the writer thread was scheduled)
+    let spans: Vec<(u64, u64)> = files
+        .iter()
+        .map(|f| {
+            let b = knr::record::Bag::open(Path::new(f)).unwrap();
+            let t = b.messages.iter().map(|m| m.log_time);
+            (t.clone().min().unwrap(), t.max().unwrap())
+        })
+        .collect();
+    let s_ = |ns: u64| ns as f64 * 1e-9;
+    for (i, (a, b)) in spans.iter().enumerate() {
+        // (0.1 s: a message's log time can be a little older than the one queued before it)
+        assert!(
+            s_(b - a) < 2.0 + 0.1,
+            "file {i} spans {} s: {spans:?}",
+            s_(b - a)
+        );
+        if i > 0 {
+            let gap = s_(a.saturating_sub(spans[i - 1].0));
+            assert!(
+                gap >= 2.0 - 0.1,
+                "file {i} starts {gap} s after file {}: {spans:?}",
+                i - 1
+            );
+        }
+    }
+    let total = s_(spans.last().unwrap().1 - spans[0].0);
+    assert!(
+        files.len() as f64 >= total / 2.0,
+        "{} files for {total} s",
+        files.len()
+    );
+    assert!(files.len() >= 3, "{total} s recorded: {files:?}");
     let mut commands = 0;
     for (i, f) in files.iter().enumerate() {
         assert!(f.ends_with(&format!("split_{i}.mcap")), "{files:?}");

@@ -300,14 +300,22 @@ fn seed_spread() {
 
 #[test]
 fn freeze_and_reset_model() {
-    let cfg = config("van_der_pol", "");
+    let mut cfg = config("van_der_pol", "");
+    // every refit passes its gate, so a discarded one is discarded for the freeze
+    cfg.koopman.gate_margin = 1e9;
     let mut oc = run(&cfg, 25.0, 0.0, |_, _| {});
     assert_eq!(oc.phase(), Phase::Track);
     let v = oc.model_version();
+    // a fit handed out before the freeze and back after it is discarded
+    let job = oc.take_fit_job(1e6).expect("a refit is due");
     oc.freeze_learning(true);
-    assert!(oc.take_fit_job(1e6).is_none(), "no fits while frozen");
+    let out = run_fit_job(job);
+    assert!(matches!(out.verdict, Verdict::Accepted), "the refit passes its gate");
+    assert!(matches!(oc.finish_fit(1e6, out), Verdict::Rejected(_)));
+    assert_eq!(oc.model_version(), v, "the model in use stays while frozen");
+    assert!(oc.take_fit_job(2e6).is_none(), "no fits while frozen");
     oc.freeze_learning(false);
-    assert!(oc.take_fit_job(1e6).is_some());
+    assert!(oc.take_fit_job(2e6).is_some());
     oc.reset_model(30.0);
     assert_eq!(oc.phase(), Phase::Explore);
     assert!(oc.model().is_none());

@@ -344,11 +344,18 @@ mod tests {
             assert_eq!(st.dropped, 0);
             None
         } else {
-            // what a SIGKILL leaves: the bytes on disk before the summary is written
-            std::thread::sleep(std::time::Duration::from_millis(20));
-            let bytes = std::fs::read(path).unwrap();
-            std::mem::forget(r);
-            Some(bytes)
+            // what a SIGKILL leaves: the bytes on disk before the summary is written, once
+            // the writer has flushed every message (or after 30 s, when the test fails)
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+            loop {
+                let bytes = std::fs::read(path).unwrap();
+                let n = Bag::from_bytes("k", &bytes).map_or(0, |b| b.messages.len());
+                if n as u64 >= 2 * count || std::time::Instant::now() > deadline {
+                    std::mem::forget(r);
+                    return Some(bytes);
+                }
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
         }
     }
 
@@ -383,8 +390,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("s.mcap");
         let mut opts = RecorderOptions::new(&p, channels());
-        opts.flush_period = std::time::Duration::from_millis(5);
-        opts.split.max_duration_s = Some(100e-9); // 100 ns of log time per file
+        opts.split.max_duration_s = Some(99.5e-9); // a new file at 100 ns of log time
         let mut r = Recorder::create(opts).unwrap();
         let x = Float64MultiArray {
             layout: Default::default(),
@@ -392,20 +398,18 @@ mod tests {
         };
         for k in 0..600u64 {
             assert!(r.record(super::super::ChannelId(0), k, k, &x));
-            if k % 100 == 99 {
-                // past a flush, where files are split
-                std::thread::sleep(std::time::Duration::from_millis(40));
-            }
         }
         let st = r.finish();
         assert_eq!(st.error, None);
-        assert!(st.files.len() >= 3, "{:?}", st.files);
+        // the files follow the log times, however the writer thread was scheduled
+        assert_eq!(st.files.len(), 6, "{:?}", st.files);
         assert!(st.files[0].ends_with("s_0.mcap"), "{:?}", st.files);
         let mut total = 0;
         for f in &st.files {
             let b = Bag::open(Path::new(f)).unwrap();
             assert!(b.recovered.is_none(), "{f} incomplete");
             assert_eq!(b.channels.len(), 2);
+            assert_eq!(b.messages.len(), 100, "{f}");
             total += b.messages.len();
         }
         assert_eq!(total, 600);

@@ -497,11 +497,32 @@ fn write_loop(
     };
     // the writer polls the queue instead of blocking on it: a sender then never has to wake a
     // sleeping receiver (a futex call per message from the control loop)
+    // the next file (a split at a chunk boundary)
+    let mut rotate =
+        |file: &mut Option<FileWriter>, index: &mut usize, error: &mut Option<String>| {
+            close(file.take().expect("open file"), error);
+            *index += 1;
+            match FileWriter::open(&split_path(&path, Some(*index)), channels, &opts.metadata) {
+                Ok(f) => *file = Some(f),
+                Err(e) => *error = Some(e.to_string()),
+            }
+        };
     let mut open = true;
     while open {
         loop {
             match rx.try_recv() {
                 Ok(item) => {
+                    // a duration split follows the messages' log times (as rosbag2's
+                    // max_bag_duration), not when this thread got to run
+                    let late = file.as_ref().is_some_and(|f| {
+                        opts.split.max_duration_s.is_some_and(|d| {
+                            f.t_first != u64::MAX
+                                && item.log_time.saturating_sub(f.t_first) as f64 * 1e-9 >= d
+                        })
+                    });
+                    if late && error.is_none() {
+                        rotate(&mut file, &mut index, &mut error);
+                    }
                     match file.as_mut() {
                         Some(f) if error.is_none() => {
                             if let Err(e) = f.write(&item) {
@@ -517,6 +538,8 @@ fn write_loop(
                 }
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => {
+                    // the recording is over (the loop has stopped): finish at normal priority
+                    crate::record::set_normal_priority();
                     open = false;
                     break;
                 }
@@ -529,21 +552,12 @@ fn write_loop(
                     error = Some(e);
                 }
             }
-            // split at a chunk boundary
-            let full = file.as_ref().is_some_and(|f| {
-                opts.split.max_bytes.is_some_and(|b| f.bytes() >= b)
-                    || opts.split.max_duration_s.is_some_and(|d| {
-                        f.t_first != u64::MAX
-                            && (f.t_last.saturating_sub(f.t_first)) as f64 * 1e-9 >= d
-                    })
-            });
+            // a size split at the chunk just flushed
+            let full = file
+                .as_ref()
+                .is_some_and(|f| opts.split.max_bytes.is_some_and(|b| f.bytes() >= b));
             if full && open && error.is_none() {
-                close(file.take().expect("open file"), &mut error);
-                index += 1;
-                match FileWriter::open(&split_path(&path, Some(index)), channels, &opts.metadata) {
-                    Ok(f) => file = Some(f),
-                    Err(e) => error = Some(e.to_string()),
-                }
+                rotate(&mut file, &mut index, &mut error);
             }
         }
         if open {

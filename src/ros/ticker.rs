@@ -115,6 +115,15 @@ pub fn set_idle() {
     }
 }
 
+/// Put the calling thread back on the normal policy (`SCHED_OTHER`), e.g. a recorder's writer
+/// once the loop has stopped and the file must be finished soon. Best effort: without the
+/// right (RLIMIT_NICE) the thread stays where it is.
+pub fn set_normal() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
+    let _ = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+}
+
 /// Lower the calling thread's priority (nice), for background work such as fits.
 pub fn set_background() {
     // SAFETY: gettid has no preconditions; setpriority on our own thread id.
