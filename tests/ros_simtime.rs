@@ -28,7 +28,9 @@ fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     let plant = sim_plant(
         domain,
         &cfg,
-        &["plant", "--clock", "--speed", "10", "--duration", "50"],
+        // simulated seconds: outlives the controller's 45 s from its first /clock, however
+        // late discovery lets it start
+        &["plant", "--clock", "--speed", "10", "--duration", "120"],
         &dir.path().join("plant.log"),
     );
     let summary = dir.path().join("s.json");
@@ -104,7 +106,12 @@ dp = DomainParticipant(int(sys.argv[1]))
 qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(1),
           Policy.DataRepresentation(use_cdrv0_representation=True))
 w = DataWriter(dp, Topic(dp, "rt/clock", Clock), qos=qos)
-time.sleep(2.0)  # discovery
+# discovery: until the controller's /clock reader is matched (30 s at most), then a little
+# for its side of the match
+end = time.monotonic() + 30.0
+while not w.get_matched_subscriptions() and time.monotonic() < end:
+    time.sleep(0.01)
+time.sleep(0.3)
 for k in range(6001):
     ns = k * 1_000_000
     w.write(Clock(Time(ns // 1_000_000_000, ns % 1_000_000_000)))

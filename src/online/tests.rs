@@ -310,7 +310,10 @@ fn freeze_and_reset_model() {
     let job = oc.take_fit_job(1e6).expect("a refit is due");
     oc.freeze_learning(true);
     let out = run_fit_job(job);
-    assert!(matches!(out.verdict, Verdict::Accepted), "the refit passes its gate");
+    assert!(
+        matches!(out.verdict, Verdict::Accepted),
+        "the refit passes its gate"
+    );
     assert!(matches!(oc.finish_fit(1e6, out), Verdict::Rejected(_)));
     assert_eq!(oc.model_version(), v, "the model in use stays while frozen");
     assert!(oc.take_fit_job(2e6).is_none(), "no fits while frozen");

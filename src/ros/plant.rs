@@ -29,7 +29,7 @@ pub struct PlantOptions {
     pub namespace: String,
     /// Node name, default `plant` (its service is `~/reset_state`).
     pub node_name: String,
-    /// Stop by itself after this long.
+    /// Stop by itself after this long (of simulated time with `clock`).
     pub duration: Option<Duration>,
     /// Remap rules (`--ros-args -r from:=to`).
     pub remaps: Vec<super::args::Remap>,
@@ -280,7 +280,8 @@ impl PlantNode {
             tokio::select! {
                 biased;
                 _ = &mut stop => break,
-                _ = &mut end_sleep, if !opts.lockstep => break,
+                // with --clock the duration is simulated time (checked at each step below)
+                _ = &mut end_sleep, if !opts.clock => break,
                 Some(deadline) = ticker.tick() => {
                     // parameter requests (all read-only on the plant), answered between ticks
                     let stamp = if clock_pub.is_some() { (t_sim * 1e9).round() as i64 } else { super::system_time_ns() };
@@ -299,9 +300,9 @@ impl PlantNode {
                                 }
                                 continue;
                             }
-                            if opts.duration.is_some_and(|d| t_sim >= d.as_secs_f64() - 1e-9) {
-                                break;
-                            }
+                        }
+                        if opts.duration.is_some_and(|d| t_sim >= d.as_secs_f64() - 1e-9) {
+                            break;
                         }
                         // simulated time: one exact period per tick, /clock first, then the state
                         if out.published > 0 {
