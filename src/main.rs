@@ -77,6 +77,10 @@ enum Command {
         /// Stop after this many seconds.
         #[arg(long)]
         duration: Option<f64>,
+        /// Stop after tracking for this many seconds (from the start of the track phase, in
+        /// the controller's time; --duration still caps the run).
+        #[arg(long)]
+        track_duration: Option<f64>,
         /// Write summary.json (DESIGN.md section 7) here at exit.
         #[arg(long)]
         summary: Option<PathBuf>,
@@ -312,6 +316,7 @@ fn run(cli: Cli) -> Result<()> {
             config,
             model,
             duration,
+            track_duration,
             summary,
             trace,
             record,
@@ -323,7 +328,7 @@ fn run(cli: Cli) -> Result<()> {
         } => run_controller(
             config.as_deref(),
             model.as_deref(),
-            duration,
+            (duration, track_duration),
             summary.as_deref(),
             trace.as_deref(),
             record.as_deref(),
@@ -498,7 +503,7 @@ struct TraceFile {
 fn run_controller(
     config: Option<&Path>,
     model: Option<&Path>,
-    dur: Option<f64>,
+    (dur, track_dur): (Option<f64>, Option<f64>),
     summary: Option<&Path>,
     trace: Option<&Path>,
     record: Option<&Path>,
@@ -525,6 +530,12 @@ fn run_controller(
         node_name,
         model,
         duration: duration(dur)?,
+        track_duration: match track_dur {
+            Some(s) if !(s.is_finite() && s > 0.0) => {
+                bail!("--track-duration must be positive, got {s}")
+            }
+            d => d,
+        },
         progress,
         trace: trace.is_some(),
         remaps,

@@ -87,24 +87,34 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
             );
             let stem = format!("{}_{}", c.example, c.trigger);
             let cfg = write(dir.path(), &format!("{stem}.yaml"), &text);
+            // the trials examples stop after tracking for the offline window, however long
+            // discovery, resets and the first fit took (`duration` + 60 s caps the run)
+            let track = (c.example != "van_der_pol").then(|| need(c.example));
+            let cap = c.duration + if track.is_some() { 60.0 } else { 0.0 };
             let plant = Node::plant(
                 c.domain,
                 &cfg,
-                c.duration + 5.0,
+                cap + 5.0,
                 &dir.path().join(format!("{stem}.plant.log")),
             );
             let summary = dir.path().join(format!("{stem}.summary.json"));
-            let ctl = Node::controller(
+            let track_arg = track.map(|t| t.to_string()).unwrap_or_default();
+            let extra: Vec<&str> = match track {
+                Some(_) => vec!["--track-duration", &track_arg],
+                None => vec![],
+            };
+            let ctl = controller_with(
                 c.domain,
                 &cfg,
-                c.duration,
+                cap,
                 &summary,
+                &extra,
                 &dir.path().join(format!("{stem}.controller.log")),
             );
-            running.push((stem, plant, ctl, summary, c));
+            running.push((stem, plant, ctl, summary, c, cap));
         }
-        for (stem, plant, ctl, summary, c) in running {
-            let ok = ctl.wait(Duration::from_secs_f64(c.duration + 60.0));
+        for (stem, plant, ctl, summary, c, cap) in running {
+            let ok = ctl.wait(Duration::from_secs_f64(cap + 60.0));
             plant.terminate();
             let log = dir.path().join(format!("{stem}.controller.log"));
             assert!(ok, "{stem}: controller failed:\n{}", tail(&log));
@@ -129,11 +139,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
             s["identifications"],
             s["missed_ticks"],
         );
-        let need = match c.example {
-            "overhead_crane" => 50.0,
-            "diff_drive" => 130.6637,
-            _ => 20.0,
-        };
+        let need = need(c.example);
         let track_s = f(&s["details"], "track_s");
         assert!(track_s >= need, "{stem}: tracked {track_s} s < {need} s");
         assert_eq!(s["rejected_messages"], 0, "{stem}");
@@ -144,6 +150,16 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         }
     }
     assert!(failures.is_empty(), "{failures:?}");
+}
+
+/// Seconds of tracking a run must have: the offline window of the trials examples, and for
+/// Van der Pol what is left of 45 s after about 20 s of exploration.
+fn need(example: &str) -> f64 {
+    match example {
+        "overhead_crane" => 50.0,
+        "diff_drive" => 130.6637,
+        _ => 20.0,
+    }
 }
 
 fn summary_of(p: &std::path::Path) -> serde_json::Value {

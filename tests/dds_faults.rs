@@ -118,10 +118,13 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
 
     // watch the states for 2 s, then stop the plant hard (SIGKILL: no goodbye)
     let mut last_state = None;
+    // the plant's DDS source timestamp of the last state (ns, the host's clock)
+    let mut last_state_src = None;
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(2) {
-        if let Ok(Some(_)) = states.take() {
+        if let Ok(Some((_, info))) = states.take() {
             last_state = Some(Instant::now());
+            last_state_src = info.source_timestamp().map(|t| t.to_nanos());
         }
         std::thread::sleep(Duration::from_micros(200));
     }
@@ -129,8 +132,9 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
     let mut last_state = last_state.expect("states were flowing");
     while let Ok(Some(_)) = commands.take() {}
     let safe = until(Duration::from_secs(3), || {
-        if let Ok(Some(_)) = states.take() {
+        if let Ok(Some((_, info))) = states.take() {
             last_state = Instant::now();
+            last_state_src = info.source_timestamp().map(|t| t.to_nanos());
         }
         while let Ok(Some((s, _))) = status.take() {
             if s.phase == 2 {
@@ -140,11 +144,20 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
         None
     });
     let (t_safe, s) = safe.expect("no safe status after the plant stopped");
-    let delay = (t_safe - last_state).as_secs_f64();
+    // the delay on the senders' clocks: the safe status's header stamp (the controller's
+    // tick) after the last state's source timestamp, so this test's own polling and
+    // scheduling do not count
+    let stamp = s.header.stamp.sec as i64 * 1_000_000_000 + s.header.stamp.nanosec as i64;
+    let delay = (stamp - last_state_src.expect("source timestamps")) as f64 * 1e-9;
+    let seen = (t_safe - last_state).as_secs_f64();
     let bound = timeout + period + 0.005;
     eprintln!(
-        "safe status {delay:.4} s after the last state (bound: timeout {timeout} + period {period} + 5 ms transport); message: {}",
+        "safe status {delay:.4} s after the last state (bound: timeout {timeout} + period {period} + 5 ms); seen here {seen:.4} s after; message: {}",
         s.message
+    );
+    assert!(
+        delay > timeout,
+        "safe after {delay} s, before the {timeout} s timeout"
     );
     assert!(delay <= bound, "{delay} > {bound}");
     assert!(s.message.contains("stale"), "{}", s.message);
@@ -202,16 +215,16 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
         .create_publisher::<Float64MultiArray>(&t, Some(qos))
         .unwrap();
 
-    let plant = Node::plant(domain, &cfg_path, 40.0, &dir.path().join("plant.log"));
+    let plant = Node::plant(domain, &cfg_path, 45.0, &dir.path().join("plant.log"));
     let summary = dir.path().join("summary.json");
+    // 30 s: discovery, then the 15 s of bad states
     let ctl = Node::controller(
         domain,
         &cfg_path,
-        25.0,
+        30.0,
         &summary,
         &dir.path().join("ctl.log"),
     );
-    std::thread::sleep(Duration::from_secs(3));
     let bad: [Vec<f64>; 5] = [
         vec![f64::NAN, 0.0],
         vec![0.0, f64::INFINITY],
@@ -220,20 +233,36 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
         vec![],
     ];
     let mut sent = 0u64;
-    // 20 Hz for 15 s, through explore and track
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(15) {
-        let data = bad[sent as usize % bad.len()].clone();
+    let mut max_rejected = 0;
+    let send = |sent: &mut u64| {
+        let data = bad[*sent as usize % bad.len()].clone();
         bad_pub
             .publish(Float64MultiArray {
                 layout: Default::default(),
                 data,
             })
             .unwrap();
-        sent += 1;
+        *sent += 1;
         std::thread::sleep(Duration::from_millis(50));
+    };
+    // until the controller reports the first rejection (discovery done), then 20 Hz for 15 s,
+    // through explore and track, counted from there
+    let t0 = Instant::now();
+    while max_rejected == 0 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no rejection reported in 30 s"
+        );
+        send(&mut sent);
+        while let Ok(Some((s, _))) = status.take() {
+            max_rejected = max_rejected.max(s.rejected_messages);
+        }
     }
-    let mut max_rejected = 0;
+    let (sent_before, rejected_before) = (sent, max_rejected);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(15) {
+        send(&mut sent);
+    }
     while let Ok(Some((s, _))) = status.take() {
         max_rejected = max_rejected.max(s.rejected_messages);
     }
@@ -246,12 +275,14 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
     let s = common::summary(&summary);
     let rejected = s["rejected_messages"].as_u64().unwrap();
     let settled = f(&s, "tracking_mse_settled");
-    eprintln!("bad states: sent {sent}, summary rejected_messages {rejected}, status saw {max_rejected}, settled MSE {settled:.3e}");
+    let (sent_after, rejected_after) = (sent - sent_before, rejected - rejected_before);
+    eprintln!("bad states: sent {sent} ({sent_after} after the first rejection), summary rejected_messages {rejected} ({rejected_after} after), status saw {max_rejected}, settled MSE {settled:.3e}");
     // the state reader is best effort with depth 1: a bad sample can be overwritten by a good
     // one before the loop takes it, so allow a small loss, never an excess
+    assert!(rejected <= sent, "{rejected} of {sent}");
     assert!(
-        rejected <= sent && rejected as f64 >= 0.9 * sent as f64,
-        "{rejected} of {sent}"
+        rejected_after as f64 >= 0.9 * sent_after as f64,
+        "{rejected_after} of {sent_after} after the first rejection"
     );
     assert!(max_rejected > 0, "status reports rejected messages");
     assert!(settled <= 5e-5, "tracking suffered: {settled:e}");

@@ -26,7 +26,18 @@ fn cyclone_reads_rosout_diagnostics_status_and_the_latched_model() {
     std::thread::sleep(Duration::from_secs(8));
     let out = std::process::Command::new("python3")
         .arg(root().join("tests/peers/listen_knr.py"))
-        .args(["--seconds", "4", "--domain", &domain.to_string()])
+        .args([
+            "--seconds",
+            "10",
+            "--min-rosout",
+            "1",
+            "--min-diagnostics",
+            "3",
+            "--min-status",
+            "100",
+            "--domain",
+            &domain.to_string(),
+        ])
         .output()
         .unwrap();
     assert!(

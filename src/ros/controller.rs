@@ -40,6 +40,9 @@ pub struct ControllerOptions {
     pub model: Option<KoopmanModel>,
     /// Stop by itself after this long.
     pub duration: Option<Duration>,
+    /// Stop by itself after tracking this long (s of the controller's time since the track
+    /// phase began; `duration` still caps the whole run).
+    pub track_duration: Option<f64>,
     /// Print a progress line every second to stdout.
     pub progress: bool,
     /// Keep a per-tick trace (for `knr demo`'s figure).
@@ -62,6 +65,7 @@ impl Default for ControllerOptions {
             node_name: "controller".into(),
             model: None,
             duration: None,
+            track_duration: None,
             progress: false,
             trace: false,
             remaps: Vec::new(),
@@ -525,6 +529,10 @@ impl ControllerNode {
         futures::pin_mut!(end_sleep);
 
         loop {
+            if lp.tracked_enough() {
+                info!(node = %name, track_s = lp.opts.track_duration, "tracked for --track-duration: stopping");
+                break;
+            }
             tokio::select! {
                 biased;
                 _ = &mut stop => { info!(node = %name, "stop requested"); break; }
@@ -1038,6 +1046,14 @@ impl Loop {
     /// [`Self::stamp_ns`] as a header stamp.
     fn stamp(&self) -> super::msgs::Time {
         convert::stamp(self.stamp_ns())
+    }
+
+    /// Whether the last tick was at least `--track-duration` after the track phase began.
+    fn tracked_enough(&self) -> bool {
+        match (self.opts.track_duration, self.track_began, self.last_tick_t) {
+            (Some(d), Some(t0), Some(t)) => t - t0 >= d - 1e-9,
+            _ => false,
+        }
     }
 
     /// The controller's time: `/clock` seconds with `use_sim_time`, else steady seconds.

@@ -4,7 +4,10 @@
 <ns>/status (knr_msgs/msg/ControllerStatus), and <ns>/model (knr_msgs/msg/KoopmanModel) as a
 late joiner with a transient-local reader. Prints one JSON line of what it saw.
 
-    listen_knr.py [--namespace knr] [--seconds 4] [--late 0]
+    listen_knr.py [--namespace knr] [--seconds 4] [--min-rosout N] [--min-diagnostics N]
+                  [--min-status N]
+
+It reads until every topic has its minimum (the model: one) or --seconds have passed.
 """
 import argparse
 import json
@@ -124,7 +127,10 @@ def qos(reliable, transient_local, depth):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--namespace", default="knr")
-    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--seconds", type=float, default=4.0, help="at most this long")
+    ap.add_argument("--min-rosout", type=int, default=0)
+    ap.add_argument("--min-diagnostics", type=int, default=0)
+    ap.add_argument("--min-status", type=int, default=0)
     ap.add_argument("--domain", type=int, default=knr_dds.default_domain_id())
     a = ap.parse_args()
     dp = DomainParticipant(a.domain)
@@ -137,8 +143,10 @@ def main():
         "model": DataReader(dp, Topic(dp, f"rt/{ns}/model", KoopmanModel), qos=qos(True, True, 1)),
     }
     seen = {k: [] for k in readers}
+    need = {"rosout": a.min_rosout, "diagnostics": a.min_diagnostics, "status": a.min_status, "model": 1}
     t0 = time.time()
-    while time.time() - t0 < a.seconds:
+    # until each topic has its minimum (the readers match at their own pace), or --seconds
+    while time.time() - t0 < a.seconds and any(len(seen[k]) < n for k, n in need.items()):
         for k, r in readers.items():
             for s in r.take(N=100):
                 if hasattr(s, "header") or hasattr(s, "msg") or hasattr(s, "version"):
