@@ -94,12 +94,21 @@ fn check_demo_bag(dir: &Path, example: &str) {
             "{example}: {topic}"
         );
     }
-    // states arrive at the plant's rate (best-effort reader: a few may be missed)
+    // states arrive at the plant's rate from the first one on (best-effort reader: a few may
+    // be missed)
     let states = rb["/knr/state"]["count"].as_u64().unwrap();
-    let ticks = f(&s, "ticks");
+    let b = knr::record::Bag::open(&bag).unwrap();
+    let times: Vec<u64> = b
+        .on(b.channel("/knr/state").unwrap())
+        .iter()
+        .map(|m| m.log_time)
+        .collect();
+    let span = (times[times.len() - 1] - times[0]) as f64 * 1e-9;
+    // (the shipped examples' plants publish at the controller's rate)
+    let rate = f(&s["details"], "rate_hz");
     assert!(
-        states as f64 > 0.9 * ticks,
-        "{example}: {states} states, {ticks} ticks"
+        states as f64 > 0.9 * rate * span,
+        "{example}: {states} states in {span} s at {rate} Hz"
     );
     let m = &v["mcap"]["summary"];
     assert_eq!(m["chunk_count"], m["chunk_indexes"]);
@@ -173,6 +182,28 @@ fn demo_recordings_of_each_example_read_in_rosbags_and_mcap_and_plot() {
 }
 
 /// Plant and controller (real time) with the controller recording; returns the controller.
+/// Read a recording while it is written until `topic` has `n` messages on disk (in complete
+/// chunks); returns how many it had (60 s at most).
+fn on_disk(bag: &Path, topic: &str, n: usize) -> u64 {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let b = std::fs::read(bag)
+            .ok()
+            .and_then(|bytes| knr::record::Bag::from_bytes("recording", &bytes).ok());
+        let k = b
+            .as_ref()
+            .map_or(0, |b| b.channel(topic).map_or(0, |ch| b.on(ch).len()));
+        if k >= n {
+            return k as u64;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{k} {topic} messages on disk after 60 s"
+        );
+    }
+}
+
 fn recording_pair(dir: &Path, domain: u16, tag: &str) -> (Node, Node) {
     let cfg = write(dir, "vdp.yaml", &config_text("van_der_pol"));
     let plant = Node::plant(domain, &cfg, 60.0, &dir.join(format!("{tag}.plant.log")));
@@ -197,7 +228,7 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
 
     // SIGINT: a complete, valid file whose counts are the published ones
     let (plant, ctl) = recording_pair(d, 113, "int");
-    std::thread::sleep(Duration::from_secs(8));
+    let seen = on_disk(&d.join("int.mcap"), "/knr/state", 500);
     let _ = Command::new("kill")
         .args(["-INT", &ctl.child.id().to_string()])
         .status();
@@ -218,9 +249,9 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
         rb["/knr/status"]["count"],
         s["details"]["published"]["status"]
     );
-    assert!(rb["/knr/state"]["count"].as_u64().unwrap() > 600, "{rb}");
+    assert!(rb["/knr/state"]["count"].as_u64().unwrap() >= seen, "{rb}");
     eprintln!(
-        "SIGINT after 8 s: valid file, {} messages, {} chunks",
+        "SIGINT after {seen} states on disk: valid file, {} messages, {} chunks",
         v["mcap"]["summary"]["message_count"], v["mcap"]["summary"]["chunk_count"]
     );
 
@@ -229,23 +260,7 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
     // status messages; whatever was on disk then must still be there after the kill.
     let (plant, ctl) = recording_pair(d, 114, "kill");
     let bag = d.join("kill.mcap");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let seen = loop {
-        std::thread::sleep(Duration::from_millis(200));
-        let b = std::fs::read(&bag)
-            .ok()
-            .and_then(|bytes| knr::record::Bag::from_bytes("kill", &bytes).ok());
-        let n = b.as_ref().map_or(0, |b| {
-            b.channel("/knr/status").map_or(0, |ch| b.on(ch).len())
-        });
-        if n >= 500 {
-            break n as u64;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "{n} status messages on disk after 60 s"
-        );
-    };
+    let seen = on_disk(&bag, "/knr/status", 500);
     let mut child = ctl.child;
     let _ = Command::new("kill")
         .args(["-9", &child.id().to_string()])
