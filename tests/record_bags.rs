@@ -439,6 +439,12 @@ fn identify_reproduces_the_last_model_and_a_warm_start_tracks_at_once() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let s1 = lockstep(d, 115, "first", 35.0, &[]);
+    // (a starved writer would drop, and then the models could not agree: say so first)
+    assert_eq!(
+        s1["details"]["recording"]["dropped"], 0,
+        "{}",
+        s1["details"]
+    );
     let bag = d.join("first.mcap");
     let model = d.join("model.yaml");
     let cfg = d.join("vdp.yaml");

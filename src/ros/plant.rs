@@ -290,9 +290,13 @@ impl PlantNode {
                         if opts.lockstep {
                             if let Some(since) = awaiting {
                                 // lockstep: no step until the command for the last state is
-                                // here; say the last state again now and then (a controller
-                                // that was not discovered yet, a lost sample)
-                                if since.elapsed() > Duration::from_millis(100) {
+                                // here; say the last state again now and then: every 100 ms
+                                // until a controller has answered once (discovery), then only
+                                // after 2 s (the state is reliable; a repeat whose original
+                                // command is merely late would be answered twice, and the
+                                // second answer taken for the next state)
+                                let repeat = if out.commands == 0 { 100 } else { 2000 };
+                                if since.elapsed() > Duration::from_millis(repeat) {
                                     let ns = (t_sim * 1e9).round() as i64;
                                     let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
                                     publish(&sim.x, &mut out, &mut rng, &mut rec, t_sim);
