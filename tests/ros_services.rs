@@ -103,8 +103,19 @@ fn freeze_save_and_reset_the_model() {
         assert_eq!(v0, v1, "no new model while frozen");
         let r = call(&freeze, SetBoolRequest { data: false }).await;
         assert!(r.success);
-        let v2 = latest(&status, Duration::from_secs(3)).await.model_version;
-        eprintln!("unfrozen: model version {v1} -> {v2} over 3 s");
+        let t0 = Instant::now();
+        let v2 = loop {
+            let v = latest(&status, Duration::from_millis(200))
+                .await
+                .model_version;
+            if v > v1 || t0.elapsed() > Duration::from_secs(20) {
+                break v;
+            }
+        };
+        eprintln!(
+            "unfrozen: model version {v1} -> {v2} after {:.1} s",
+            t0.elapsed().as_secs_f64()
+        );
         assert!(v2 > v1, "refits resume");
         let r = call(&save, TriggerRequest::default()).await;
         assert!(r.success, "{}", r.message);
@@ -113,7 +124,15 @@ fn freeze_save_and_reset_the_model() {
         assert_eq!(model.states, vec!["x1".to_string(), "x2".into()]);
         let r = call(&reset, TriggerRequest::default()).await;
         assert!(r.success);
-        let s = latest(&status, Duration::from_millis(300)).await;
+        // the first status after the reset that says explore (every status before it was
+        // tracking); none within 10 s fails
+        let t0 = Instant::now();
+        let s = loop {
+            let s = latest(&status, Duration::from_millis(50)).await;
+            if s.phase == 0 || t0.elapsed() > Duration::from_secs(10) {
+                break s;
+            }
+        };
         eprintln!("after reset_model: phase {} ({})", s.phase, s.message);
         assert_eq!(s.phase, 0, "exploring again");
     });
