@@ -277,7 +277,8 @@ pub struct ControllerConfig {
 pub enum Trigger {
     /// A fixed-rate timer on the steady clock; each tick uses the newest state.
     Timer,
-    /// Each new state starts a tick at once (at most `rate_hz`); the timer stays as a watchdog.
+    /// Each new state starts a tick at once (at most 2x `rate_hz`); the timer stays as a
+    /// watchdog.
     State,
 }
 

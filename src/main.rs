@@ -423,7 +423,11 @@ fn init_logging(args: Option<&knr::ros::args::RosArgs>) {
         .with_target(false)
         .with_filter(filter())
         .with_filter(tracing_subscriber::filter::filter_fn(move |_| stdout));
-    let rosout = knr::ros::rosout::RosoutLayer.with_filter(filter());
+    // --disable-rosout-logs: nothing of ours goes to /rosout
+    let to_rosout = args.and_then(|a| a.rosout).unwrap_or(true);
+    let rosout = knr::ros::rosout::RosoutLayer
+        .with_filter(filter())
+        .with_filter(tracing_subscriber::filter::filter_fn(move |_| to_rosout));
     let _ = tracing_subscriber::registry()
         .with(terminal)
         .with(rosout)

@@ -1,5 +1,5 @@
 //! End to end over DDS: `knr plant` + `knr controller` as two processes per example, in both
-//! trigger modes, all six pairs at once (each on its own ROS domain). Runs inside the private
+//! trigger modes, in two batches of three pairs (each pair on its own ROS domain). Runs inside the private
 //! network namespace of `launch_scripts/isolated.sh`.
 //!
 //! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:

@@ -157,7 +157,9 @@ fn online_controller_ticks_do_not_allocate() {
 #[test]
 fn recording_a_message_does_not_allocate_once_warm() {
     use knr::record::{ChannelId, ChannelSpec, MsgType, QosDesc, Recorder, RecorderOptions};
-    use knr::ros::msgs::{ControllerStatus, Float64MultiArray};
+    use knr::ros::msgs::{
+        ControllerStatus, DiagnosticArray, DiagnosticStatus, Float64MultiArray, KeyValue,
+    };
     let dir = tempfile::tempdir().unwrap();
     let q = QosDesc {
         reliable: true,
@@ -175,6 +177,11 @@ fn recording_a_message_does_not_allocate_once_warm() {
             ChannelSpec {
                 topic: "/knr/status".into(),
                 msg: MsgType::ControllerStatus,
+                qos: q,
+            },
+            ChannelSpec {
+                topic: "/diagnostics".into(),
+                msg: MsgType::DiagnosticArray,
                 qos: q,
             },
         ],
@@ -195,9 +202,28 @@ fn recording_a_message_does_not_allocate_once_warm() {
         message: "tracking".into(),
         ..Default::default()
     };
+    // as large as the controller's (17 key/values), more than a small buffer holds
+    let diagnostics = DiagnosticArray {
+        header: Default::default(),
+        status: vec![DiagnosticStatus {
+            level: DiagnosticStatus::OK,
+            name: "knr: /knr/controller".into(),
+            message: "tracking".into(),
+            hardware_id: "/knr/controller".into(),
+            values: (0..17)
+                .map(|i| KeyValue {
+                    key: format!("diagnostic_key_number_{i}"),
+                    value: format!("{:.6e}", i as f64 * 1.2345),
+                })
+                .collect(),
+        }],
+    };
     let tick = |r: &mut Recorder, k: u64| {
         r.record(ChannelId(0), k, k, &cmd);
         r.record(ChannelId(1), k, k, &status);
+        if k % 10 == 0 {
+            r.record(ChannelId(2), k, k, &diagnostics);
+        }
     };
     // the first messages: nothing is lazily set up on the caller's side either
     for k in 0..10 {
@@ -215,12 +241,16 @@ fn recording_a_message_does_not_allocate_once_warm() {
         tick(&mut r, k);
     }
     let n = allocs() - before;
-    assert_eq!(n, 0, "allocations in 6000 recorded messages");
+    assert_eq!(n, 0, "allocations in 6300 recorded messages");
     let dropped = r.dropped();
     let st = r.finish();
     assert_eq!(st.dropped, dropped);
+    assert!(st.messages["/diagnostics"] > 0);
     assert_eq!(
-        st.messages["/knr/command"] + st.messages["/knr/status"] + st.dropped,
-        6020
+        st.messages["/knr/command"]
+            + st.messages["/knr/status"]
+            + st.messages["/diagnostics"]
+            + st.dropped,
+        6020 + 301
     );
 }

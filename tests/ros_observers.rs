@@ -79,3 +79,53 @@ fn cyclone_reads_rosout_diagnostics_status_and_the_latched_model() {
     let _ = ctl.wait(Duration::from_secs(30));
     plant.terminate();
 }
+
+/// `--ros-args --disable-rosout-logs`: the node's logs stay off `/rosout` (the plant's, without
+/// the switch, are there, so the listener works).
+#[test]
+fn disable_rosout_logs_keeps_the_controller_off_rosout() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 92;
+    let text = set_key(&config_text("van_der_pol"), "explore_s", "3.0");
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let plant = Node::plant(domain, &cfg, 30.0, &dir.path().join("plant.log"));
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        12.0,
+        &dir.path().join("s.json"),
+        &["--ros-args", "--disable-rosout-logs"],
+        &dir.path().join("ctl.log"),
+    );
+    // listen from before the controller's phase change (at 3 s of exploration) to after it
+    std::thread::sleep(Duration::from_secs(1));
+    let out = std::process::Command::new("python3")
+        .arg(root().join("tests/peers/listen_knr.py"))
+        .args([
+            "--seconds",
+            "6",
+            "--min-rosout",
+            "1000000",
+            "--domain",
+            &domain.to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("cyclone saw: {}", v["rosout_names"]);
+    let names = v["rosout_names"].as_array().unwrap();
+    assert!(names.iter().any(|n| n == "knr.plant"), "{v}");
+    assert!(!names.iter().any(|n| n == "knr.controller"), "{v}");
+    // the controller did log: its phase change is in its terminal log
+    assert!(ctl.wait(Duration::from_secs(30)));
+    plant.terminate();
+    let log = std::fs::read_to_string(dir.path().join("ctl.log")).unwrap();
+    assert!(log.contains("phase"), "{log}");
+}

@@ -34,7 +34,7 @@ fn freeze_save_and_reset_the_model() {
     let text = set_key(&config_text("van_der_pol"), "explore_s", "5.0");
     let cfg = write(dir.path(), "vdp.yaml", &text);
     let model_file = dir.path().join("saved.yaml");
-    let plant = Node::plant(domain, &cfg, 40.0, &dir.path().join("plant.log"));
+    let plant = Node::plant(domain, &cfg, 90.0, &dir.path().join("plant.log"));
     let ctl = Node::spawn(
         "knr controller",
         domain,
@@ -135,6 +135,54 @@ fn freeze_save_and_reset_the_model() {
         };
         eprintln!("after reset_model: phase {} ({})", s.phase, s.message);
         assert_eq!(s.phase, 0, "exploring again");
+    });
+    ctl.kill();
+
+    // a controller warm-started from the saved model in trials mode tracks at once; reset, it
+    // explores with trials through the plant's ~/reset_state (it needs that client although
+    // it started with a model) and tracks again
+    let ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--config"])
+            .arg(&cfg)
+            .arg("--model")
+            .arg(&model_file)
+            .args([
+                "--duration",
+                "60",
+                "--ros-args",
+                "-p",
+                "koopman.explore_mode:=trials",
+                "-p",
+                "koopman.trials:=3",
+            ]),
+        &dir.path().join("ctl2.log"),
+    );
+    rt.block_on(async {
+        let phase_within = |want: u8, secs: u64| {
+            let status = &status;
+            async move {
+                let t0 = Instant::now();
+                loop {
+                    let s = latest(status, Duration::from_millis(100)).await;
+                    if s.phase == want || t0.elapsed() > Duration::from_secs(secs) {
+                        return s;
+                    }
+                }
+            }
+        };
+        let s = phase_within(1, 20).await;
+        assert_eq!(s.phase, 1, "warm start tracks: {}", s.message);
+        let r = call(&reset, TriggerRequest::default()).await;
+        assert!(r.success);
+        let s = phase_within(0, 10).await;
+        assert_eq!(s.phase, 0, "explores after the reset: {}", s.message);
+        // three 2 s trials and the resets between them
+        let s = phase_within(1, 40).await;
+        eprintln!("warm, reset, trials: phase {} ({})", s.phase, s.message);
+        assert_eq!(s.phase, 1, "tracks again after the trials: {}", s.message);
     });
     ctl.kill();
     plant.terminate();

@@ -4,11 +4,13 @@
 //! the writer thread through a bounded channel with `try_send`: a slow disk can fill the
 //! channel, and then the message is dropped and counted, but the tick never waits. The writer
 //! runs as `SCHED_IDLE` (only on an otherwise idle CPU), so its compression and writes never
-//! hold a CPU that the ticker or the loop wants. The pool holds one buffer per queue slot,
-//! allocated when the recorder is created ([`BUFFER_BYTES`] each); the writer hands each back
-//! after writing. So recording never allocates per message: when the writer is starved and
-//! every buffer is queued, the message is dropped and counted like a full queue. (Only a
-//! message larger than a buffer grows it, once; the grown buffer is kept.)
+//! hold a CPU that the ticker or the loop wants. The pools are allocated when the recorder is
+//! created: one buffer per queue slot of [`BUFFER_BYTES`] for the small messages (state,
+//! reference, command, status), and [`LARGE_BUFFERS`] of [`LARGE_BUFFER_BYTES`] for the
+//! channels of large ones (`/diagnostics`, `model`); the writer hands each buffer back to its
+//! pool after writing. So recording never allocates per message: when the writer is starved
+//! and every buffer of a pool is queued, the message is dropped and counted like a full queue.
+//! (Only a message larger than its buffer grows it, once; the grown buffer is kept.)
 //!
 //! The writer finishes a chunk and flushes it to the file every `flush_period`, so a process
 //! killed with SIGKILL leaves every chunk up to the last flush readable
@@ -38,6 +40,13 @@ const POLL: Duration = Duration::from_millis(5);
 /// The initial capacity of each pooled buffer (bytes): a command or status message of the
 /// shipped examples is 100-300 bytes; a model message grows its buffer once.
 pub const BUFFER_BYTES: usize = 512;
+
+/// Buffers of the pool for large messages (`/diagnostics` once a second, `model` per refit).
+pub const LARGE_BUFFERS: usize = 64;
+
+/// The initial capacity of each large buffer (bytes): a diagnostics array of the controller is
+/// about 1-2 KiB, a model of the shipped examples under 16 KiB.
+pub const LARGE_BUFFER_BYTES: usize = 16 * 1024;
 
 /// The CDR encapsulation header of little-endian plain CDR (`CDR_LE`), as rmw writes it.
 pub const CDR_LE_HEADER: [u8; 4] = [0, 1, 0, 0];
@@ -99,7 +108,8 @@ pub struct RecorderOptions {
     pub split: Split,
 }
 
-/// When to start the next file (checked at every chunk flush, about once a second).
+/// When to start the next file: a duration split by the messages' log times, a size split at
+/// a chunk flush (about once a second).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Split {
     /// At this file size (bytes).
@@ -155,6 +165,8 @@ pub struct RecordStats {
 
 struct Item {
     channel: u16,
+    /// From the large pool.
+    large: bool,
     sequence: u32,
     log_time: u64,
     publish_time: u64,
@@ -165,9 +177,12 @@ struct Item {
 pub struct Recorder {
     tx: Option<SyncSender<Item>>,
     pool: Receiver<Vec<u8>>,
+    large_pool: Receiver<Vec<u8>>,
+    /// Per channel: whether its messages take large buffers.
+    large: Vec<bool>,
     sequences: Vec<u32>,
     /// The buffer of the last dropped message, reused for the next one.
-    spare: Option<Vec<u8>>,
+    spare: [Option<Vec<u8>>; 2],
     dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<RecordStats>>,
     path: PathBuf,
@@ -192,19 +207,30 @@ impl Recorder {
             // cannot fail: the pool's capacity is the number of buffers
             let _ = pool_tx.try_send(Vec::with_capacity(BUFFER_BYTES));
         }
+        let (large_tx, large_pool) = std::sync::mpsc::sync_channel::<Vec<u8>>(LARGE_BUFFERS);
+        for _ in 0..LARGE_BUFFERS {
+            let _ = large_tx.try_send(Vec::with_capacity(LARGE_BUFFER_BYTES));
+        }
+        let large = opts
+            .channels
+            .iter()
+            .map(|c| matches!(c.msg, MsgType::DiagnosticArray | MsgType::KoopmanModel))
+            .collect();
         let dropped = Arc::new(AtomicU64::new(0));
         let d2 = dropped.clone();
         let o2 = opts.clone();
         let p2 = path.clone();
         let thread = std::thread::Builder::new()
             .name("knr-record".into())
-            .spawn(move || write_loop(first, rx, pool_tx, d2, o2, p2))
+            .spawn(move || write_loop(first, rx, [pool_tx, large_tx], d2, o2, p2))
             .map_err(io)?;
         Ok(Self {
             tx: Some(tx),
             pool,
+            large_pool,
+            large,
             sequences: vec![0; opts.channels.len()],
-            spare: None,
+            spare: [None, None],
             dropped,
             thread: Some(thread),
             path,
@@ -223,7 +249,10 @@ impl Recorder {
     ) -> bool {
         let Some(tx) = &self.tx else { return false };
         // every buffer queued (a starved writer): drop rather than allocate
-        let Some(mut data) = self.spare.take().or_else(|| self.pool.try_recv().ok()) else {
+        let large = self.large[channel.0];
+        let pool = if large { &self.large_pool } else { &self.pool };
+        let spare = &mut self.spare[large as usize];
+        let Some(mut data) = spare.take().or_else(|| pool.try_recv().ok()) else {
             self.dropped.fetch_add(1, Ordering::Relaxed);
             return false;
         };
@@ -231,13 +260,14 @@ impl Recorder {
         data.extend_from_slice(&CDR_LE_HEADER);
         if cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut data, msg).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
-            self.spare = Some(data);
+            self.spare[large as usize] = Some(data);
             return false;
         }
         let seq = &mut self.sequences[channel.0];
         *seq = seq.wrapping_add(1);
         let item = Item {
             channel: channel.0 as u16,
+            large,
             sequence: *seq,
             log_time,
             publish_time,
@@ -247,7 +277,7 @@ impl Recorder {
             Ok(()) => true,
             Err(TrySendError::Full(item)) | Err(TrySendError::Disconnected(item)) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
-                self.spare = Some(item.data);
+                self.spare[large as usize] = Some(item.data);
                 false
             }
         }
@@ -468,7 +498,7 @@ struct FileDone {
 fn write_loop(
     first: FileWriter,
     rx: Receiver<Item>,
-    pool: SyncSender<Vec<u8>>,
+    pools: [SyncSender<Vec<u8>>; 2],
     dropped: Arc<AtomicU64>,
     opts: RecorderOptions,
     path: PathBuf,
@@ -534,7 +564,7 @@ fn write_loop(
                     if error.is_some() {
                         dropped.fetch_add(1, Ordering::Relaxed);
                     }
-                    let _ = pool.try_send(item.data);
+                    let _ = pools[item.large as usize].try_send(item.data);
                 }
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => {

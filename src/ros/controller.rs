@@ -322,9 +322,8 @@ impl ControllerNode {
         } else {
             None
         };
-        let reset_client = if cfg.koopman.explore_mode == crate::config::ExploreMode::Trials
-            && opts.model.is_none()
-        {
+        // also with a starting model: `~/reset_model` and a lifecycle cleanup explore again
+        let reset_client = if cfg.koopman.explore_mode == crate::config::ExploreMode::Trials {
             Some(node.create_client(
                 mapping(cfg.controller.service_mapping),
                 &names.name(&cfg.controller.reset_service)?,

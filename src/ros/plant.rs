@@ -38,8 +38,9 @@ pub struct PlantOptions {
     pub clock: bool,
     /// Simulated seconds per wall second with `clock`, default 1.
     pub speed: f64,
-    /// With `clock`: after each state, wait for a command before the next step (at most 1 s),
-    /// so plant and controller advance in lockstep and a run is reproducible.
+    /// With `clock`: after each state, wait for a command before the next step (repeating the
+    /// state every 100 ms until the first command, then every 2 s), so plant and controller
+    /// advance in lockstep and a run is reproducible.
     pub lockstep: bool,
     /// Record `state` (published) and `command` (received) into this MCAP file.
     pub record: Option<std::path::PathBuf>,
