@@ -7,8 +7,10 @@
 //! hold a CPU that the ticker or the loop wants. The pools are allocated when the recorder is
 //! created: one buffer per queue slot of [`BUFFER_BYTES`] for the small messages (state,
 //! reference, command, status), and [`LARGE_BUFFERS`] of [`LARGE_BUFFER_BYTES`] for the
-//! channels of large ones (`/diagnostics`, `model`); the writer hands each buffer back to its
-//! pool after writing. So recording never allocates per message: when the writer is starved
+//! channels of large ones (`/diagnostics`, `model`), kept as a reserve; the writer hands each
+//! buffer back to its pool after writing, and a message takes a handed-back (warm) buffer
+//! before one from the reserve (a FIFO over all 8192 made every message touch a cold buffer:
+//! +13% tick p99 in a benchmark). So recording never allocates per message: when the writer is starved
 //! and every buffer of a pool is queued, the message is dropped and counted like a full queue.
 //! (Only a message larger than its buffer grows it, once; the grown buffer is kept.)
 //!
@@ -183,6 +185,10 @@ pub struct Recorder {
     sequences: Vec<u32>,
     /// The buffer of the last dropped message, reused for the next one.
     spare: [Option<Vec<u8>>; 2],
+    /// The buffers not yet in use (small, large). A message takes a buffer the writer handed
+    /// back first (recently used, so in cache), from here only when none is back: the buffers
+    /// in circulation stay few and warm, and the reserve covers a writer that falls behind.
+    reserve: [Vec<Vec<u8>>; 2],
     dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<RecordStats>>,
     path: PathBuf,
@@ -203,14 +209,13 @@ impl Recorder {
         )?;
         let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(opts.queue.max(1));
         let (pool_tx, pool) = std::sync::mpsc::sync_channel::<Vec<u8>>(opts.queue.max(1));
-        for _ in 0..opts.queue.max(1) {
-            // cannot fail: the pool's capacity is the number of buffers
-            let _ = pool_tx.try_send(Vec::with_capacity(BUFFER_BYTES));
-        }
+        let small: Vec<Vec<u8>> = (0..opts.queue.max(1))
+            .map(|_| Vec::with_capacity(BUFFER_BYTES))
+            .collect();
         let (large_tx, large_pool) = std::sync::mpsc::sync_channel::<Vec<u8>>(LARGE_BUFFERS);
-        for _ in 0..LARGE_BUFFERS {
-            let _ = large_tx.try_send(Vec::with_capacity(LARGE_BUFFER_BYTES));
-        }
+        let big: Vec<Vec<u8>> = (0..LARGE_BUFFERS)
+            .map(|_| Vec::with_capacity(LARGE_BUFFER_BYTES))
+            .collect();
         let large = opts
             .channels
             .iter()
@@ -231,6 +236,7 @@ impl Recorder {
             large,
             sequences: vec![0; opts.channels.len()],
             spare: [None, None],
+            reserve: [small, big],
             dropped,
             thread: Some(thread),
             path,
@@ -252,7 +258,12 @@ impl Recorder {
         let large = self.large[channel.0];
         let pool = if large { &self.large_pool } else { &self.pool };
         let spare = &mut self.spare[large as usize];
-        let Some(mut data) = spare.take().or_else(|| pool.try_recv().ok()) else {
+        let reserve = &mut self.reserve[large as usize];
+        let Some(mut data) = spare
+            .take()
+            .or_else(|| pool.try_recv().ok())
+            .or_else(|| reserve.pop())
+        else {
             self.dropped.fetch_add(1, Ordering::Relaxed);
             return false;
         };
