@@ -6,6 +6,22 @@ mod common;
 use common::*;
 use std::time::Duration;
 
+/// What `tests/peers/listen_knr.py ARGS` saw on `domain` (its JSON line).
+fn listen(domain: u16, args: &[&str]) -> serde_json::Value {
+    let out = std::process::Command::new("python3")
+        .arg(root().join("tests/peers/listen_knr.py"))
+        .args(args)
+        .args(["--domain", &domain.to_string()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn cyclone_reads_rosout_diagnostics_status_and_the_latched_model() {
     require_isolation();
@@ -24,9 +40,9 @@ fn cyclone_reads_rosout_diagnostics_status_and_the_latched_model() {
     );
     // join late: after the first model has been published
     std::thread::sleep(Duration::from_secs(8));
-    let out = std::process::Command::new("python3")
-        .arg(root().join("tests/peers/listen_knr.py"))
-        .args([
+    let v = listen(
+        domain,
+        &[
             "--seconds",
             "10",
             "--min-rosout",
@@ -35,17 +51,8 @@ fn cyclone_reads_rosout_diagnostics_status_and_the_latched_model() {
             "3",
             "--min-status",
             "100",
-            "--domain",
-            &domain.to_string(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     eprintln!("cyclone saw: {v}");
     assert!(v["rosout"].as_u64().unwrap() >= 1, "rosout: {v}");
     assert!(
@@ -101,24 +108,7 @@ fn disable_rosout_logs_keeps_the_controller_off_rosout() {
     );
     // listen from before the controller's phase change (at 3 s of exploration) to after it
     std::thread::sleep(Duration::from_secs(1));
-    let out = std::process::Command::new("python3")
-        .arg(root().join("tests/peers/listen_knr.py"))
-        .args([
-            "--seconds",
-            "6",
-            "--min-rosout",
-            "1000000",
-            "--domain",
-            &domain.to_string(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = listen(domain, &["--seconds", "6", "--min-rosout", "1000000"]);
     eprintln!("cyclone saw: {}", v["rosout_names"]);
     let names = v["rosout_names"].as_array().unwrap();
     assert!(names.iter().any(|n| n == "knr.plant"), "{v}");
