@@ -49,5 +49,6 @@ pub mod record;
 pub mod reference;
 pub mod report;
 pub mod ros;
+pub mod rt;
 pub mod sim;
 pub mod stats;

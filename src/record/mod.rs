@@ -42,10 +42,10 @@ pub enum RecordError {
 }
 
 fn set_background_priority() {
-    crate::ros::ticker::set_idle();
+    crate::rt::set_idle();
 }
 
 /// Back to the normal policy: the writer finishing a file after the loop stopped.
 fn set_normal_priority() {
-    crate::ros::ticker::set_normal();
+    crate::rt::set_normal();
 }

@@ -14,7 +14,10 @@ pub mod params;
 pub mod plant;
 pub mod qos;
 pub mod rosout;
-pub mod ticker;
+
+/// The real-time module's old path, kept so `main.rs` (being split on another branch) builds;
+/// new code names [`crate::rt`].
+pub use crate::rt as ticker;
 
 use ros2_client::Name;
 

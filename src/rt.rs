@@ -1,0 +1,307 @@
+//! Real-time scheduling: the steady ticker thread and the thread policies (`SCHED_FIFO` for the
+//! ticks, `SCHED_IDLE` for the recorder's writer, nice for fits).
+//!
+//! Why a thread of its own: tokio's timer wheel has a 1 ms resolution, which shows up as up to
+//! a millisecond of period jitter; a dedicated thread sleeping to absolute deadlines on the
+//! monotonic clock (`clock_nanosleep` with `TIMER_ABSTIME`, timer slack 1 us) wakes within tens
+//! of microseconds, and a late wake-up does not shift the deadlines after it. Each deadline is
+//! handed to the node's event loop, which stays the only place that touches the controller.
+//!
+//! Deadlines are never bunched: the hand-over is one slot, so a deadline the loop has not taken
+//! when the next one is due is replaced and counted as missed, and deadlines the ticker itself
+//! woke too late for (by a whole period) are skipped and counted. After a stall the loop gets
+//! the newest deadline once and then the regular grid again.
+//!
+//! Knows nothing of ROS; both nodes and the recorder use it.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::Notify;
+
+/// What the ticker thread and its [`Ticker`] share.
+struct Shared {
+    /// The newest deadline not yet taken.
+    slot: Mutex<Option<Instant>>,
+    /// Wakes [`Ticker::tick`] when the slot fills or the thread ends.
+    wake: Notify,
+    /// Set by [`Ticker`]'s drop: the thread ends at its next wake-up.
+    stop: AtomicBool,
+    /// Set when the thread has ended (also by a panic).
+    done: AtomicBool,
+    /// Deadlines skipped so far.
+    missed: AtomicU64,
+}
+
+/// Receives deadlines; dropping it stops the thread.
+pub struct Ticker {
+    shared: Arc<Shared>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Ticker {
+    /// Start ticking every `period` from `start + period`; with `rt_priority` > 0 the thread
+    /// asks for `SCHED_FIFO` at that priority (see [`set_realtime`]).
+    pub fn start(start: Instant, period: Duration, rt_priority: i32) -> Self {
+        let shared = Arc::new(Shared {
+            slot: Mutex::new(None),
+            wake: Notify::new(),
+            stop: AtomicBool::new(false),
+            done: AtomicBool::new(false),
+            missed: AtomicU64::new(0),
+        });
+        let s = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("knr-ticker".into())
+            .spawn(move || {
+                let _done = Done(s.clone());
+                // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
+                unsafe {
+                    libc::prctl(libc::PR_SET_TIMERSLACK, 1u64, 0u64, 0u64, 0u64);
+                }
+                if rt_priority > 0 {
+                    let _ = set_realtime(rt_priority);
+                }
+                tick_loop(&s, start, period);
+            })
+            .expect("spawn the ticker thread");
+        Self {
+            shared,
+            thread: Some(thread),
+        }
+    }
+
+    /// The next deadline (the instant it was due); `None` once the thread has ended.
+    pub async fn tick(&mut self) -> Option<Instant> {
+        loop {
+            if let Some(d) = self.shared.slot.lock().expect("ticker slot").take() {
+                return Some(d);
+            }
+            if self.shared.done.load(Ordering::Acquire) {
+                return None;
+            }
+            // a wake-up between the look above and here is kept as a permit
+            self.shared.wake.notified().await;
+        }
+    }
+
+    /// Deadlines skipped so far.
+    pub fn missed(&self) -> u64 {
+        self.shared.missed.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for Ticker {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Marks the ticker thread ended when it returns or unwinds.
+struct Done(Arc<Shared>);
+
+impl Drop for Done {
+    fn drop(&mut self) {
+        self.0.done.store(true, Ordering::Release);
+        self.0.wake.notify_one();
+    }
+}
+
+/// The ticker thread's loop: sleep to each deadline, hand it over, skip what was missed.
+fn tick_loop(s: &Shared, start: Instant, period: Duration) {
+    let clock = MonotonicBase::now();
+    let mut deadline = start + period;
+    while !s.stop.load(Ordering::Relaxed) {
+        clock.sleep_until(deadline);
+        if s.slot
+            .lock()
+            .expect("ticker slot")
+            .replace(deadline)
+            .is_some()
+        {
+            // the loop did not take the previous one in time: it is skipped, not queued
+            s.missed.fetch_add(1, Ordering::Relaxed);
+        }
+        s.wake.notify_one();
+        deadline += period;
+        let now = Instant::now();
+        if now > deadline {
+            // late by more than a period: skip the missed deadlines
+            let late = (now - deadline).as_secs_f64() / period.as_secs_f64();
+            let k = late.floor() as u64 + 1;
+            s.missed.fetch_add(k, Ordering::Relaxed);
+            deadline += period * k as u32;
+        }
+    }
+}
+
+/// One reference point pairing an [`Instant`] with `CLOCK_MONOTONIC` (the clock `Instant` reads
+/// on Linux), so deadlines kept as `Instant`s become absolute `timespec`s.
+struct MonotonicBase {
+    instant: Instant,
+    ts: libc::timespec,
+}
+
+impl MonotonicBase {
+    fn now() -> Self {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: ts is a valid timespec to write; CLOCK_MONOTONIC always exists on Linux.
+        unsafe {
+            libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+        }
+        Self {
+            instant: Instant::now(),
+            ts,
+        }
+    }
+
+    /// `t` as an absolute `CLOCK_MONOTONIC` time; `None` if it is before the reference point.
+    fn timespec(&self, t: Instant) -> Option<libc::timespec> {
+        let d = t.checked_duration_since(self.instant)?;
+        let nsec = self.ts.tv_nsec as u64 + d.subsec_nanos() as u64;
+        Some(libc::timespec {
+            tv_sec: self.ts.tv_sec
+                + d.as_secs() as libc::time_t
+                + (nsec / 1_000_000_000) as libc::time_t,
+            tv_nsec: (nsec % 1_000_000_000) as libc::c_long,
+        })
+    }
+
+    /// Sleep until `deadline` (at once if it is past), resuming after signals.
+    fn sleep_until(&self, deadline: Instant) {
+        let Some(ts) = self.timespec(deadline) else {
+            return;
+        };
+        loop {
+            // SAFETY: ts is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+            let rc = unsafe {
+                libc::clock_nanosleep(
+                    libc::CLOCK_MONOTONIC,
+                    libc::TIMER_ABSTIME,
+                    &ts,
+                    std::ptr::null_mut(),
+                )
+            };
+            match rc {
+                0 => return,
+                libc::EINTR => continue,
+                _ => {
+                    // not expected on Linux; sleep relatively rather than spin
+                    if let Some(left) = deadline.checked_duration_since(Instant::now()) {
+                        std::thread::sleep(left);
+                    }
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// Ask for `SCHED_FIFO` at `priority` (1-99) for the calling thread. Needs `CAP_SYS_NICE` or an
+/// `rtprio` limit (e.g. `/etc/security/limits.d`), as ros2_control's real-time threads do;
+/// returns the OS error otherwise and the thread keeps its normal policy.
+pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
+    let param = libc::sched_param {
+        sched_priority: priority.clamp(1, 99),
+    };
+    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::from_raw_os_error(rc))
+    }
+}
+
+/// Run the calling thread only when a CPU is otherwise idle (`SCHED_IDLE`): any other thread
+/// that wakes preempts it at once. For work that may lag but must never delay a tick, such as
+/// the recorder's writer. Falls back to [`set_background`] if refused.
+pub fn set_idle() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_IDLE, &param) };
+    if rc != 0 {
+        set_background();
+    }
+}
+
+/// Put the calling thread back on the normal policy (`SCHED_OTHER`), e.g. a recorder's writer
+/// once the loop has stopped and the file must be finished soon. Best effort: without the
+/// right (RLIMIT_NICE) the thread stays where it is.
+pub fn set_normal() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
+    let _ = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+}
+
+/// Lower the calling thread's priority (nice), for background work such as fits.
+pub fn set_background() {
+    // SAFETY: gettid has no preconditions; setpriority on our own thread id.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use futures::FutureExt;
+
+    fn on_grid(start: Instant, period: Duration, d: Instant) -> bool {
+        (d - start).as_nanos() % period.as_nanos() == 0
+    }
+
+    #[test]
+    fn a_stalled_consumer_gets_skips_counted_not_a_burst() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .expect("runtime");
+        rt.block_on(async {
+            let period = Duration::from_millis(20);
+            let start = Instant::now();
+            let mut ticker = Ticker::start(start, period, 0);
+            let first = ticker.tick().await.expect("a deadline");
+            // the event loop is busy for five periods
+            std::thread::sleep(period * 5);
+            let after = ticker.tick().now_or_never().flatten();
+            let after = after.expect("the newest deadline is waiting");
+            assert!(
+                ticker.tick().now_or_never().is_none(),
+                "deadlines bunched after a stall"
+            );
+            assert!(ticker.missed() >= 4, "missed {}", ticker.missed());
+            let mut delivered = vec![first, after];
+            for _ in 0..3 {
+                delivered.push(ticker.tick().await.expect("a deadline"));
+            }
+            for d in &delivered {
+                assert!(on_grid(start, period, *d), "off the grid: {d:?}");
+            }
+            for w in delivered.windows(2) {
+                assert!(w[1] > w[0], "deadlines not increasing: {delivered:?}");
+            }
+            // the stall skipped (at least) the four deadlines it covered
+            assert!(after - first >= period * 5, "{:?}", after - first);
+        });
+    }
+
+    #[test]
+    fn absolute_deadlines_convert_through_one_reference() {
+        let base = MonotonicBase::now();
+        let t = base.instant + Duration::from_millis(1500);
+        let ts = base.timespec(t).expect("after the reference");
+        let ns = |ts: &libc::timespec| ts.tv_sec as i128 * 1_000_000_000 + ts.tv_nsec as i128;
+        assert_eq!(ns(&ts) - ns(&base.ts), 1_500_000_000);
+        assert!(ts.tv_nsec < 1_000_000_000);
+        assert!(base
+            .timespec(base.instant - Duration::from_millis(1))
+            .is_none());
+    }
+}
