@@ -315,6 +315,152 @@ impl Default for Lifecycle {
     }
 }
 
+/// The lifecycle services of a node (`~/change_state`, `~/get_state`,
+/// `~/get_available_states`, `~/get_available_transitions`, `~/get_transition_graph`) and its
+/// `~/transition_event` publisher.
+pub(crate) struct LifecycleServices {
+    change: Srv<ChangeStateRequest, ChangeStateResponse>,
+    get: Srv<EmptyRequest, GetStateResponse>,
+    states: Srv<EmptyRequest, GetAvailableStatesResponse>,
+    transitions: Srv<EmptyRequest, GetAvailableTransitionsResponse>,
+    graph: Srv<EmptyRequest, GetAvailableTransitionsResponse>,
+    events: ros2_client::Publisher<TransitionEvent>,
+}
+
+type Srv<Q, P> = ros2_client::Server<Q, P>;
+
+/// A lifecycle request that only reads the state.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Query {
+    /// `~/get_state`.
+    State,
+    /// `~/get_available_states`.
+    AllStates,
+    /// `~/get_available_transitions`.
+    Transitions,
+    /// `~/get_transition_graph`.
+    Graph,
+}
+
+impl LifecycleServices {
+    /// Create them under the node's private namespace.
+    pub(crate) fn new(
+        node: &mut ros2_client::Node,
+        names: &super::args::Names,
+        mapping: ros2_client::ServiceMapping,
+    ) -> Result<Self, super::RosError> {
+        let q = super::qos::service;
+        let eq = super::qos::diagnostics_publisher(&Default::default());
+        let t = node.create_topic(
+            &names.name("~/transition_event")?,
+            types::transition_event(),
+            &eq,
+        )?;
+        let srv = |name: &str, ty: &str| -> Result<_, super::RosError> {
+            Ok((names.name(name)?, types::srv(ty)))
+        };
+        let (change, get, states, transitions, graph) = (
+            srv("~/change_state", "ChangeState")?,
+            srv("~/get_state", "GetState")?,
+            srv("~/get_available_states", "GetAvailableStates")?,
+            srv("~/get_available_transitions", "GetAvailableTransitions")?,
+            srv("~/get_transition_graph", "GetAvailableTransitions")?,
+        );
+        Ok(Self {
+            change: node.create_server(mapping, &change.0, &change.1, q(), q())?,
+            get: node.create_server(mapping, &get.0, &get.1, q(), q())?,
+            states: node.create_server(mapping, &states.0, &states.1, q(), q())?,
+            transitions: node.create_server(mapping, &transitions.0, &transitions.1, q(), q())?,
+            graph: node.create_server(mapping, &graph.0, &graph.1, q(), q())?,
+            events: node.create_publisher(&t, Some(eq))?,
+        })
+    }
+
+    /// `~/change_state` requests (undecodable ones are dropped).
+    pub(crate) fn changes(
+        &self,
+    ) -> impl futures::Stream<Item = (ros2_client::RmwRequestId, ChangeStateRequest)> + '_ {
+        use futures::StreamExt;
+        self.change
+            .receive_request_stream()
+            .filter_map(|r| std::future::ready(r.ok()))
+    }
+
+    /// The read-only requests of all four query services, as one stream.
+    pub(crate) fn queries(
+        &self,
+    ) -> impl futures::Stream<Item = (ros2_client::RmwRequestId, Query)> + '_ {
+        use futures::stream::select;
+        select(
+            select(
+                tagged(&self.get, Query::State),
+                tagged(&self.states, Query::AllStates),
+            ),
+            select(
+                tagged(&self.transitions, Query::Transitions),
+                tagged(&self.graph, Query::Graph),
+            ),
+        )
+    }
+
+    /// Answer a read-only request about `life`.
+    pub(crate) async fn answer(&self, life: &Lifecycle, id: ros2_client::RmwRequestId, q: Query) {
+        let _ = match q {
+            Query::State => {
+                let resp = GetStateResponse {
+                    current_state: life.state.state(),
+                };
+                self.get.async_send_response(id, resp).await
+            }
+            Query::AllStates => {
+                let resp = GetAvailableStatesResponse {
+                    available_states: Lifecycle::all_states(),
+                };
+                self.states.async_send_response(id, resp).await
+            }
+            Query::Transitions => {
+                let resp = GetAvailableTransitionsResponse {
+                    available_transitions: life.available(),
+                };
+                self.transitions.async_send_response(id, resp).await
+            }
+            Query::Graph => {
+                let all = [Primary::Unconfigured, Primary::Inactive, Primary::Active]
+                    .iter()
+                    .flat_map(|p| Lifecycle { state: *p }.available())
+                    .collect();
+                let resp = GetAvailableTransitionsResponse {
+                    available_transitions: all,
+                };
+                self.graph.async_send_response(id, resp).await
+            }
+        };
+    }
+
+    /// Reply to a `~/change_state` request.
+    pub(crate) async fn reply_change(&self, id: ros2_client::RmwRequestId, success: bool) {
+        let _ = self
+            .change
+            .async_send_response(id, ChangeStateResponse { success })
+            .await;
+    }
+
+    /// Publish a transition on `~/transition_event`, stamped with the system clock.
+    pub(crate) fn announce(&self, h: &Happened) {
+        let _ = self.events.publish(h.event(super::system_time_ns() as u64));
+    }
+}
+
+/// The requests of a query service, tagged with which one it is.
+fn tagged<P: Message + 'static>(
+    s: &Srv<EmptyRequest, P>,
+    q: Query,
+) -> impl futures::Stream<Item = (ros2_client::RmwRequestId, Query)> + '_ {
+    use futures::StreamExt;
+    s.receive_request_stream()
+        .filter_map(move |r| std::future::ready(r.ok().map(|(id, _)| (id, q))))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

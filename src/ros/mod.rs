@@ -6,6 +6,7 @@
 //! `pkg::msg::dds_::Type_`, so rclpy nodes and `ros2 topic` tools see ours.
 
 pub mod args;
+pub(crate) mod clock;
 pub mod controller;
 pub mod convert;
 pub mod lifecycle;

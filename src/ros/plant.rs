@@ -5,17 +5,26 @@
 //! the state is integrated up to the tick and published. So a controller sees a real plant with
 //! real delays, not a lock-stepped simulation. RK4 steps are at most `period / substeps` long.
 
+//!
+//! The event loop is a short `select!` over the ticker, commands and reset requests, each
+//! handled by one method of [`PlantLoop`], whose parts are the simulation, the sensor noise,
+//! the outputs, the node's clock (simulated time with `clock`) and the lockstep wait.
+
+use super::clock::{clock_msg, NodeClock, Sent};
 use super::msgs::{self, *};
 use super::qos;
-use super::ticker::Ticker;
 use super::RosError;
 use crate::config::Config;
 use crate::plant::{Plant, Rk4};
+use crate::record::{ChannelId, Recorder};
+use crate::rt::Ticker;
 use futures::StreamExt;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use ros2_client::{Context, Node, NodeName, NodeOptions, Publisher, Server, Subscription};
+use ros2_client::{
+    Context, MessageInfo, Node, NodeName, NodeOptions, Publisher, Server, Subscription,
+};
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
@@ -85,13 +94,25 @@ pub struct PlantNode {
     plant: Arc<dyn Plant>,
     cfg: Config,
     opts: PlantOptions,
-    state_pub: Publisher<Float64MultiArray>,
     command_sub: Subscription<Float64MultiArray>,
     reset_server: Server<ResetStateRequest, ResetStateResponse>,
-    clock_pub: Option<Publisher<Clock>>,
     param_srv: super::params::ParamServices,
-    recorder: Option<crate::record::Recorder>,
+    out: PlantOutputs,
 }
+
+/// What the plant sends: its state, `/clock` (with `clock`), and the recording.
+struct PlantOutputs {
+    state_pub: Publisher<Float64MultiArray>,
+    clock_pub: Option<Publisher<Clock>>,
+    /// `--record`: `state` (published) and `command` (received).
+    recorder: Option<Recorder>,
+    /// The state message, refilled each time.
+    msg: Float64MultiArray,
+}
+
+/// Channel ids of a plant's recording.
+const REC_STATE: ChannelId = ChannelId(0);
+const REC_COMMAND: ChannelId = ChannelId(1);
 
 impl PlantNode {
     /// Create the node and its endpoints.
@@ -115,8 +136,9 @@ impl PlantNode {
         let cq = qos::command_subscription(&cfg.qos.command);
         let t = node.create_topic(&names.name("command")?, arr, &cq)?;
         let command_sub = node.create_subscription(&t, Some(cq))?;
+        let mapping = super::controller::mapping(cfg.controller.service_mapping);
         let reset_server = node.create_server(
-            super::controller::mapping(cfg.controller.service_mapping),
+            mapping,
             &names.name("~/reset_state")?,
             &msgs::types::reset_state(),
             qos::service(),
@@ -129,47 +151,27 @@ impl PlantNode {
         } else {
             None
         };
-        let param_srv = super::params::ParamServices::new(
-            ctx,
-            &mut node,
-            &names,
-            super::controller::mapping(cfg.controller.service_mapping),
-        )?;
+        let param_srv = super::params::ParamServices::new(ctx, &mut node, &names, mapping)?;
         let recorder = match &opts.record {
-            Some(path) => {
-                use crate::record::{ChannelSpec, MsgType};
-                let channels = vec![
-                    ChannelSpec {
-                        topic: names.resolve("state"),
-                        msg: MsgType::Float64MultiArray,
-                        qos: qos::describe(&sq),
-                    },
-                    ChannelSpec {
-                        topic: names.resolve("command"),
-                        msg: MsgType::Float64MultiArray,
-                        // as knr controller offers it
-                        qos: qos::describe(&qos::command_publisher(&Default::default())),
-                    },
-                ];
-                Some(super::start_recording(
-                    path,
-                    cfg,
-                    &node.fully_qualified_name(),
-                    channels,
-                    opts.record_split,
-                )?)
-            }
+            Some(path) => Some(start_recording(path, cfg, &opts, &node, &names, &sq)?),
             None => None,
         };
-        Ok(Self {
-            recorder,
-            param_srv,
+        let out = PlantOutputs {
+            state_pub,
             clock_pub,
+            recorder,
+            msg: Float64MultiArray {
+                layout: Default::default(),
+                data: vec![0.0; cfg.plant.n()],
+            },
+        };
+        Ok(Self {
+            out,
+            param_srv,
             node,
             plant: cfg.plant.build(),
             cfg: cfg.clone(),
             opts,
-            state_pub,
             command_sub,
             reset_server,
         })
@@ -182,39 +184,23 @@ impl PlantNode {
             plant,
             cfg,
             opts,
-            state_pub,
             command_sub,
             reset_server,
-            clock_pub,
             param_srv,
-            recorder,
+            out,
         } = self;
         let mut params = super::params::Params::read_only(&cfg);
-        // with --clock the plant's time starts at 0
-        param_srv.announce(
-            &params,
-            if clock_pub.is_some() {
-                0
-            } else {
-                super::system_time_ns()
-            },
-        );
         let name = node.fully_qualified_name();
-        let (n, m) = (cfg.plant.n(), cfg.plant.m());
-        let period_s = 1.0 / cfg.plant.rate_hz;
-        let period = Duration::from_secs_f64(period_s);
-        let h_max = period_s / cfg.plant.substeps as f64;
         let start = Instant::now();
-        let speed = if opts.clock && opts.speed > 0.0 {
-            opts.speed
-        } else {
-            1.0
-        };
-        let mut ticker = Ticker::start(start, period.div_f64(speed), cfg.controller.rt_priority);
-        let mut t_sim = 0.0f64;
-        let mut awaiting: Option<Instant> = None;
-        if cfg.controller.rt_priority > 0 {
-            if let Err(e) = super::ticker::set_realtime(cfg.controller.rt_priority) {
+        let mut pl = PlantLoop::new(name.clone(), plant, &cfg, &opts, out, start);
+        // with --clock the plant's time starts at 0
+        param_srv.announce(&params, pl.clock.stamp_ns());
+        let speed = pl.speed;
+        let rt = cfg.controller.rt_priority;
+        let period = Duration::from_secs_f64(pl.period_s);
+        let mut ticker = Ticker::start(start, period.div_f64(speed), rt);
+        if rt > 0 {
+            if let Err(e) = crate::rt::set_realtime(rt) {
                 warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");
             }
         }
@@ -224,166 +210,293 @@ impl PlantNode {
                 .map(|d| d.div_f64(speed))
                 .unwrap_or(Duration::from_secs(u32::MAX as u64));
         let end_sleep = tokio::time::sleep_until(tokio::time::Instant::from_std(end));
-        let mut sim = Sim {
-            plant,
-            rk: Rk4::new(n),
-            x: cfg.plant.initial_state.clone(),
-            u: vec![0.0; m],
-            t_last: start,
-            h_max,
-        };
-        let noise: Vec<Option<Normal<f64>>> = cfg
+        let commands = command_sub.async_stream();
+        let requests = reset_server.receive_request_stream();
+        futures::pin_mut!(commands, requests, stop, end_sleep);
+        info!(node = %name, model = ?cfg.plant.model, rate_hz = cfg.plant.rate_hz, "plant running");
+        loop {
+            tokio::select! {
+                biased;
+                _ = &mut stop => break,
+                // with --clock the duration is simulated time (checked at each step)
+                _ = &mut end_sleep, if !opts.clock => break,
+                Some(deadline) = ticker.tick() => {
+                    // parameter requests (all read-only on the plant), answered between ticks
+                    let _ = param_srv.poll(&mut params, pl.clock.stamp_ns());
+                    if pl.on_tick(deadline) == Flow::Stop {
+                        break;
+                    }
+                }
+                Some(r) = commands.next() => pl.on_command(r),
+                Some(r) = requests.next() => match r {
+                    Ok((id, req)) => {
+                        let resp = pl.on_reset(&req);
+                        if let Err(e) = reset_server.async_send_response(id, resp).await {
+                            warn!(node = %name, error = ?e, "reset_state reply failed");
+                        }
+                    }
+                    Err(e) => warn!(node = %name, error = ?e, "bad reset_state request"),
+                },
+            }
+        }
+        pl.finish()
+    }
+}
+
+/// Start recording the plant's `state` and `command` into `path`.
+fn start_recording(
+    path: &std::path::Path,
+    cfg: &Config,
+    opts: &PlantOptions,
+    node: &Node,
+    names: &super::args::Names,
+    state_qos: &ros2_client::QosProfile,
+) -> Result<Recorder, RosError> {
+    use crate::record::{ChannelSpec, MsgType};
+    let channels = vec![
+        ChannelSpec {
+            topic: names.resolve("state"),
+            msg: MsgType::Float64MultiArray,
+            qos: qos::describe(state_qos),
+        },
+        ChannelSpec {
+            topic: names.resolve("command"),
+            msg: MsgType::Float64MultiArray,
+            // as knr controller offers it
+            qos: qos::describe(&qos::command_publisher(&Default::default())),
+        },
+    ];
+    super::start_recording(
+        path,
+        cfg,
+        &node.fully_qualified_name(),
+        channels,
+        opts.record_split,
+    )
+}
+
+/// Whether the loop goes on after an event.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Flow {
+    Continue,
+    Stop,
+}
+
+/// A running plant: everything its event handlers change.
+struct PlantLoop {
+    name: String,
+    /// The simulation (state, held input, integrator).
+    sim: Sim,
+    /// Sensor noise on the published state.
+    noise: SensorNoise,
+    out: PlantOutputs,
+    /// ROS time is the simulated time with `clock` (from 0), else the system clock.
+    clock: NodeClock,
+    /// Lockstep: since when the last state waits for its command.
+    awaiting: Option<Instant>,
+    counts: PlantRun,
+    /// Refused commands warned about.
+    warned: u64,
+    /// The sampling period (s), exactly `1 / rate_hz`.
+    period_s: f64,
+    /// Simulated seconds per wall second.
+    speed: f64,
+    lockstep: bool,
+    /// Stop after this much simulated time (with `clock`).
+    sim_duration: Option<f64>,
+    /// Commands must have this many values.
+    m: usize,
+}
+
+/// Independent Gaussian noise per state, from a seeded generator (reproducible runs).
+struct SensorNoise {
+    dists: Vec<Option<Normal<f64>>>,
+    rng: ChaCha8Rng,
+}
+
+impl PlantLoop {
+    fn new(
+        name: String,
+        plant: Arc<dyn Plant>,
+        cfg: &Config,
+        opts: &PlantOptions,
+        out: PlantOutputs,
+        start: Instant,
+    ) -> Self {
+        let (n, m) = (cfg.plant.n(), cfg.plant.m());
+        let period_s = 1.0 / cfg.plant.rate_hz;
+        let simulated = out.clock_pub.is_some();
+        let mut clock = NodeClock::new(start, simulated);
+        if simulated {
+            clock.set_ros_time(0.0);
+        }
+        let dists = cfg
             .plant
             .noise_std
             .iter()
             .map(|&s| (s > 0.0).then(|| Normal::new(0.0, s).expect("validated std")))
             .collect();
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.plant.noise_seed);
-        let mut out = PlantRun::default();
-        let mut msg = Float64MultiArray {
-            layout: Default::default(),
-            data: vec![0.0; n],
-        };
-        let mut rec = recorder;
-        // log times of a recording: simulated time with --clock, else the system clock
-        let sim_clock = clock_pub.is_some();
-        let rec_ns = move |t_sim: f64| -> u64 {
-            if sim_clock {
-                (t_sim * 1e9).round().max(0.0) as u64
+        Self {
+            name,
+            sim: Sim {
+                plant,
+                rk: Rk4::new(n),
+                x: cfg.plant.initial_state.clone(),
+                u: vec![0.0; m],
+                t_last: start,
+                h_max: period_s / cfg.plant.substeps as f64,
+            },
+            noise: SensorNoise {
+                dists,
+                rng: ChaCha8Rng::seed_from_u64(cfg.plant.noise_seed),
+            },
+            out,
+            clock,
+            awaiting: None,
+            counts: PlantRun::default(),
+            warned: 0,
+            period_s,
+            speed: if opts.clock && opts.speed > 0.0 {
+                opts.speed
             } else {
-                super::system_time_ns().max(0) as u64
-            }
-        };
-        let mut publish = |x: &[f64],
-                           out: &mut PlantRun,
-                           rng: &mut ChaCha8Rng,
-                           rec: &mut Option<crate::record::Recorder>,
-                           t_sim: f64| {
-            for i in 0..n {
-                msg.data[i] = x[i] + noise[i].map(|d| d.sample(rng)).unwrap_or(0.0);
-            }
-            if let Some(r) = rec.as_mut() {
-                let now = rec_ns(t_sim);
-                r.record(crate::record::ChannelId(0), now, now, &msg);
-            }
-            if let Err(e) = state_pub.publish(msg.clone()) {
-                warn!(node = %name, error = ?e, "state publish failed");
-            } else {
-                out.published += 1;
-            }
-        };
-        let commands = command_sub.async_stream();
-        let requests = reset_server.receive_request_stream();
-        futures::pin_mut!(commands, requests, stop, end_sleep);
-        info!(node = %name, model = ?cfg.plant.model, rate_hz = cfg.plant.rate_hz, "plant running");
-        let mut warned = 0u64;
-        loop {
-            tokio::select! {
-                biased;
-                _ = &mut stop => break,
-                // with --clock the duration is simulated time (checked at each step below)
-                _ = &mut end_sleep, if !opts.clock => break,
-                Some(deadline) = ticker.tick() => {
-                    // parameter requests (all read-only on the plant), answered between ticks
-                    let stamp = if clock_pub.is_some() { (t_sim * 1e9).round() as i64 } else { super::system_time_ns() };
-                    let _ = param_srv.poll(&mut params, stamp);
-                    if let Some(cp) = clock_pub.as_ref() {
-                        if opts.lockstep {
-                            if let Some(since) = awaiting {
-                                // lockstep: no step until the command for the last state is
-                                // here; say the last state again now and then: every 100 ms
-                                // until a controller has answered once (discovery), then only
-                                // after 2 s (the state is reliable; a repeat whose original
-                                // command is merely late would be answered twice, and the
-                                // second answer taken for the next state)
-                                let repeat = if out.commands == 0 { 100 } else { 2000 };
-                                if since.elapsed() > Duration::from_millis(repeat) {
-                                    let ns = (t_sim * 1e9).round() as i64;
-                                    let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
-                                    publish(&sim.x, &mut out, &mut rng, &mut rec, t_sim);
-                                    awaiting = Some(Instant::now());
-                                }
-                                continue;
-                            }
-                        }
-                        if opts.duration.is_some_and(|d| t_sim >= d.as_secs_f64() - 1e-9) {
-                            break;
-                        }
-                        // simulated time: one exact period per tick, /clock first, then the state
-                        if out.published > 0 {
-                            sim.step_period(period_s);
-                            t_sim += period_s;
-                        }
-                        let ns = (t_sim * 1e9).round() as i64;
-                        let _ = cp.publish(Clock { clock: Time { sec: (ns / 1_000_000_000) as i32, nanosec: (ns % 1_000_000_000) as u32 } });
-                    } else {
-                        // the state at the tick's own time: samples on an exact grid, as from
-                        // a sensor with its own clock, whatever the wake-up latency
-                        sim.advance_to(deadline.min(Instant::now()));
-                    }
-                    publish(&sim.x, &mut out, &mut rng, &mut rec, t_sim);
-                    if clock_pub.is_some() {
-                        awaiting = Some(Instant::now());
-                    }
+                1.0
+            },
+            lockstep: opts.lockstep,
+            sim_duration: opts.duration.map(|d| d.as_secs_f64()),
+            m,
+        }
+    }
+
+    /// Simulated time (s) with `clock`.
+    fn t_sim(&self) -> f64 {
+        self.clock.ros_now().unwrap_or(0.0)
+    }
+
+    /// A tick: with `clock`, one exact period of simulated time (`/clock` first, then the
+    /// state), or in lockstep nothing until the last state's command is in; on wall time, the
+    /// state at the tick's own deadline.
+    fn on_tick(&mut self, deadline: Instant) -> Flow {
+        if self.out.clock_pub.is_none() {
+            // the state at the tick's own time: samples on an exact grid, as from a sensor
+            // with its own clock, whatever the wake-up latency
+            self.sim.advance_to(deadline.min(Instant::now()));
+            self.publish_state();
+            return Flow::Continue;
+        }
+        if self.lockstep && self.awaiting.is_some() {
+            self.repeat_if_unanswered();
+            return Flow::Continue;
+        }
+        let t_sim = self.t_sim();
+        if self.sim_duration.is_some_and(|d| t_sim >= d - 1e-9) {
+            return Flow::Stop;
+        }
+        if self.counts.published > 0 {
+            let period_s = self.period_s;
+            self.sim.step_period(period_s);
+            self.clock.set_ros_time(t_sim + period_s);
+        }
+        self.publish_clock();
+        self.publish_state();
+        self.awaiting = Some(Instant::now());
+        Flow::Continue
+    }
+
+    /// Lockstep: no step until the command for the last state is here; say the last state
+    /// again now and then: every 100 ms until a controller has answered once (discovery),
+    /// then only after 2 s (the state is reliable; a repeat whose original command is merely
+    /// late would be answered twice, and the second answer taken for the next state).
+    fn repeat_if_unanswered(&mut self) {
+        let Some(since) = self.awaiting else { return };
+        let repeat = if self.counts.commands == 0 { 100 } else { 2000 };
+        if since.elapsed() > Duration::from_millis(repeat) {
+            self.publish_clock();
+            self.publish_state();
+            self.awaiting = Some(Instant::now());
+        }
+    }
+
+    /// Publish `/clock` at the simulated time.
+    fn publish_clock(&mut self) {
+        if let Some(cp) = self.out.clock_pub.as_ref() {
+            let _ = cp.publish(clock_msg(self.t_sim()));
+        }
+    }
+
+    /// Publish (and record) the state with sensor noise.
+    fn publish_state(&mut self) {
+        let out = &mut self.out;
+        for (i, v) in out.msg.data.iter_mut().enumerate() {
+            let noise = self.noise.dists[i].map(|d| d.sample(&mut self.noise.rng));
+            *v = self.sim.x[i] + noise.unwrap_or(0.0);
+        }
+        if let Some(r) = out.recorder.as_mut() {
+            let (now, publish) = self.clock.record_times(Sent::Now);
+            r.record(REC_STATE, now, publish, &out.msg);
+        }
+        if let Err(e) = out.state_pub.publish(out.msg.clone()) {
+            warn!(node = %self.name, error = ?e, "state publish failed");
+        } else {
+            self.counts.published += 1;
+        }
+    }
+
+    /// A command (or an undecodable one): on wall time the state is integrated with the old
+    /// input up to now and the input switches here; refused commands leave the old input.
+    fn on_command<E: std::fmt::Debug>(&mut self, r: Result<(Float64MultiArray, MessageInfo), E>) {
+        let now = Instant::now();
+        if let (Some(rc), Ok((c, info))) = (self.out.recorder.as_mut(), &r) {
+            let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+            let (t, sent) = self.clock.record_times(Sent::Source(source_ns));
+            rc.record(REC_COMMAND, t, sent, c);
+        }
+        let m = self.m;
+        match r {
+            Ok((c, _)) if c.data.len() == m && c.data.iter().all(|v| v.is_finite()) => {
+                if self.out.clock_pub.is_none() {
+                    self.sim.advance_to(now);
                 }
-                Some(r) = commands.next() => {
-                    let now = Instant::now();
-                    if let (Some(rc), Ok((c, info))) = (rec.as_mut(), &r) {
-                        let t = rec_ns(t_sim);
-                        let sent = match info.source_timestamp() {
-                            Some(ts) if !sim_clock => ts.to_nanos().max(0) as u64,
-                            _ => t,
-                        };
-                        rc.record(crate::record::ChannelId(1), t, sent, c);
-                    }
-                    match r {
-                        Ok((c, _)) if c.data.len() == m && c.data.iter().all(|v| v.is_finite()) => {
-                            if clock_pub.is_none() {
-                                sim.advance_to(now);
-                            }
-                            awaiting = None;
-                            sim.u.copy_from_slice(&c.data);
-                            out.commands += 1;
-                        }
-                        Ok((c, _)) => {
-                            out.rejected_commands += 1;
-                            warned += 1;
-                            if warned <= 10 || warned % 100 == 0 {
-                                warn!(node = %name, data = ?c.data, "command refused: needs {m} finite values; the old input is held");
-                            }
-                        }
-                        Err(e) => {
-                            out.rejected_commands += 1;
-                            warn!(node = %name, error = ?e, "undecodable command");
-                        }
-                    }
+                self.awaiting = None;
+                self.sim.u.copy_from_slice(&c.data);
+                self.counts.commands += 1;
+            }
+            Ok((c, _)) => {
+                self.counts.rejected_commands += 1;
+                self.warned += 1;
+                if self.warned <= 10 || self.warned % 100 == 0 {
+                    warn!(node = %self.name, data = ?c.data, "command refused: needs {m} finite values; the old input is held");
                 }
-                Some(r) = requests.next() => {
-                    match r {
-                        Ok((id, req)) => {
-                            let resp = if req.state.len() != n {
-                                ResetStateResponse { success: false, message: format!("needs {n} values, got {}", req.state.len()) }
-                            } else if !req.state.iter().all(|v| v.is_finite()) {
-                                ResetStateResponse { success: false, message: "non-finite state".into() }
-                            } else {
-                                // the next state goes out on the regular tick grid (integrated
-                                // from here), so every sampling interval stays one period
-                                sim.x.copy_from_slice(&req.state);
-                                sim.t_last = Instant::now();
-                                out.resets += 1;
-                                ResetStateResponse { success: true, message: "ok".into() }
-                            };
-                            if let Err(e) = reset_server.async_send_response(id, resp).await {
-                                warn!(node = %name, error = ?e, "reset_state reply failed");
-                            }
-                        }
-                        Err(e) => warn!(node = %name, error = ?e, "bad reset_state request"),
-                    }
-                }
+            }
+            Err(e) => {
+                self.counts.rejected_commands += 1;
+                warn!(node = %self.name, error = ?e, "undecodable command");
             }
         }
-        out.state = sim.x.clone();
-        if let Some(r) = rec.take() {
+    }
+
+    /// A `reset_state` request; the reply.
+    fn on_reset(&mut self, req: &ResetStateRequest) -> ResetStateResponse {
+        let n = self.sim.x.len();
+        let reply = |success: bool, message: String| ResetStateResponse { success, message };
+        if req.state.len() != n {
+            reply(false, format!("needs {n} values, got {}", req.state.len()))
+        } else if !req.state.iter().all(|v| v.is_finite()) {
+            reply(false, "non-finite state".into())
+        } else {
+            // the next state goes out on the regular tick grid (integrated from here), so
+            // every sampling interval stays one period
+            self.sim.x.copy_from_slice(&req.state);
+            self.sim.t_last = Instant::now();
+            self.counts.resets += 1;
+            reply(true, "ok".into())
+        }
+    }
+
+    /// The run is over: finish the recording; the counts.
+    fn finish(mut self) -> PlantRun {
+        let name = &self.name;
+        self.counts.state = self.sim.x.clone();
+        if let Some(r) = self.out.recorder.take() {
             let st = r.finish();
             match &st.error {
                 Some(e) => warn!(node = %name, path = %st.path, error = %e, "recording failed"),
@@ -392,8 +505,9 @@ impl PlantNode {
                 }
             }
         }
+        let out = &self.counts;
         info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, "plant stopped");
-        out
+        self.counts
     }
 }
 

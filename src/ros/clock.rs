@@ -1,0 +1,264 @@
+//! A node's clocks in one value: steady time (ticks, periods, timeouts), system time (stamps
+//! of what we publish and record), and ROS time (`/clock`) when the node runs on simulated
+//! time.
+//!
+//! Why one type: the controller core is pure and takes its time as an `f64` argument, and which
+//! clock that number comes from depends on the mode: steady seconds since start normally,
+//! `/clock` seconds with `use_sim_time`; a state's sample time is its receive time less the
+//! estimated transport latency. Stamps and recording log times follow ROS time too (0 before
+//! the first `/clock`, as rclcpp's clock). Keeping these rules here means the event loop never
+//! decides which clock to read.
+//!
+//! On simulated time a state is stamped with the `/clock` of its step, and the two topics may
+//! arrive in either order: the state waits here until its clock is in ([`NodeClock::offer_sim_state`],
+//! [`NodeClock::take_sim_state`]).
+
+use super::msgs::Clock;
+use std::time::Instant;
+
+/// The publish time of a recorded message.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Sent {
+    /// Sent by us now.
+    Now,
+    /// Received; the writer's DDS source timestamp (ns) where known.
+    Source(Option<i64>),
+    /// Sent by us with this header stamp (ns).
+    Stamp(u64),
+}
+
+/// Where a state's sample time came from (wall-clock mode).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct StateTime {
+    /// The sample time in the controller's time (s).
+    pub t: f64,
+    /// The new transport latency estimate (s), if this state carried a usable source stamp.
+    pub latency_s: Option<f64>,
+}
+
+/// Steady, system and ROS time of one node.
+#[derive(Debug)]
+pub(crate) struct NodeClock {
+    /// Steady time zero: when the node started running.
+    start: Instant,
+    /// ROS time is `/clock` (or, for the plant with `--clock`, the time it makes).
+    use_sim_time: bool,
+    /// The last ROS time (s); `None` before the first `/clock`.
+    ros_now: Option<f64>,
+    /// Transport latency of states, from the writer's source timestamps.
+    latency: Latency,
+    /// Simulated time: states waiting for their clock.
+    sim_state: SimState,
+}
+
+/// Smoothed state transport latency (same host clock for writer and reader).
+#[derive(Debug, Default)]
+struct Latency {
+    /// Exponential average (s).
+    estimate_s: f64,
+    /// The DDS source timestamp (ns) of the state the core took last.
+    state_source_ns: Option<i64>,
+}
+
+/// Simulated time: the newest state and the last one taken, by the clock of their step.
+#[derive(Debug, Default)]
+struct SimState {
+    /// The newest state, waiting for its clock.
+    pending: Option<Vec<f64>>,
+    /// The clock time (s) of the last state taken.
+    last_clock: Option<f64>,
+    /// The last state taken.
+    last_x: Option<Vec<f64>>,
+}
+
+impl NodeClock {
+    /// Steady time starts now-ish at `start`; ROS time is unknown until [`Self::set_ros_time`].
+    pub fn new(start: Instant, use_sim_time: bool) -> Self {
+        Self {
+            start,
+            use_sim_time,
+            ros_now: None,
+            latency: Latency::default(),
+            sim_state: SimState::default(),
+        }
+    }
+
+    /// Steady time zero.
+    pub fn start(&self) -> Instant {
+        self.start
+    }
+
+    /// Seconds of steady time since the start.
+    pub fn steady_s(&self, t: Instant) -> f64 {
+        (t - self.start).as_secs_f64()
+    }
+
+    /// The last ROS time (s) with simulated time, once known.
+    pub fn ros_now(&self) -> Option<f64> {
+        self.ros_now
+    }
+
+    /// Take a `/clock` message; returns its time (s) and whether it is the first.
+    pub fn on_clock(&mut self, c: &Clock) -> (f64, bool) {
+        let t = c.clock.sec as f64 + c.clock.nanosec as f64 * 1e-9;
+        let first = self.ros_now.is_none();
+        self.set_ros_time(t);
+        (t, first)
+    }
+
+    /// Set ROS time (s).
+    pub fn set_ros_time(&mut self, t: f64) {
+        self.ros_now = Some(t);
+    }
+
+    /// The controller's time: `/clock` seconds once known, else steady seconds.
+    pub fn core_time(&self, now: Instant) -> f64 {
+        self.ros_now.unwrap_or_else(|| self.steady_s(now))
+    }
+
+    /// The stamp of a message we publish, in ns: ROS time, i.e. the last `/clock` with
+    /// `use_sim_time` (0 before the first, as rclcpp's clock), else the system clock.
+    pub fn stamp_ns(&self) -> i64 {
+        match self.ros_now {
+            Some(t) if self.use_sim_time => (t * 1e9).round() as i64,
+            _ if self.use_sim_time => 0,
+            _ => super::system_time_ns(),
+        }
+    }
+
+    /// Log and publish times (ns) of a recorded message. Log time: ROS time (`/clock` with
+    /// `use_sim_time`, as rosbag2's `--use-sim-time`), else the system clock; on ROS time the
+    /// publish time is the log time.
+    pub fn record_times(&self, sent: Sent) -> (u64, u64) {
+        let now = match self.ros_now {
+            Some(t) if self.use_sim_time => (t * 1e9).round().max(0.0) as u64,
+            _ => super::system_time_ns().max(0) as u64,
+        };
+        let publish = match sent {
+            _ if self.use_sim_time => now,
+            Sent::Source(Some(ns)) => ns.max(0) as u64,
+            Sent::Stamp(ns) => ns,
+            Sent::Now | Sent::Source(None) => now,
+        };
+        (now, publish)
+    }
+
+    /// A state received at `now` on wall time, written at `source_ns` (DDS source timestamp):
+    /// the transport latency updates the estimate, and the sample time is the receive time
+    /// minus the estimate (the command is assumed to take as long back).
+    pub fn wall_state_time(&mut self, now: Instant, source_ns: Option<i64>) -> StateTime {
+        let latency = source_ns
+            .map(|ns| (super::system_time_ns() - ns) as f64 * 1e-9)
+            .filter(|l| (0.0..0.05).contains(l));
+        if let Some(l) = latency {
+            self.latency.estimate_s = 0.95 * self.latency.estimate_s + 0.05 * l;
+        }
+        let est = latency.map(|_| self.latency.estimate_s);
+        let t = match self.ros_now {
+            Some(ts) => ts,
+            None => self.steady_s(now) - est.unwrap_or(0.0),
+        };
+        StateTime { t, latency_s: est }
+    }
+
+    /// The core took the state written at `source_ns`.
+    pub fn state_taken(&mut self, source_ns: Option<i64>) {
+        self.latency.state_source_ns = source_ns;
+    }
+
+    /// The age of the state in use: from the writer's source timestamp where known (same host
+    /// clock), else `fallback_s` (the core's own, from our receive time).
+    pub fn state_age_s(&self, fallback_s: f64) -> f64 {
+        match self.latency.state_source_ns {
+            Some(ns) => ((super::system_time_ns() - ns) as f64 * 1e-9).max(0.0),
+            None => fallback_s,
+        }
+    }
+
+    /// Simulated time: offer a received state. Returns false for a repeat of the state already
+    /// taken at the current clock (the plant saying it again), which is dropped.
+    pub fn offer_sim_state(&mut self, x: Vec<f64>) -> bool {
+        let s = &mut self.sim_state;
+        let repeat = self.ros_now.is_some()
+            && self.ros_now == s.last_clock
+            && s.last_x.as_deref() == Some(x.as_slice());
+        if !repeat {
+            s.pending = Some(x);
+        }
+        !repeat
+    }
+
+    /// Simulated time: the pending state and its clock time, once the clock has moved past
+    /// the last state taken. Hand the state back with [`Self::sim_state_used`].
+    pub fn take_sim_state(&mut self) -> Option<(f64, Vec<f64>)> {
+        let ts = self.ros_now?;
+        let s = &mut self.sim_state;
+        if s.last_clock.is_some_and(|t0| ts <= t0) {
+            return None;
+        }
+        let x = s.pending.take()?;
+        s.last_clock = Some(ts);
+        Some((ts, x))
+    }
+
+    /// Simulated time: keep the state just taken, to know a repeat of it.
+    pub fn sim_state_used(&mut self, x: Vec<f64>) {
+        self.sim_state.last_x = Some(x);
+    }
+}
+
+/// A ROS time in seconds as a `/clock` message (ns rounded).
+pub(crate) fn clock_msg(t_s: f64) -> Clock {
+    let ns = (t_s * 1e9).round() as i64;
+    Clock {
+        clock: super::msgs::Time {
+            sec: (ns / 1_000_000_000) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sim_time_states_wait_for_their_clock_and_repeats_drop() {
+        let mut c = NodeClock::new(Instant::now(), true);
+        assert_eq!(c.stamp_ns(), 0, "ROS time is 0 before the first /clock");
+        assert!(c.offer_sim_state(vec![1.0]));
+        assert!(c.take_sim_state().is_none(), "no clock yet");
+        let (t, first) = c.on_clock(&clock_msg(0.5));
+        assert!(first && t == 0.5);
+        let (ts, x) = c.take_sim_state().expect("its clock is here");
+        assert_eq!((ts, x.as_slice()), (0.5, &[1.0][..]));
+        c.sim_state_used(x);
+        assert!(!c.offer_sim_state(vec![1.0]), "a repeat at the same clock");
+        assert!(c.offer_sim_state(vec![2.0]));
+        assert!(c.take_sim_state().is_none(), "the clock has not moved");
+        c.on_clock(&clock_msg(0.51));
+        assert_eq!(c.take_sim_state().map(|s| s.0), Some(0.51));
+        assert_eq!(c.core_time(Instant::now()), 0.51);
+        assert_eq!(c.stamp_ns(), 510_000_000);
+        assert_eq!(
+            c.record_times(Sent::Source(Some(7))),
+            (510_000_000, 510_000_000)
+        );
+    }
+
+    #[test]
+    fn wall_time_states_lose_the_latency_estimate() {
+        let start = Instant::now();
+        let mut c = NodeClock::new(start, false);
+        let now = start + std::time::Duration::from_secs(2);
+        let st = c.wall_state_time(now, None);
+        assert!(st.t == 2.0 && st.latency_s.is_none());
+        let src = super::super::system_time_ns() - 10_000_000;
+        let st = c.wall_state_time(now, Some(src));
+        let l = st.latency_s.expect("a usable stamp");
+        assert!(l > 0.0 && l < 0.05 * 0.06, "{l}");
+        assert!((st.t - (2.0 - l)).abs() < 1e-12);
+        assert_eq!(c.record_times(Sent::Source(Some(7))).1, 7);
+        assert_eq!(c.record_times(Sent::Stamp(9)).1, 9);
+    }
+}

@@ -1,0 +1,588 @@
+//! The controller's event handlers: one method per kind of event the node's loop receives.
+//!
+//! Why a struct of named parts: the loop used to be one `select!` whose branches shared thirty
+//! loose variables. Here the mutable state of a running controller is one value made of the
+//! core, the clock, the outputs, the statistics, the tick timing, the run log and the
+//! lifecycle, and each handler says which of them it changes. Nothing else touches the core,
+//! so no locks are needed; fits run on the worker thread and only their verdicts come back.
+
+use super::outputs::{self, Outputs};
+use super::services::{self, ModelRequest};
+use super::{ControllerOptions, ControllerRun, TraceRow, REC_REFERENCE, REC_STATE};
+use crate::config::{Config, Trigger};
+use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
+use crate::ros::clock::{NodeClock, Sent};
+use crate::ros::lifecycle::{self as lc, Lifecycle, Primary};
+use crate::ros::msgs::{Clock, Float64MultiArray, TriggerResponse};
+use crate::stats::{LoopStats, Summary};
+use ros2_client::MessageInfo;
+use std::time::Instant;
+use tracing::{debug, info, warn};
+
+/// Whether the loop goes on after an event.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Flow {
+    Continue,
+    Stop,
+}
+
+/// A running controller: everything the event handlers change.
+pub(super) struct ControllerLoop {
+    /// Fully qualified node name (for logs).
+    name: String,
+    core: OnlineController,
+    /// The settings in force (runtime parameters replace it).
+    cfg: Config,
+    opts: ControllerOptions,
+    clock: NodeClock,
+    out: Outputs,
+    stats: LoopStats,
+    timing: TickTiming,
+    log: RunLog,
+    warn: WarnBudget,
+    life: Lifecycle,
+    fits: FitWorker,
+}
+
+/// When the loop ticked, in steady and controller time.
+struct TickTiming {
+    period_s: f64,
+    /// Steady time of the last tick.
+    last_tick: Option<Instant>,
+    /// Controller time of the last tick.
+    last_tick_t: Option<f64>,
+    /// The next tick deadline in ROS time (simulated time, timer trigger).
+    sim_deadline: Option<f64>,
+    last_diag: Instant,
+    last_progress: Instant,
+}
+
+/// What a run reports besides the summary.
+struct RunLog {
+    /// The per-tick trace, if asked for.
+    trace: Vec<TraceRow>,
+    last_phase: Option<Phase>,
+    /// Controller time when the track phase began.
+    track_began: Option<f64>,
+}
+
+/// The fit worker thread: jobs in, outcomes out (to the loop's receiver); it ends when the
+/// job sender is dropped.
+pub(super) struct FitWorker {
+    jobs: std::sync::mpsc::Sender<FitJob>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl FitWorker {
+    /// Start the thread at background priority; the receiver of its outcomes.
+    pub(super) fn start() -> (Self, tokio::sync::mpsc::UnboundedReceiver<FitOutcome>) {
+        let (jobs, job_rx) = std::sync::mpsc::channel::<FitJob>();
+        let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel::<FitOutcome>();
+        let thread = std::thread::Builder::new()
+            .name("knr-fit".into())
+            .spawn(move || {
+                crate::rt::set_background();
+                while let Ok(job) = job_rx.recv() {
+                    if out_tx.send(crate::online::run_fit_job(job)).is_err() {
+                        break;
+                    }
+                }
+            })
+            .expect("spawn the fit thread");
+        (Self { jobs, thread }, out_rx)
+    }
+
+    /// Let the thread finish its job and end.
+    fn stop(self) {
+        drop(self.jobs);
+        let _ = self.thread.join();
+    }
+}
+
+/// Rate-limits repeated warnings: the first 10, then one per 100.
+#[derive(Default)]
+struct WarnBudget {
+    count: u64,
+}
+
+impl WarnBudget {
+    fn warn(&mut self, node: &str, what: &str) {
+        self.count += 1;
+        if self.count <= 10 || self.count % 100 == 0 {
+            warn!(node = %node, count = self.count, "{what}");
+        }
+    }
+}
+
+impl ControllerLoop {
+    /// A controller about to run: steady time starts at `start`.
+    pub(super) fn new(
+        name: String,
+        core: OnlineController,
+        cfg: Config,
+        opts: ControllerOptions,
+        out: Outputs,
+        start: Instant,
+        fits: FitWorker,
+    ) -> Self {
+        let period_s = cfg.controller.dt();
+        let mut trace = Vec::new();
+        if opts.trace {
+            let rows = opts
+                .duration
+                .map(|d| (d.as_secs_f64() / period_s) as usize + 16)
+                .unwrap_or(0)
+                .min(10_000_000);
+            trace.reserve(rows);
+        }
+        Self {
+            name,
+            core,
+            clock: NodeClock::new(start, cfg.use_sim_time),
+            cfg,
+            opts,
+            out,
+            stats: LoopStats::default(),
+            timing: TickTiming {
+                period_s,
+                last_tick: None,
+                last_tick_t: None,
+                sim_deadline: None,
+                last_diag: start,
+                last_progress: start,
+            },
+            log: RunLog {
+                trace,
+                last_phase: None,
+                track_began: None,
+            },
+            warn: WarnBudget::default(),
+            life: Lifecycle::new(),
+            fits,
+        }
+    }
+
+    /// The node's lifecycle state.
+    pub(super) fn lifecycle(&self) -> &Lifecycle {
+        &self.life
+    }
+
+    /// Configure and activate (autostart); the transitions, to announce.
+    pub(super) fn autostart(&mut self) -> [Option<lc::Happened>; 2] {
+        ["configure", "activate"].map(|label| {
+            self.life.change(&lc::Transition {
+                id: 0,
+                label: label.into(),
+            })
+        })
+    }
+
+    /// The stamp (ns, ROS time) of what the node publishes now.
+    pub(super) fn stamp_ns(&self) -> i64 {
+        self.clock.stamp_ns()
+    }
+
+    /// Fully qualified node name.
+    pub(super) fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Ticking: the lifecycle is active.
+    fn active(&self) -> bool {
+        self.life.state == Primary::Active
+    }
+
+    /// Publish the starting model, if any.
+    pub(super) fn send_current_model(&mut self) {
+        if let Some(m) = self.core.model().cloned() {
+            self.out
+                .send_model(&self.clock, &m, self.core.model_version());
+        }
+    }
+
+    /// `--track-duration`.
+    pub(super) fn track_duration(&self) -> Option<f64> {
+        self.opts.track_duration
+    }
+
+    /// Start a reset call if the core asks for one.
+    pub(super) fn start_reset_if_asked(&mut self, reset: &mut services::ResetCall<'_>) {
+        reset.start_if_asked(&mut self.core);
+    }
+
+    /// Whether the last tick was at least `--track-duration` after the track phase began.
+    pub(super) fn tracked_enough(&self) -> bool {
+        match (
+            self.opts.track_duration,
+            self.log.track_began,
+            self.timing.last_tick_t,
+        ) {
+            (Some(d), Some(t0), Some(t)) => t - t0 >= d - 1e-9,
+            _ => false,
+        }
+    }
+
+    /// A `/clock` message (simulated time): take a waiting state, tick at the deadlines of ROS
+    /// time (timer trigger); stops at `--duration` of ROS time.
+    pub(super) fn on_clock(&mut self, c: &Clock) -> Flow {
+        let (t, first) = self.clock.on_clock(c);
+        if first {
+            info!(node = %self.name, t, "first /clock");
+        }
+        if self.opts.duration.is_some_and(|d| t >= d.as_secs_f64()) {
+            return Flow::Stop;
+        }
+        if self.active() {
+            self.take_sim_state();
+        }
+        if self.cfg.controller.trigger == Trigger::Timer && self.active() {
+            let period_s = self.timing.period_s;
+            let d = self.timing.sim_deadline.get_or_insert(t);
+            if t + 1e-9 >= *d {
+                while *d <= t + 1e-9 {
+                    *d += period_s;
+                }
+                self.tick(Instant::now());
+            }
+        }
+        Flow::Continue
+    }
+
+    /// A steady-clock deadline (`missed` skipped so far): ticks with the timer trigger; with
+    /// the state trigger only as a watchdog when states stopped driving the loop.
+    pub(super) fn on_tick(&mut self, missed: u64) {
+        self.stats.missed_ticks = missed;
+        let now = Instant::now();
+        let due = match self.cfg.controller.trigger {
+            Trigger::Timer => true,
+            Trigger::State => self
+                .timing
+                .last_tick
+                .is_none_or(|t| (now - t).as_secs_f64() > 1.5 * self.timing.period_s),
+        };
+        if due && self.active() && !self.cfg.use_sim_time {
+            self.tick(now);
+        }
+    }
+
+    /// New settings from a parameter change; runtime ones apply from the next tick.
+    pub(super) fn on_param(&mut self, new_cfg: Config) {
+        match self.core.update_settings(&new_cfg) {
+            Ok(()) => {
+                info!(node = %self.name, "parameters set");
+                self.cfg = new_cfg;
+            }
+            Err(e) => warn!(node = %self.name, error = %e, "parameter change not applied"),
+        }
+    }
+
+    /// A state message (or an undecodable one).
+    pub(super) fn on_state<E: std::fmt::Display>(
+        &mut self,
+        r: Result<(Float64MultiArray, MessageInfo), E>,
+    ) {
+        let now = Instant::now();
+        match r {
+            Ok(_) if !self.active() => {}
+            Ok((msg, _)) if self.cfg.use_sim_time => self.on_sim_state(msg.data),
+            Ok((msg, info)) => self.on_wall_state(now, msg, &info),
+            Err(e) => {
+                self.core.count_rejected();
+                let what = format!("state: undecodable message: {e}");
+                self.warn.warn(&self.name, &what);
+            }
+        }
+    }
+
+    /// Simulated time: a state is stamped with the `/clock` of its step, so it waits for that
+    /// clock; a repeat of the state already taken is dropped.
+    fn on_sim_state(&mut self, x: Vec<f64>) {
+        if self.clock.offer_sim_state(x) {
+            self.take_sim_state();
+        } else if self.timing.last_tick_t.is_some() {
+            // the plant says its state again: our command was lost (e.g. sent before its
+            // reader matched); send the same one again
+            let _ = self.out.send_command(&self.clock);
+        }
+    }
+
+    /// Simulated time: hand the waiting state to the core once its clock is here.
+    fn take_sim_state(&mut self) {
+        let Some((ts, x)) = self.clock.take_sim_state() else {
+            return;
+        };
+        // recorded when taken, at the clock of its step
+        let msg = Float64MultiArray {
+            layout: Default::default(),
+            data: x,
+        };
+        self.out
+            .record(&self.clock, REC_STATE, Sent::Source(None), &msg);
+        let result = self.core.on_state(ts, &msg.data);
+        self.clock.sim_state_used(msg.data);
+        match result {
+            Ok(()) if self.cfg.controller.trigger == Trigger::State => self.tick(Instant::now()),
+            Ok(()) => {}
+            Err(e) => self.warn.warn(&self.name, &e.to_string()),
+        }
+    }
+
+    /// Wall time: the state's sample time is its receive time less the transport latency
+    /// (from the writer's source timestamp); with the state trigger it ticks, at most at
+    /// twice the rate.
+    fn on_wall_state(&mut self, now: Instant, msg: Float64MultiArray, info: &MessageInfo) {
+        let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+        self.out
+            .record(&self.clock, REC_STATE, Sent::Source(source_ns), &msg);
+        let st = self.clock.wall_state_time(now, source_ns);
+        if let Some(l) = st.latency_s {
+            self.core.set_actuation_latency(l);
+        }
+        match self.core.on_state(st.t, &msg.data) {
+            Ok(()) => {
+                self.clock.state_taken(source_ns);
+                let rate_ok = self
+                    .timing
+                    .last_tick
+                    .is_none_or(|t| (now - t).as_secs_f64() >= 0.5 * self.timing.period_s);
+                if self.cfg.controller.trigger == Trigger::State && rate_ok {
+                    self.tick(now);
+                }
+            }
+            Err(e) => self.warn.warn(&self.name, &e.to_string()),
+        }
+    }
+
+    /// A reference message: a new setpoint, unless the config fixes the reference.
+    pub(super) fn on_reference<E: std::fmt::Display>(
+        &mut self,
+        r: Result<(Float64MultiArray, MessageInfo), E>,
+    ) {
+        match r {
+            Ok((msg, info)) => {
+                let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                self.out
+                    .record(&self.clock, REC_REFERENCE, Sent::Source(source_ns), &msg);
+                if self.cfg.controller.reference.is_some() {
+                    self.warn.warn(
+                        &self.name,
+                        "reference topic ignored: the config sets controller.reference",
+                    );
+                } else if let Err(e) = self.core.on_reference(&msg.data) {
+                    self.warn.warn(&self.name, &e.to_string());
+                } else {
+                    info!(node = %self.name, reference = ?msg.data, "new setpoint");
+                }
+            }
+            Err(e) => {
+                self.core.count_rejected();
+                let what = format!("reference: undecodable message: {e}");
+                self.warn.warn(&self.name, &what);
+            }
+        }
+    }
+
+    /// A fit came back from the worker: swap the model in if the gates accept it.
+    pub(super) fn on_fit_done(&mut self, out: FitOutcome) {
+        let (en, ec) = (out.err_new, out.err_current);
+        let t = self.clock.core_time(Instant::now());
+        match self.core.finish_fit(t, out) {
+            Verdict::Accepted => {
+                let model = self.core.model().expect("accepted").clone();
+                debug!(node = %self.name, version = self.core.model_version(), err_new = ?en,
+                    err_current = ?ec, cond = model.stats.condition_number, "model accepted");
+                self.out
+                    .send_model(&self.clock, &model, self.core.model_version());
+            }
+            Verdict::Rejected(why) => debug!(node = %self.name, %why, "model rejected"),
+        }
+    }
+
+    /// A model service request; the answer to send back.
+    pub(super) fn on_service_request(&mut self, req: ModelRequest) -> TriggerResponse {
+        let t = self.clock.core_time(Instant::now());
+        let save_path = self.cfg.koopman.save_path.clone();
+        let resp = services::answer(&mut self.core, &save_path, t, req);
+        match req {
+            ModelRequest::Reset => info!(node = %self.name, "model reset: exploring again"),
+            ModelRequest::Freeze(frozen) => info!(node = %self.name, frozen, "learning"),
+            ModelRequest::Save => info!(node = %self.name, message = %resp.message, "save_model"),
+        }
+        resp
+    }
+
+    /// The reply of the plant's `reset_state` (trials-mode exploration).
+    pub(super) fn on_reset_done(&mut self, ok: bool) {
+        let t = self.clock.core_time(Instant::now());
+        self.core.reset_done(t, ok);
+    }
+
+    /// A lifecycle transition request; whether it happened, and whether the node now stops
+    /// (finalized). Deactivating leaves the plant with the safe command, once; cleaning up
+    /// forgets the model and data.
+    pub(super) fn on_lifecycle(&mut self, t: &lc::Transition) -> (Option<lc::Happened>, Flow) {
+        let Some(h) = self.life.change(t) else {
+            warn!(node = %self.name, transition = ?t, state = ?self.life.state, "lifecycle transition refused");
+            return (None, Flow::Continue);
+        };
+        info!(node = %self.name, transition = h.label, from = ?h.from, to = ?h.to, "lifecycle");
+        match (h.from, h.to) {
+            (Primary::Active, Primary::Inactive) | (Primary::Active, Primary::Finalized) => {
+                let _ = self.out.send_safe(&self.clock, &self.cfg);
+            }
+            (Primary::Inactive, Primary::Unconfigured) => {
+                let t = self.clock.core_time(Instant::now());
+                self.core.reset_model(t);
+            }
+            _ => {}
+        }
+        let flow = if h.to == Primary::Finalized {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        };
+        (Some(h), flow)
+    }
+
+    /// One control step at steady time `now`: command first, then statistics, status,
+    /// diagnostics, the trace and the fit job.
+    fn tick(&mut self, now: Instant) {
+        let t = self.clock.core_time(now);
+        self.timing.last_tick_t = Some(t);
+        if let Some(prev) = self.timing.last_tick {
+            let p = (now - prev).as_secs_f64();
+            self.stats
+                .period_jitter
+                .record_s((p - self.timing.period_s).abs());
+            if p > 2.0 * self.timing.period_s {
+                debug!(node = %self.name, t = self.clock.steady_s(now), period_s = p, "long period");
+            }
+        }
+        self.timing.last_tick = Some(now);
+        let u = &self.core.tick(t).u;
+        self.out.cmd.data.copy_from_slice(u);
+        // publish first: the command is the latency-critical part
+        let published = self.out.send_command(&self.clock);
+        let compute = now.elapsed().as_secs_f64();
+        self.stats.tick_compute.record_s(compute);
+        if let Some(age) = self.core.last_report().state_age_s {
+            self.stats.state_age.record_s(self.clock.state_age_s(age));
+        }
+        if let Err(e) = published {
+            self.warn
+                .warn(&self.name, &format!("command publish failed: {e}"));
+        }
+        self.log_phase_and_trace(t);
+        self.periodic_outputs(now, t, compute);
+        self.stats.tick_total.record_s(now.elapsed().as_secs_f64());
+        self.hand_out_fit(t);
+    }
+
+    /// Log a phase change (and when tracking began); add the trace row.
+    fn log_phase_and_trace(&mut self, t: f64) {
+        let report = self.core.last_report();
+        let phase = report.phase;
+        if self.log.last_phase != Some(phase) {
+            info!(node = %self.name, ?phase, t, reason = report.message, "phase");
+            if phase == Phase::Track && self.log.track_began.is_none() {
+                self.log.track_began = Some(t);
+            }
+            self.log.last_phase = Some(phase);
+        }
+        if self.opts.trace {
+            self.log.trace.push(TraceRow {
+                t,
+                phase: phase as u8,
+                y: report.output.clone(),
+                r: report.reference_now.clone(),
+                u: report.u.clone(),
+            });
+        }
+    }
+
+    /// Status every `status_decimation` ticks; diagnostics and progress once a second.
+    fn periodic_outputs(&mut self, now: Instant, t: f64, compute_s: f64) {
+        let ticks = self.core.counters.ticks;
+        if ticks % self.cfg.controller.status_decimation as u64 == 0 {
+            self.out
+                .send_status(&self.clock, &self.core, &self.stats, compute_s);
+        }
+        if (now - self.timing.last_diag).as_secs_f64() >= 1.0 {
+            self.timing.last_diag = now;
+            self.out
+                .send_diagnostics(&self.clock, &self.core, &self.stats, &self.name);
+        }
+        if self.opts.progress && (now - self.timing.last_progress).as_secs_f64() >= 1.0 {
+            self.timing.last_progress = now;
+            outputs::print_progress(&self.core, t);
+        }
+    }
+
+    /// Hand a due fit job to the worker, or run it now with `fit_inline` (deterministic runs:
+    /// the fit is part of this tick, the plant waits in lockstep).
+    fn hand_out_fit(&mut self, t: f64) {
+        let Some(job) = self.core.take_fit_job(t) else {
+            return;
+        };
+        if self.cfg.koopman.fit_inline {
+            let out = crate::online::run_fit_job(job);
+            if self.core.finish_fit(t, out) == Verdict::Accepted {
+                if let Some(m) = self.core.model().cloned() {
+                    self.out
+                        .send_model(&self.clock, &m, self.core.model_version());
+                }
+            }
+        } else if self.fits.jobs.send(job).is_err() {
+            warn!(node = %self.name, "fit worker is gone");
+        }
+    }
+
+    /// The loop has ended: leave the plant with the safe command, stop the fit worker, finish
+    /// the recording; the run's summary.
+    pub(super) fn finish(mut self) -> ControllerRun {
+        let _ = self.out.send_safe(&self.clock, &self.cfg);
+        self.fits.stop();
+        let run_s = self.clock.start().elapsed().as_secs_f64();
+        // in the controller's own time (ROS time with use_sim_time)
+        let t_end = self.clock.core_time(Instant::now());
+        let track_s = self
+            .log
+            .track_began
+            .map(|t| (t_end - t).max(0.0))
+            .unwrap_or(0.0);
+        let core = &self.core;
+        let mut summary = Summary::new(
+            &self.stats,
+            &core.counters,
+            &core.tracking,
+            core.explore_duration(),
+            match self.cfg.controller.trigger {
+                Trigger::Timer => "timer",
+                Trigger::State => "state",
+            },
+            self.cfg.controller.rate_hz,
+            run_s,
+            track_s,
+            core.model_version(),
+        );
+        summary.details.published = self.out.published.clone();
+        if let Some(stats) = self.out.finish_recording() {
+            match &stats.error {
+                Some(e) => {
+                    warn!(node = %self.name, path = %stats.path, error = %e, "recording failed")
+                }
+                None => {
+                    info!(node = %self.name, path = %stats.path, messages = stats.messages.values().sum::<u64>(),
+                    dropped = stats.dropped, bytes = stats.bytes, "recording finished")
+                }
+            }
+            summary.details.recording = Some(stats);
+        }
+        info!(node = %self.name, ticks = summary.ticks, mse_settled = ?summary.tracking_mse_settled, "controller stopped");
+        ControllerRun {
+            summary,
+            trace: self.log.trace,
+            track_began: self.log.track_began,
+        }
+    }
+}

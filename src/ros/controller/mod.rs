@@ -1,0 +1,439 @@
+//! The controller node: [`OnlineController`] wired to DDS, a steady-clock ticker and a fit
+//! worker thread.
+//!
+//! One event loop (one `tokio::select!`) per node serves the ticker, the state, reference and
+//! `/clock` subscriptions, fit results, the lifecycle, parameter and model services and the
+//! reset-service reply; each branch is one call of a handler in [`handlers`], so the loop reads
+//! as the list of events a controller answers. Fits run on a worker thread of their own; the
+//! loop only hands out a job and later swaps in the verdict, so a tick never waits for a fit.
+//! A controller is a value: create as many as you like on one [`Context`] (one DDS
+//! participant) and run them side by side.
+//!
+//! - [`handlers`]: the running controller and its `on_*` methods.
+//! - [`outputs`]: what it publishes and records.
+//! - [`services`]: the model services and the reset client.
+
+mod handlers;
+mod outputs;
+mod services;
+
+use super::lifecycle::LifecycleServices;
+use super::msgs::{self, *};
+use super::params::{ParamServices, Params};
+use super::{qos, RosError};
+use crate::config::Config;
+use crate::koopman::KoopmanModel;
+use crate::online::{FitOutcome, OnlineController};
+use crate::record::ChannelId;
+use crate::rt::Ticker;
+use crate::stats::Summary;
+use futures::StreamExt;
+use handlers::{ControllerLoop, FitWorker, Flow};
+use outputs::Outputs;
+use ros2_client::{Context, Node, NodeName, NodeOptions, ServiceMapping, Subscription};
+use services::{ModelServices, ResetCall, ResetClient};
+use std::future::Future;
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+
+/// How a controller node is named and run.
+#[derive(Clone, Debug)]
+pub struct ControllerOptions {
+    /// Namespace, default `/knr`.
+    pub namespace: String,
+    /// Node name, default `controller`.
+    pub node_name: String,
+    /// Start in track with this model.
+    pub model: Option<KoopmanModel>,
+    /// Stop by itself after this long.
+    pub duration: Option<Duration>,
+    /// Stop by itself after tracking this long (s of the controller's time since the track
+    /// phase began; `duration` still caps the whole run).
+    pub track_duration: Option<f64>,
+    /// Print a progress line every second to stdout.
+    pub progress: bool,
+    /// Keep a per-tick trace (for `knr demo`'s figure).
+    pub trace: bool,
+    /// Remap rules (`--ros-args -r from:=to`).
+    pub remaps: Vec<super::args::Remap>,
+    /// Configure and activate at start (REP-2006 managed node), default true; otherwise the
+    /// node waits unconfigured for `ros2 lifecycle set`.
+    pub autostart: bool,
+    /// Record every topic of the node into this MCAP file (rosbag2 profile).
+    pub record: Option<std::path::PathBuf>,
+    /// Split the recording into several files.
+    pub record_split: crate::record::writer::Split,
+}
+
+impl Default for ControllerOptions {
+    fn default() -> Self {
+        Self {
+            namespace: "/knr".into(),
+            node_name: "controller".into(),
+            model: None,
+            duration: None,
+            track_duration: None,
+            progress: false,
+            trace: false,
+            remaps: Vec::new(),
+            autostart: true,
+            record: None,
+            record_split: Default::default(),
+        }
+    }
+}
+
+/// One row of the per-tick trace.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TraceRow {
+    /// Seconds since the node started.
+    pub t: f64,
+    /// Phase.
+    pub phase: u8,
+    /// Output y = h(x) (NaN before the first state).
+    #[serde(deserialize_with = "nan_as_null")]
+    pub y: Vec<f64>,
+    /// Reference r(t) (NaN outside track; `null` in JSON).
+    #[serde(deserialize_with = "nan_as_null")]
+    pub r: Vec<f64>,
+    /// Command.
+    pub u: Vec<f64>,
+}
+
+fn nan_as_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+    let v: Vec<Option<f64>> = serde::Deserialize::deserialize(d)?;
+    Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+}
+
+/// What a run returns.
+#[derive(Clone, Debug)]
+pub struct ControllerRun {
+    /// The summary of DESIGN.md section 7.
+    pub summary: Summary,
+    /// The trace, if asked for.
+    pub trace: Vec<TraceRow>,
+    /// Seconds (since start) when the track phase began.
+    pub track_began: Option<f64>,
+}
+
+/// A controller node ready to run.
+pub struct ControllerNode {
+    node: Node,
+    core: OnlineController,
+    cfg: Config,
+    opts: ControllerOptions,
+    inputs: Inputs,
+    out: Outputs,
+    services: Services,
+}
+
+/// The subscriptions.
+struct Inputs {
+    state: Subscription<Float64MultiArray>,
+    reference: Subscription<Float64MultiArray>,
+    /// `/clock`, with `use_sim_time`.
+    clock: Option<Subscription<Clock>>,
+}
+
+/// The services the node serves, and the one it calls.
+struct Services {
+    params: ParamServices,
+    model: ModelServices,
+    lifecycle: LifecycleServices,
+    /// The plant's `reset_state` (trials-mode exploration).
+    reset: Option<ResetClient>,
+}
+
+pub(crate) fn mapping(m: crate::config::ServiceMapping) -> ServiceMapping {
+    match m {
+        crate::config::ServiceMapping::Enhanced => ServiceMapping::Enhanced,
+        crate::config::ServiceMapping::Cyclone => ServiceMapping::Cyclone,
+        crate::config::ServiceMapping::Basic => ServiceMapping::Basic,
+    }
+}
+
+impl Inputs {
+    fn new(node: &mut Node, names: &super::args::Names, cfg: &Config) -> Result<Self, RosError> {
+        let arr = msgs::types::float64_multi_array();
+        let state_qos = qos::state_subscription(&cfg.qos.state);
+        let t = node.create_topic(&names.name("state")?, arr.clone(), &state_qos)?;
+        let state = node.create_subscription(&t, Some(state_qos))?;
+        let ref_qos = qos::reference_subscription(&cfg.qos.reference);
+        let t = node.create_topic(&names.name("reference")?, arr, &ref_qos)?;
+        let reference = node.create_subscription(&t, Some(ref_qos))?;
+        let clock = if cfg.use_sim_time {
+            // ROS 2 publishes rosgraph_msgs/msg/Clock; ros2-client's own sim time subscribes
+            // builtin_interfaces/Time, which DDS would not match
+            let cq = ros2_client::QosProfile::subscription_default();
+            let t = node.create_topic(&names.name("/clock")?, msgs::types::clock(), &cq)?;
+            Some(node.create_subscription(&t, Some(cq))?)
+        } else {
+            None
+        };
+        Ok(Self {
+            state,
+            reference,
+            clock,
+        })
+    }
+}
+
+impl Services {
+    fn new(
+        ctx: &Context,
+        node: &mut Node,
+        names: &super::args::Names,
+        cfg: &Config,
+    ) -> Result<Self, RosError> {
+        let m = mapping(cfg.controller.service_mapping);
+        // also with a starting model: `~/reset_model` and a lifecycle cleanup explore again
+        let reset = if cfg.koopman.explore_mode == crate::config::ExploreMode::Trials {
+            Some(services::reset_client(
+                node,
+                names,
+                m,
+                &cfg.controller.reset_service,
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            params: ParamServices::new(ctx, node, names, m)?,
+            model: ModelServices::new(node, names, m)?,
+            lifecycle: LifecycleServices::new(node, names, m)?,
+            reset,
+        })
+    }
+}
+
+impl ControllerNode {
+    /// Create the node and its endpoints on `ctx`.
+    pub fn new(ctx: &Context, cfg: &Config, opts: ControllerOptions) -> Result<Self, RosError> {
+        let core = OnlineController::new(cfg, opts.model.clone())?;
+        let names = super::args::RosArgs {
+            remaps: opts.remaps.clone(),
+            ..Default::default()
+        }
+        .names(&opts.namespace, &opts.node_name);
+        let mut node = ctx.new_node(
+            NodeName::new(&opts.namespace, &opts.node_name)?,
+            NodeOptions::new()
+                .enable_rosout(true)
+                .start_parameter_services(false),
+        )?;
+        super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
+        let services = Services::new(ctx, &mut node, &names, cfg)?;
+        let inputs = Inputs::new(&mut node, &names, cfg)?;
+        let (out, offered) = Outputs::new(&mut node, &names, cfg)?;
+        let out = out.with_recorder(&node, &names, cfg, &opts, &offered)?;
+        Ok(Self {
+            node,
+            core,
+            cfg: cfg.clone(),
+            opts,
+            inputs,
+            out,
+            services,
+        })
+    }
+
+    /// Fully qualified node name.
+    pub fn name(&self) -> String {
+        self.node.fully_qualified_name()
+    }
+
+    /// Run until `stop` resolves or the duration is over; returns the summary.
+    pub async fn run(self, stop: impl Future<Output = ()>) -> ControllerRun {
+        let ControllerNode {
+            node,
+            core,
+            cfg,
+            opts,
+            inputs,
+            out,
+            services: srv,
+        } = self;
+        let mut params = Params::new(&cfg);
+        // on ROS time the clock is 0 until the first /clock, as rclcpp's
+        let stamp = if cfg.use_sim_time {
+            0
+        } else {
+            super::system_time_ns()
+        };
+        srv.params.announce(&params, stamp);
+        let name = node.fully_qualified_name();
+        let start = Instant::now();
+        let ticker = start_ticker(&name, &cfg, start);
+        let end = opts.duration.filter(|_| !cfg.use_sim_time);
+        let (fits, fit_results) = FitWorker::start();
+        let autostart = opts.autostart;
+        let mut ctl = ControllerLoop::new(name.clone(), core, cfg, opts, out, start, fits);
+        ctl.send_current_model();
+        if autostart {
+            for h in ctl.autostart().iter().flatten() {
+                srv.lifecycle.announce(h);
+            }
+        }
+        info!(node = %name, state = ?ctl.lifecycle().state, "lifecycle");
+        let wake = Wakeups {
+            ticker,
+            fit_results,
+            end: end.map(|d| start + d),
+        };
+        serve(&mut ctl, &inputs, &srv, &mut params, wake, stop).await;
+        let run = ctl.finish();
+        drop(node);
+        run
+    }
+}
+
+/// What wakes the loop besides messages and requests.
+struct Wakeups {
+    ticker: Ticker,
+    /// Outcomes of the fit worker.
+    fit_results: tokio::sync::mpsc::UnboundedReceiver<FitOutcome>,
+    /// `--duration` on the steady clock (on simulated time the clock handler stops the loop).
+    end: Option<Instant>,
+}
+
+/// The event loop: each event goes to its handler; returns when a handler or `stop` says so.
+async fn serve(
+    ctl: &mut ControllerLoop,
+    inputs: &Inputs,
+    srv: &Services,
+    params: &mut Params,
+    wake: Wakeups,
+    stop: impl Future<Output = ()>,
+) {
+    let name = ctl.name().to_string();
+    let Wakeups {
+        mut ticker,
+        mut fit_results,
+        end,
+    } = wake;
+    let clock = futures::stream::iter(inputs.clock.iter()).flat_map(|s| s.async_stream());
+    let states = inputs.state.async_stream();
+    let refs = inputs.reference.async_stream();
+    let lc_changes = srv.lifecycle.changes();
+    let lc_queries = srv.lifecycle.queries();
+    let model_requests = srv.model.requests();
+    let mut reset = ResetCall::new(srv.reset.as_ref());
+    let far = Instant::now() + Duration::from_secs(u32::MAX as u64);
+    let end_sleep = tokio::time::sleep_until(end.unwrap_or(far).into());
+    futures::pin_mut!(
+        clock,
+        states,
+        refs,
+        lc_changes,
+        lc_queries,
+        model_requests,
+        end_sleep,
+        stop
+    );
+    loop {
+        if ctl.tracked_enough() {
+            info!(node = %name, track_s = ctl.track_duration(), "tracked for --track-duration: stopping");
+            break;
+        }
+        let flow = tokio::select! {
+            biased;
+            _ = &mut stop => {
+                info!(node = %name, "stop requested");
+                Flow::Stop
+            }
+            _ = &mut end_sleep, if end.is_some() => Flow::Stop,
+            Some(r) = clock.next() => match r {
+                Ok((c, _)) => ctl.on_clock(&c),
+                Err(_) => Flow::Continue,
+            },
+            Some(_deadline) = ticker.tick() => {
+                // parameter requests, answered between ticks; runtime ones apply now
+                if let Some(new_cfg) = srv.params.poll(params, ctl.stamp_ns()) {
+                    ctl.on_param(new_cfg);
+                }
+                ctl.on_tick(ticker.missed());
+                Flow::Continue
+            }
+            Some(r) = states.next() => {
+                ctl.on_state(r);
+                Flow::Continue
+            }
+            Some(r) = refs.next() => {
+                ctl.on_reference(r);
+                Flow::Continue
+            }
+            Some(out) = fit_results.recv() => {
+                ctl.on_fit_done(out);
+                Flow::Continue
+            }
+            Some((id, req)) = lc_changes.next() => change_state(ctl, srv, id, &req).await,
+            Some((id, query)) = lc_queries.next() => {
+                srv.lifecycle.answer(ctl.lifecycle(), id, query).await;
+                Flow::Continue
+            }
+            Some((id, req)) = model_requests.next() => {
+                let resp = ctl.on_service_request(req);
+                srv.model.reply(req, id, resp).await;
+                Flow::Continue
+            }
+            ok = reset.reply(&name), if reset.in_flight() => {
+                ctl.on_reset_done(ok);
+                Flow::Continue
+            }
+        };
+        if flow == Flow::Stop {
+            break;
+        }
+        // start a reset call if the core asks for one
+        ctl.start_reset_if_asked(&mut reset);
+    }
+}
+
+/// A `~/change_state` request: the transition (if allowed) is announced and the request
+/// answered; a finalized node stops.
+async fn change_state(
+    ctl: &mut ControllerLoop,
+    srv: &Services,
+    id: ros2_client::RmwRequestId,
+    req: &super::lifecycle::ChangeStateRequest,
+) -> Flow {
+    let (happened, flow) = ctl.on_lifecycle(&req.transition);
+    if let Some(h) = &happened {
+        srv.lifecycle.announce(h);
+    }
+    srv.lifecycle.reply_change(id, happened.is_some()).await;
+    if flow == Flow::Stop {
+        info!(node = %ctl.name(), "finalized: stopping");
+    }
+    flow
+}
+
+/// Start the ticker at the controller's rate; with `rt_priority` the event loop (which runs
+/// the ticks) asks for the same `SCHED_FIFO` policy as the ticker thread.
+fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
+    let period = Duration::from_secs_f64(cfg.controller.dt());
+    let rt = cfg.controller.rt_priority;
+    let ticker = Ticker::start(start, period, rt);
+    if rt > 0 {
+        match crate::rt::set_realtime(rt) {
+            Ok(()) => info!(node = %name, priority = rt, "SCHED_FIFO"),
+            Err(e) => {
+                warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy")
+            }
+        }
+    }
+    info!(node = %name, trigger = ?cfg.controller.trigger, rate_hz = cfg.controller.rate_hz, "controller running");
+    if cfg.use_sim_time {
+        info!(node = %name, "use_sim_time: waiting for /clock");
+    }
+    ticker
+}
+
+/// Channel ids of a controller's recording (the order of the channel list in
+/// [`Outputs::with_recorder`]).
+const REC_STATE: ChannelId = ChannelId(0);
+const REC_REFERENCE: ChannelId = ChannelId(1);
+const REC_COMMAND: ChannelId = ChannelId(2);
+const REC_STATUS: ChannelId = ChannelId(3);
+const REC_MODEL: ChannelId = ChannelId(4);
+const REC_DIAGNOSTICS: ChannelId = ChannelId(5);

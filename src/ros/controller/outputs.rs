@@ -1,0 +1,396 @@
+//! What the controller sends: `command`, `status`, `model` and `/diagnostics`, each also
+//! recorded with `--record`, and the console progress line.
+//!
+//! Why together: every message we publish is stamped by the node's clock, counted, and recorded
+//! with the same log-time rules; the command and status messages are kept here and refilled in
+//! place each tick, so publishing them does not build new buffers.
+
+use super::super::clock::{NodeClock, Sent};
+use super::super::msgs::{self, *};
+use super::super::{convert, qos, RosError};
+use super::{ControllerOptions, REC_COMMAND, REC_DIAGNOSTICS, REC_MODEL, REC_STATUS};
+use crate::config::Config;
+use crate::koopman::KoopmanModel;
+use crate::online::{OnlineController, Phase};
+use crate::record::{ChannelId, Recorder};
+use crate::stats::{LoopStats, Published};
+use ros2_client::{Node, Publisher, QosProfile};
+use tracing::{debug, warn};
+
+/// The controller's publishers, its recording, and the messages it refills.
+pub(super) struct Outputs {
+    command_pub: Publisher<Float64MultiArray>,
+    status_pub: Publisher<ControllerStatus>,
+    model_pub: Publisher<KoopmanModelMsg>,
+    diagnostics_pub: Publisher<DiagnosticArray>,
+    /// `--record`.
+    recorder: Option<Recorder>,
+    /// Messages published per topic.
+    pub published: Published,
+    /// The command, refilled each tick.
+    pub cmd: Float64MultiArray,
+    /// The status, refilled each time it is sent.
+    status: ControllerStatus,
+}
+
+/// The offered QoS of each published topic (for the recording's channel list).
+pub(super) struct OfferedQos {
+    pub command: QosProfile,
+    pub status: QosProfile,
+    pub model: QosProfile,
+    pub diagnostics: QosProfile,
+}
+
+impl Outputs {
+    /// Create the publishers; the recording is added with [`Self::with_recorder`].
+    pub(super) fn new(
+        node: &mut Node,
+        names: &super::super::args::Names,
+        cfg: &Config,
+    ) -> Result<(Self, OfferedQos), RosError> {
+        let q = &cfg.qos;
+        let cmd_qos = qos::command_publisher(&q.command);
+        let t = node.create_topic(
+            &names.name("command")?,
+            msgs::types::float64_multi_array(),
+            &cmd_qos,
+        )?;
+        let command_pub = node.create_publisher(&t, Some(cmd_qos.clone()))?;
+        let sq = qos::status_publisher(&q.status);
+        let t = node.create_topic(
+            &names.name("status")?,
+            msgs::types::controller_status(),
+            &sq,
+        )?;
+        let status_pub = node.create_publisher(&t, Some(sq.clone()))?;
+        let mq = qos::model_publisher(&q.model);
+        let t = node.create_topic(&names.name("model")?, msgs::types::koopman_model(), &mq)?;
+        let model_pub = node.create_publisher(&t, Some(mq.clone()))?;
+        let dq = qos::diagnostics_publisher(&q.diagnostics);
+        let t = node.create_topic(
+            &names.name("/diagnostics")?,
+            msgs::types::diagnostic_array(),
+            &dq,
+        )?;
+        let diagnostics_pub = node.create_publisher(&t, Some(dq.clone()))?;
+        let out = Self {
+            command_pub,
+            status_pub,
+            model_pub,
+            diagnostics_pub,
+            recorder: None,
+            published: Published::default(),
+            cmd: Float64MultiArray {
+                layout: Default::default(),
+                data: vec![0.0; cfg.plant.m()],
+            },
+            status: ControllerStatus::default(),
+        };
+        let offered = OfferedQos {
+            command: cmd_qos,
+            status: sq,
+            model: mq,
+            diagnostics: dq,
+        };
+        Ok((out, offered))
+    }
+
+    /// Start recording into `opts.record`, if set: every topic of the node.
+    pub(super) fn with_recorder(
+        mut self,
+        node: &Node,
+        names: &super::super::args::Names,
+        cfg: &Config,
+        opts: &ControllerOptions,
+        offered: &OfferedQos,
+    ) -> Result<Self, RosError> {
+        let Some(path) = &opts.record else {
+            return Ok(self);
+        };
+        use crate::record::{ChannelSpec, MsgType};
+        let spec = |rel: &str, msg, q: &QosProfile| ChannelSpec {
+            topic: names.resolve(rel),
+            msg,
+            qos: qos::describe(q),
+        };
+        let none = crate::config::QosOverride::default();
+        // in the order of the REC_* ids; state and reference as their usual publishers offer
+        // them (knr plant, `ros2 topic pub`: Jazzy's reliable, volatile, depth 10)
+        let channels = vec![
+            spec(
+                "state",
+                MsgType::Float64MultiArray,
+                &qos::state_publisher(&none),
+            ),
+            spec(
+                "reference",
+                MsgType::Float64MultiArray,
+                &qos::reference_subscription(&none),
+            ),
+            spec("command", MsgType::Float64MultiArray, &offered.command),
+            spec("status", MsgType::ControllerStatus, &offered.status),
+            spec("model", MsgType::KoopmanModel, &offered.model),
+            spec(
+                "/diagnostics",
+                MsgType::DiagnosticArray,
+                &offered.diagnostics,
+            ),
+        ];
+        self.recorder = Some(super::super::start_recording(
+            path,
+            cfg,
+            &node.fully_qualified_name(),
+            channels,
+            opts.record_split,
+        )?);
+        Ok(self)
+    }
+
+    /// Record `msg` if recording (reads no clock otherwise).
+    pub(super) fn record<T: serde::Serialize>(
+        &mut self,
+        clock: &NodeClock,
+        ch: ChannelId,
+        sent: Sent,
+        msg: &T,
+    ) {
+        if let Some(rec) = self.recorder.as_mut() {
+            let (now, publish) = clock.record_times(sent);
+            rec.record(ch, now, publish, msg);
+        }
+    }
+
+    /// Publish the command held in [`Self::cmd`] (and record it).
+    pub(super) fn send_command(&mut self, clock: &NodeClock) -> Result<(), String> {
+        let r = self.command_pub.publish(self.cmd.clone());
+        if r.is_ok() {
+            self.published.command += 1;
+        }
+        if let Some(rec) = self.recorder.as_mut() {
+            let (now, publish) = clock.record_times(Sent::Now);
+            rec.record(REC_COMMAND, now, publish, &self.cmd);
+        }
+        r.map_err(|e| format!("{e:?}"))
+    }
+
+    /// Publish the safe command (each input's 0 clamped to its bounds).
+    pub(super) fn send_safe(&mut self, clock: &NodeClock, cfg: &Config) -> Result<(), String> {
+        let c = &cfg.controller;
+        for j in 0..self.cmd.data.len() {
+            self.cmd.data[j] = 0.0f64.clamp(c.u_min[j], c.u_max[j]);
+        }
+        self.send_command(clock)
+    }
+
+    /// Publish a model (latched) and record it.
+    pub(super) fn send_model(&mut self, clock: &NodeClock, model: &KoopmanModel, version: u32) {
+        let msg = convert::model_msg(model, version, convert::stamp(clock.stamp_ns()));
+        self.record(
+            clock,
+            REC_MODEL,
+            Sent::Stamp(stamp_ns(&msg.header.stamp)),
+            &msg,
+        );
+        match self.model_pub.publish(msg) {
+            Ok(()) => self.published.model += 1,
+            Err(e) => warn!(error = ?e, "model publish failed"),
+        }
+    }
+
+    /// Refill and publish the status (and record it).
+    pub(super) fn send_status(
+        &mut self,
+        clock: &NodeClock,
+        core: &OnlineController,
+        stats: &LoopStats,
+        compute_s: f64,
+    ) {
+        fill_status(&mut self.status, core, stats, compute_s);
+        self.status.header.stamp = convert::stamp(clock.stamp_ns());
+        if let Some(rec) = self.recorder.as_mut() {
+            let (now, publish) =
+                clock.record_times(Sent::Stamp(stamp_ns(&self.status.header.stamp)));
+            rec.record(REC_STATUS, now, publish, &self.status);
+        }
+        match self.status_pub.publish(self.status.clone()) {
+            Ok(()) => self.published.status += 1,
+            Err(e) => debug!(error = ?e, "status publish failed"),
+        }
+    }
+
+    /// Publish the diagnostics of node `name` (and record them).
+    pub(super) fn send_diagnostics(
+        &mut self,
+        clock: &NodeClock,
+        core: &OnlineController,
+        stats: &LoopStats,
+        name: &str,
+    ) {
+        let msg = diagnostics(core, stats, name, convert::stamp(clock.stamp_ns()));
+        self.record(
+            clock,
+            REC_DIAGNOSTICS,
+            Sent::Stamp(stamp_ns(&msg.header.stamp)),
+            &msg,
+        );
+        match self.diagnostics_pub.publish(msg) {
+            Ok(()) => self.published.diagnostics += 1,
+            Err(e) => debug!(error = ?e, "diagnostics publish failed"),
+        }
+    }
+
+    /// Finish the recording, if any; its counts.
+    pub(super) fn finish_recording(&mut self) -> Option<crate::record::RecordStats> {
+        self.recorder.take().map(|r| r.finish())
+    }
+}
+
+/// A header stamp in ns.
+fn stamp_ns(t: &Time) -> u64 {
+    (t.sec.max(0) as u64) * 1_000_000_000 + t.nanosec as u64
+}
+
+/// Refill `s` from the core's state and last report, in place (no new buffers once sized).
+fn fill_status(
+    s: &mut ControllerStatus,
+    core: &OnlineController,
+    stats: &LoopStats,
+    compute_s: f64,
+) {
+    let last = core.last_report();
+    s.phase = core.phase() as u8;
+    s.state.clear();
+    s.state.extend_from_slice(core.state());
+    s.output.clear();
+    s.output.extend_from_slice(&last.output);
+    s.setpoint.clear();
+    s.setpoint.extend_from_slice(&last.reference_now);
+    s.command.clear();
+    s.command.extend_from_slice(core.command());
+    s.ticks = core.counters.ticks;
+    s.missed_ticks = stats.missed_ticks;
+    s.rejected_messages = core.counters.rejected_messages;
+    s.state_timeouts = core.counters.state_timeouts;
+    s.model_version = core.model_version();
+    if let Some(m) = core.model() {
+        s.model_condition_number = m.stats.condition_number;
+        s.model_spectral_radius = m.stats.spectral_radius;
+    }
+    s.tick_compute_us = compute_s * 1e6;
+    s.step_status = last.step.map(|st| st as u8).unwrap_or(0);
+    s.t_track = last.t_track;
+    s.state_age_s = last.state_age_s.unwrap_or(f64::INFINITY);
+    s.reference.clear();
+    s.reference.extend_from_slice(&last.reference);
+    s.prediction.clear();
+    s.prediction.extend_from_slice(&last.prediction);
+    s.message.clear();
+    s.message.push_str(last.message);
+}
+
+/// The `/diagnostics` message of node `name`.
+fn diagnostics(
+    core: &OnlineController,
+    st: &LoopStats,
+    name: &str,
+    stamp: Time,
+) -> DiagnosticArray {
+    let phase = core.phase();
+    let (level, message) = match phase {
+        Phase::Safe => (
+            DiagnosticStatus::WARN,
+            core.last_report().message.to_string(),
+        ),
+        _ if st.missed_ticks > 0 => (
+            DiagnosticStatus::WARN,
+            format!("{} missed ticks", st.missed_ticks),
+        ),
+        _ => (DiagnosticStatus::OK, core.last_report().message.to_string()),
+    };
+    DiagnosticArray {
+        header: Header {
+            stamp,
+            frame_id: String::new(),
+        },
+        status: vec![DiagnosticStatus {
+            level,
+            name: format!("knr: {name}"),
+            message,
+            hardware_id: name.to_string(),
+            values: diagnostic_values(core, st),
+        }],
+    }
+}
+
+/// The key-value pairs of the diagnostics.
+fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
+    let kv = |k: &str, v: String| KeyValue {
+        key: k.into(),
+        value: v,
+    };
+    let us = |v: f64| format!("{v:.1}");
+    let mut values = vec![
+        kv("phase", format!("{:?}", core.phase())),
+        kv("ticks", core.counters.ticks.to_string()),
+        kv("missed_ticks", st.missed_ticks.to_string()),
+        kv(
+            "period_jitter_p99_us",
+            us(st.period_jitter.quantile_us(0.99)),
+        ),
+        kv("tick_compute_p99_us", us(st.tick_compute.quantile_us(0.99))),
+        kv("state_age_p50_us", us(st.state_age.quantile_us(0.5))),
+        kv(
+            "state_age_s",
+            core.last_report()
+                .state_age_s
+                .map(|a| format!("{a:.4}"))
+                .unwrap_or_else(|| "none".into()),
+        ),
+        kv(
+            "rejected_messages",
+            core.counters.rejected_messages.to_string(),
+        ),
+        kv("state_timeouts", core.counters.state_timeouts.to_string()),
+        kv("model_version", core.model_version().to_string()),
+        kv("fits_accepted", core.counters.fits_accepted.to_string()),
+        kv("fits_rejected", core.counters.fits_rejected.to_string()),
+        kv("saturated_ticks", core.counters.step_status[1].to_string()),
+        kv("buffer_samples", core.buffer_len().to_string()),
+    ];
+    if let Some(m) = core.model() {
+        values.push(kv(
+            "model_condition_number",
+            format!("{:.3e}", m.stats.condition_number),
+        ));
+        values.push(kv(
+            "model_spectral_radius",
+            format!("{:.6}", m.stats.spectral_radius),
+        ));
+    }
+    if let Some(r) = core.last_rejection() {
+        values.push(kv("last_rejection", r.to_string()));
+    }
+    if let Some(mse) = core.tracking.mse_settled() {
+        values.push(kv("tracking_mse_settled", format!("{mse:.3e}")));
+    }
+    values
+}
+
+/// The console progress line at controller time `t`.
+pub(super) fn print_progress(core: &OnlineController, t: f64) {
+    let fmt = |v: Option<f64>| v.map(|v| format!("{v:.3e}")).unwrap_or_else(|| "-".into());
+    let (mse, settled) = (fmt(core.tracking.mse()), fmt(core.tracking.mse_settled()));
+    let extra = match core.trial_progress() {
+        Some((i, n)) if core.phase() == Phase::Explore => {
+            format!(" trial {}/{n}", (i + 1).min(n))
+        }
+        _ => String::new(),
+    };
+    println!(
+        "[{t:7.1} s] {:<7}{extra} model v{} ({} accepted, {} rejected)  mse {mse}  settled {settled}",
+        format!("{:?}", core.phase()).to_lowercase(),
+        core.model_version(),
+        core.counters.fits_accepted,
+        core.counters.fits_rejected,
+    );
+}
