@@ -275,14 +275,15 @@ impl ControllerNode {
             }
         }
         info!(node = %name, state = ?ctl.lifecycle().state, "lifecycle");
-        let wake = Wakeups {
+        let mut wake = Wakeups {
             ticker,
             fit_results,
             end: end.map(|d| start + d),
         };
-        serve(&mut ctl, &inputs, &srv, &mut params, wake, stop).await;
+        serve(&mut ctl, &inputs, &srv, &mut params, &mut wake, stop).await;
         let run = ctl.finish();
         drop(node);
+        drop(wake); // the ticker ends last, as before
         run
     }
 }
@@ -302,15 +303,16 @@ async fn serve(
     inputs: &Inputs,
     srv: &Services,
     params: &mut Params,
-    wake: Wakeups,
+    wake: &mut Wakeups,
     stop: impl Future<Output = ()>,
 ) {
     let name = ctl.name().to_string();
     let Wakeups {
-        mut ticker,
-        mut fit_results,
+        ticker,
+        fit_results,
         end,
     } = wake;
+    let end = *end;
     let clock = futures::stream::iter(inputs.clock.iter()).flat_map(|s| s.async_stream());
     let states = inputs.state.async_stream();
     let refs = inputs.reference.async_stream();
