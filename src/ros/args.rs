@@ -77,6 +77,65 @@ fn valid_name(s: &str) -> bool {
         && !s.contains("//")
 }
 
+/// A `-r`/`--remap` value `[node:]from:=to` (option `opt`).
+fn remap(opt: &str, v: &str) -> Result<Remap, ArgError> {
+    let arg = format!("{opt} {v}");
+    let (lhs, to) = v
+        .split_once(":=")
+        .ok_or_else(|| bad(&arg, "expected from:=to"))?;
+    let (node, from) = match lhs.split_once(':') {
+        Some((n, f)) => (Some(n.to_string()), f),
+        None => (None, lhs),
+    };
+    if to.is_empty() || from.is_empty() {
+        return Err(bad(&arg, "empty name"));
+    }
+    match from {
+        "__ns" => {
+            if !to.starts_with('/') || !valid_name(to) || to.contains('~') {
+                return Err(bad(&arg, "__ns must be an absolute namespace"));
+            }
+        }
+        "__node" | "__name" => {
+            if !to.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+                || to.starts_with(|c: char| c.is_ascii_digit())
+            {
+                return Err(bad(&arg, "__node must be a plain node name"));
+            }
+        }
+        f => {
+            if !valid_name(f) || !valid_name(to) {
+                return Err(bad(&arg, "invalid topic or service name"));
+            }
+        }
+    }
+    let from = if from == "__name" { "__node" } else { from };
+    Ok(Remap {
+        node,
+        from: from.to_string(),
+        to: to.to_string(),
+    })
+}
+
+/// A `-p`/`--param` value `name:=value` (option `opt`); the value must be YAML.
+fn param(opt: &str, v: &str) -> Result<(String, String), ArgError> {
+    let arg = format!("{opt} {v}");
+    let (name, value) = v
+        .split_once(":=")
+        .ok_or_else(|| bad(&arg, "expected name:=value"))?;
+    if name.is_empty()
+        || !name
+            .split('.')
+            .all(|p| !p.is_empty() && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
+    {
+        return Err(bad(&arg, "invalid parameter name"));
+    }
+    if serde_yaml_ng::from_str::<serde_yaml_ng::Value>(value).is_err() {
+        return Err(bad(&arg, "the value is not valid YAML"));
+    }
+    Ok((name.to_string(), value.to_string()))
+}
+
 impl RosArgs {
     /// Parse the words after `--ros-args` (the caller strips the first `--ros-args`; later
     /// `--ros-args` and `--` are handled here).
@@ -106,61 +165,11 @@ impl RosArgs {
                 "--" => in_ros = false,
                 "-r" | "--remap" => {
                     let v = next(&mut i, w)?;
-                    let arg = format!("{w} {v}");
-                    let (lhs, to) = v
-                        .split_once(":=")
-                        .ok_or_else(|| bad(&arg, "expected from:=to"))?;
-                    let (node, from) = match lhs.split_once(':') {
-                        Some((n, f)) => (Some(n.to_string()), f),
-                        None => (None, lhs),
-                    };
-                    if to.is_empty() || from.is_empty() {
-                        return Err(bad(&arg, "empty name"));
-                    }
-                    match from {
-                        "__ns" => {
-                            if !to.starts_with('/') || !valid_name(to) || to.contains('~') {
-                                return Err(bad(&arg, "__ns must be an absolute namespace"));
-                            }
-                        }
-                        "__node" | "__name" => {
-                            if !to.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
-                                || to.starts_with(|c: char| c.is_ascii_digit())
-                            {
-                                return Err(bad(&arg, "__node must be a plain node name"));
-                            }
-                        }
-                        f => {
-                            if !valid_name(f) || !valid_name(to) {
-                                return Err(bad(&arg, "invalid topic or service name"));
-                            }
-                        }
-                    }
-                    let from = if from == "__name" { "__node" } else { from };
-                    out.remaps.push(Remap {
-                        node,
-                        from: from.to_string(),
-                        to: to.to_string(),
-                    });
+                    out.remaps.push(remap(w, &v)?);
                 }
                 "-p" | "--param" => {
                     let v = next(&mut i, w)?;
-                    let arg = format!("{w} {v}");
-                    let (name, value) = v
-                        .split_once(":=")
-                        .ok_or_else(|| bad(&arg, "expected name:=value"))?;
-                    if name.is_empty()
-                        || !name.split('.').all(|p| {
-                            !p.is_empty()
-                                && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
-                        })
-                    {
-                        return Err(bad(&arg, "invalid parameter name"));
-                    }
-                    if serde_yaml_ng::from_str::<serde_yaml_ng::Value>(value).is_err() {
-                        return Err(bad(&arg, "the value is not valid YAML"));
-                    }
-                    out.params.push((name.to_string(), value.to_string()));
+                    out.params.push(param(w, &v)?);
                 }
                 "--params-file" => {
                     let v = next(&mut i, w)?;
