@@ -29,25 +29,43 @@
 //! inverse where `dg/du` is singular or not square (see [`newton`]).
 //!
 //! ## Layout
-//! The numeric core ([`expr`], [`plant`], [`koopman`], [`newton`], [`reference`], [`sim`],
-//! [`config`]) does no I/O, reads no clock (time is always an argument) and knows nothing of
-//! ROS or async runtimes; `tests/core_purity.rs` checks that. [`plot`] renders figures and the
-//! binary in `src/main.rs` is thin glue over these modules.
+//! Three layers, each building on the ones before (ARCHITECTURE.md draws them):
+//!
+//! 1. **The numeric core** ([`expr`], [`plant`], [`koopman`], [`newton`], [`reference`], [`sim`],
+//!    [`config`], [`linalg`], [`online`], [`stats`], [`identify`]) does no I/O beyond reading
+//!    the config file, reads no clock (time is always an argument) and knows nothing of ROS,
+//!    files or async runtimes. It builds with `--no-default-features`, which links none of the
+//!    I/O crates: the compiler, not a convention, keeps it pure.
+//! 2. **Data at the boundary**: [`wire`] (the ROS message structs, plain serde) and [`report`]
+//!    (batches of offline runs, JSON).
+//! 3. **I/O**, each behind a cargo feature: [`record`] (`record`: rosbag2 MCAP files), [`plot`]
+//!    (`plot`: PNG figures), [`ros`] (`ros`: the DDS nodes, which record). The binary
+//!    (`cli`) is thin glue over all of it.
 
 // Index loops mirror the matrix formulas in the docs; iterator chains would hide them.
 #![allow(clippy::needless_range_loop)]
 
+// 1. the numeric core
 pub mod config;
 pub mod expr;
+pub mod identify;
 pub mod koopman;
 pub mod linalg;
 pub mod newton;
 pub mod online;
 pub mod plant;
-pub mod plot;
-pub mod record;
 pub mod reference;
-pub mod report;
-pub mod ros;
 pub mod sim;
 pub mod stats;
+
+// 2. data at the boundary
+pub mod report;
+pub mod wire;
+
+// 3. I/O
+#[cfg(feature = "plot")]
+pub mod plot;
+#[cfg(feature = "record")]
+pub mod record;
+#[cfg(feature = "ros")]
+pub mod ros;

@@ -351,6 +351,44 @@ pub enum StepStatus {
     NonFinite,
 }
 
+/// The input box `[min, max]` (one pair of bounds per input). Clipping a command into it is this
+/// type's job alone: the NR law, the online controller, the offline loop and the nodes' safe
+/// command all go through it, so "never outside the box, never NaN" has one implementation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InputBox {
+    /// Lower bound per input.
+    pub min: Vec<f64>,
+    /// Upper bound per input.
+    pub max: Vec<f64>,
+}
+
+impl InputBox {
+    /// The box `[min, max]` (validated with the config: same lengths, `min < max`).
+    pub fn new(min: Vec<f64>, max: Vec<f64>) -> Self {
+        Self { min, max }
+    }
+
+    /// Input `j`'s value `v` clipped into the box.
+    pub fn clip(&self, j: usize, v: f64) -> f64 {
+        v.clamp(self.min[j], self.max[j])
+    }
+
+    /// The safe command: zero clipped into the box (zero itself when the box holds it).
+    pub fn safe_zero(&self, out: &mut [f64]) {
+        for (j, o) in out.iter_mut().enumerate() {
+            *o = self.clip(j, 0.0);
+        }
+    }
+
+    /// Make `u` fit to publish: each finite value clipped into the box, a non-finite one
+    /// replaced by the safe zero.
+    pub fn sanitize(&self, u: &mut [f64]) {
+        for (j, v) in u.iter_mut().enumerate() {
+            *v = self.clip(j, if v.is_finite() { *v } else { 0.0 });
+        }
+    }
+}
+
 /// Settings of the NR law. Validated once by [`NrSettings::validate`].
 #[derive(Clone, Debug)]
 pub struct NrSettings {
@@ -358,10 +396,8 @@ pub struct NrSettings {
     pub alpha: f64,
     /// Control period dt (s), > 0: the Euler step of `u' = ...`.
     pub dt: f64,
-    /// Lower input bound per input.
-    pub u_min: Vec<f64>,
-    /// Upper input bound per input.
-    pub u_max: Vec<f64>,
+    /// The input box `[u_min, u_max]` every command is clipped into.
+    pub input_box: InputBox,
     /// Relative damping lambda of the least-squares inverse, as a fraction of the largest
     /// singular value scale (`lambda^2 = damping^2 * trace(J J^T) / k`). Default 1e-3.
     pub damping: f64,
@@ -370,6 +406,18 @@ pub struct NrSettings {
 }
 
 impl NrSettings {
+    /// The law's settings from the controller's config (one place for the online controller
+    /// and the offline runs).
+    pub fn from_config(c: &crate::config::ControllerConfig) -> Self {
+        NrSettings {
+            alpha: c.alpha,
+            dt: c.dt(),
+            input_box: InputBox::new(c.u_min.clone(), c.u_max.clone()),
+            damping: c.damping,
+            min_pivot_ratio: 1e-8,
+        }
+    }
+
     /// Check ranges and lengths against m inputs.
     pub fn validate(&self, m: usize) -> Result<(), String> {
         if !(self.alpha > 0.0 && self.alpha.is_finite()) {
@@ -381,13 +429,14 @@ impl NrSettings {
         if !(self.dt > 0.0 && self.dt.is_finite()) {
             return Err(format!("dt must be positive, is {}", self.dt));
         }
-        if self.u_min.len() != m || self.u_max.len() != m {
+        if self.input_box.min.len() != m || self.input_box.max.len() != m {
             return Err(format!("u_min/u_max need {m} values"));
         }
         if self
-            .u_min
+            .input_box
+            .min
             .iter()
-            .zip(&self.u_max)
+            .zip(&self.input_box.max)
             .any(|(a, b)| a.partial_cmp(b) != Some(std::cmp::Ordering::Less))
         {
             return Err("u_min must be below u_max".into());
@@ -452,6 +501,10 @@ impl<P: Predictor> NrController<P> {
     pub fn reference_mut(&mut self) -> &mut Reference {
         &mut self.reference
     }
+    /// Settings.
+    pub fn settings(&self) -> &NrSettings {
+        &self.settings
+    }
     /// Settings (mutable: alpha may be retuned between steps).
     pub fn settings_mut(&mut self) -> &mut NrSettings {
         &mut self.settings
@@ -498,7 +551,7 @@ impl<P: Predictor> NrController<P> {
         let mut saturated = false;
         for j in 0..m {
             let v = u_prev[j] + gain * self.du[j];
-            let c = v.clamp(s.u_min[j], s.u_max[j]);
+            let c = s.input_box.clip(j, v);
             saturated |= c != v;
             u_out[j] = c;
         }
@@ -508,17 +561,10 @@ impl<P: Predictor> NrController<P> {
         status
     }
 
-    /// The previous command (0 where it is not finite), inside the box.
+    /// The previous command (the safe zero where it is not finite), inside the box.
     fn hold(&self, u_prev: &[f64], u_out: &mut [f64]) {
-        let s = &self.settings;
-        for j in 0..u_out.len() {
-            let u = if u_prev[j].is_finite() {
-                u_prev[j]
-            } else {
-                0.0
-            };
-            u_out[j] = u.clamp(s.u_min[j], s.u_max[j]);
-        }
+        u_out.copy_from_slice(u_prev);
+        self.settings.input_box.sanitize(u_out);
     }
 
     /// Square, well-conditioned J: du = J^-1 e.
@@ -593,8 +639,7 @@ mod tests {
         NrSettings {
             alpha: 20.0,
             dt: 0.01,
-            u_min: vec![-lim; m],
-            u_max: vec![lim; m],
+            input_box: InputBox::new(vec![-lim; m], vec![lim; m]),
             damping: 1e-3,
             min_pivot_ratio: 1e-8,
         }

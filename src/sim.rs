@@ -154,18 +154,6 @@ pub fn identify(
     )?)
 }
 
-/// NR settings from the config.
-pub fn nr_settings(cfg: &Config) -> NrSettings {
-    NrSettings {
-        alpha: cfg.controller.alpha,
-        dt: cfg.controller.dt(),
-        u_min: cfg.controller.u_min.clone(),
-        u_max: cfg.controller.u_max.clone(),
-        damping: cfg.controller.damping,
-        min_pivot_ratio: 1e-8,
-    }
-}
-
 fn reference(cfg: &Config) -> Result<Reference, SimError> {
     let srcs = cfg
         .controller
@@ -193,7 +181,12 @@ pub fn nr_controller(
         cfg.controller.dt(),
         cfg.controller.nr_derivative,
     );
-    NrController::new(pred, reference(cfg)?, nr_settings(cfg)).map_err(SimError::Controller)
+    NrController::new(
+        pred,
+        reference(cfg)?,
+        NrSettings::from_config(&cfg.controller),
+    )
+    .map_err(SimError::Controller)
 }
 
 /// The KNR controller for a config and a model.
@@ -207,7 +200,12 @@ pub fn knr_controller(
         cfg.controller.horizon_s,
         cfg.koopman.variant,
     )?;
-    NrController::new(pred, reference(cfg)?, nr_settings(cfg)).map_err(SimError::Controller)
+    NrController::new(
+        pred,
+        reference(cfg)?,
+        NrSettings::from_config(&cfg.controller),
+    )
+    .map_err(SimError::Controller)
 }
 
 /// Close the loop from the configured initial state for `sim.tf_s`.
@@ -232,9 +230,8 @@ pub fn closed_loop<P: Predictor>(
         dims: (n, k, m),
     };
     let mut x = cfg.plant.initial_state.clone();
-    let mut u: Vec<f64> = (0..m)
-        .map(|j| 0.0f64.clamp(cfg.controller.u_min[j], cfg.controller.u_max[j]))
-        .collect();
+    let mut u = vec![0.0; m];
+    controller.settings().input_box.safe_zero(&mut u);
     let mut u_new = vec![0.0; m];
     let mut y = vec![0.0; k];
     let mut r = vec![0.0; k];

@@ -1,7 +1,10 @@
 //! In-process closed loops of the online protocol (no DDS, no clock: time is simulated).
 
 use super::*;
+use crate::koopman::Dataset;
 use crate::plant::Rk4;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 fn config(name: &str, edits: &str) -> Config {
     let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
@@ -92,7 +95,10 @@ fn bad_states_are_counted_and_never_buffered() {
     let expected = 4 * (3000 / 50) as u64;
     assert_eq!(oc.counters.rejected_messages, expected);
     // every stored value is finite
-    let data = oc.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
+    let data = oc
+        .pairing
+        .buffer()
+        .dataset(f64::NEG_INFINITY, f64::INFINITY);
     for (x, u, xn) in data.pairs() {
         assert!(x.iter().chain(u).chain(xn).all(|v| v.is_finite()));
     }
@@ -170,28 +176,19 @@ fn gate_rejects_a_model_worse_on_held_out_data() {
             train.push(&u, &x);
         }
     }
-    let valid = oc.buffer.dataset(f64::NEG_INFINITY, f64::INFINITY);
-    let job = FitJob {
-        id: 99,
-        data: FitData::Prepared {
-            train,
-            valid,
-            scale: vec![1.0, 1.0],
-        },
-        current: Some(good),
-        basis: cfg.koopman.basis.clone(),
-        states: cfg.plant.states.clone(),
-        inputs: cfg.plant.inputs.clone(),
-        outputs: cfg.controller.outputs.clone(),
-        dt: cfg.controller.dt(),
-        horizon_s: cfg.controller.horizon_s,
-        variant: cfg.koopman.variant,
-        ridge: cfg.koopman.ridge,
-        gates: GateSettings {
-            max_condition: 1e12,
-            margin: 1.0,
-        },
+    let valid = oc
+        .pairing
+        .buffer()
+        .dataset(f64::NEG_INFINITY, f64::INFINITY);
+    let data = FitData::Prepared {
+        train,
+        valid,
+        scale: vec![1.0, 1.0],
     };
+    // the shipped config's gates: condition 1e12, margin 1
+    let job = FitJob::new(&cfg, 99, data, Some(good));
+    assert_eq!(job.gates.max_condition, 1e12);
+    assert_eq!(job.gates.margin, 1.0);
     let out = run_fit_job(job);
     assert!(
         matches!(out.verdict, Verdict::Rejected(_)),

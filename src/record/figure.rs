@@ -8,7 +8,7 @@
 
 use super::{Bag, RecordError};
 use crate::plot::{Panel, PlotError, Series, Shade};
-use crate::ros::msgs::{ControllerStatus, Float64MultiArray};
+use crate::wire::{ControllerStatus, Float64MultiArray};
 use std::path::Path;
 
 /// What the figure shows.

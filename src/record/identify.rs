@@ -27,7 +27,7 @@ use crate::config::{Config, ExploreMode};
 use crate::expr::Program;
 use crate::koopman::{self, Basis, Dataset, FitSettings, FitStats, KoopmanModel};
 use crate::newton::{KoopmanPredictor, Predictor};
-use crate::ros::msgs::{ControllerStatus, Float64MultiArray, KoopmanModelMsg};
+use crate::wire::{ControllerStatus, Float64MultiArray, KoopmanModelMsg};
 use nalgebra::DMatrix;
 use serde::Serialize;
 

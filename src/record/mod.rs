@@ -14,6 +14,7 @@
 //! - [`identify`]: fits a Koopman model from the `state` and `command` channels of a bag.
 //! - [`figure`]: the tracking figure of a recorded run.
 
+#[cfg(feature = "plot")]
 pub mod figure;
 pub mod identify;
 pub mod reader;
@@ -42,10 +43,12 @@ pub enum RecordError {
 }
 
 fn set_background_priority() {
+    #[cfg(feature = "ros")]
     crate::ros::ticker::set_idle();
 }
 
 /// Back to the normal policy: the writer finishing a file after the loop stopped.
 fn set_normal_priority() {
+    #[cfg(feature = "ros")]
     crate::ros::ticker::set_normal();
 }

@@ -293,7 +293,7 @@ mod tests {
     use super::super::writer::{ChannelSpec, QosDesc, Recorder, RecorderOptions};
     use super::super::MsgType;
     use super::*;
-    use crate::ros::msgs::{ControllerStatus, Float64MultiArray};
+    use crate::wire::{ControllerStatus, Float64MultiArray};
     use rand::{Rng, SeedableRng};
 
     fn channels() -> Vec<ChannelSpec> {

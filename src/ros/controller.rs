@@ -12,13 +12,14 @@ use super::convert;
 use super::lifecycle::{self as lc, Lifecycle, Primary};
 use super::msgs::{self, *};
 use super::qos;
+use super::summary::Summary;
 use super::ticker::Ticker;
 use super::RosError;
 use crate::config::{Config, Trigger};
 use crate::koopman::KoopmanModel;
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::record::{ChannelId, Recorder};
-use crate::stats::{LoopStats, Summary};
+use crate::stats::LoopStats;
 use futures::StreamExt;
 use ros2_client::{
     Client, Context, Node, NodeName, NodeOptions, Publisher, ServiceMapping, Subscription,
@@ -448,7 +449,7 @@ impl ControllerNode {
             last_state_clock: None,
             last_state_x: None,
             rec: recorder,
-            published: crate::stats::Published::default(),
+            published: super::summary::Published::default(),
         };
         if opts.trace {
             let rows = opts
@@ -933,7 +934,7 @@ struct Loop {
     /// `--record`.
     rec: Option<Recorder>,
     /// Messages published per topic.
-    published: crate::stats::Published,
+    published: super::summary::Published,
 }
 
 impl Loop {

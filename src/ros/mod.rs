@@ -14,6 +14,7 @@ pub mod params;
 pub mod plant;
 pub mod qos;
 pub mod rosout;
+pub mod summary;
 pub mod ticker;
 
 use ros2_client::Name;

@@ -1,0 +1,422 @@
+//! The learner: fit jobs, their health gates, and the slot of the model in use.
+//!
+//! Fits run off the control path. The loop asks for a job when a refit is due
+//! ([`Learner::take_job`], a plain copy of the rolling window into a reused snapshot), a worker
+//! runs [`run_fit_job`], and the outcome comes back through [`Learner::finish`], which decides
+//! whether the new model replaces the current one. The tick never waits for a fit.
+//!
+//! Gates, in order: the fit succeeds; A, B are finite; the Gram condition number is at most
+//! `gate_max_condition`; the horizon maps and predictor build; and, when there is a current
+//! model and held-out data, the new model's multi-step (one horizon) error on the newest
+//! `validation_s` of the window is at most `gate_margin` times the current model's.
+
+use super::pairing::RollingBuffer;
+use super::Counters;
+use crate::config::Config;
+use crate::koopman::{self, Basis, Dataset, FitSettings, KoopmanModel};
+use crate::newton::KoopmanPredictor;
+use std::sync::Arc;
+
+/// Health-gate settings of the online refit.
+#[derive(Clone, Debug)]
+pub struct GateSettings {
+    /// Largest accepted condition number of the normalised Gram matrix.
+    pub max_condition: f64,
+    /// Accept if `err_new <= margin * err_current` on the held-out data.
+    pub margin: f64,
+}
+
+/// A fit to run off the control path (see [`run_fit_job`]).
+#[derive(Clone, Debug)]
+pub struct FitJob {
+    /// Sequence number.
+    pub id: u64,
+    /// The data.
+    pub data: FitData,
+    /// The model in use, to compare against.
+    pub current: Option<Arc<KoopmanModel>>,
+    /// Basis sources.
+    pub basis: Vec<String>,
+    /// States / inputs.
+    pub states: Vec<String>,
+    /// Inputs.
+    pub inputs: Vec<String>,
+    /// Outputs (for the predictor).
+    pub outputs: Vec<String>,
+    /// Model step (s).
+    pub dt: f64,
+    /// Horizon (s).
+    pub horizon_s: f64,
+    /// Horizon variant.
+    pub variant: koopman::HorizonVariant,
+    /// Ridge.
+    pub ridge: f64,
+    /// Gates.
+    pub gates: GateSettings,
+}
+
+impl FitJob {
+    /// A job over `data` with the basis, step, horizon, ridge and gates of `cfg`, compared
+    /// against `current`.
+    pub fn new(cfg: &Config, id: u64, data: FitData, current: Option<Arc<KoopmanModel>>) -> Self {
+        let c = cfg;
+        FitJob {
+            id,
+            data,
+            current,
+            basis: c.koopman.basis.clone(),
+            states: c.plant.states.clone(),
+            inputs: c.plant.inputs.clone(),
+            outputs: c.controller.outputs.clone(),
+            dt: c.controller.dt(),
+            horizon_s: c.controller.horizon_s,
+            variant: c.koopman.variant,
+            ridge: c.koopman.ridge,
+            gates: GateSettings {
+                max_condition: c.koopman.gate_max_condition,
+                margin: c.koopman.gate_margin,
+            },
+        }
+    }
+}
+
+/// The data of a fit job.
+#[derive(Clone, Debug)]
+pub enum FitData {
+    /// Ready data sets and the per-state scale of the validation error.
+    Prepared {
+        /// Training pairs.
+        train: Dataset,
+        /// Held-out pairs (may be empty).
+        valid: Dataset,
+        /// Per-state scale.
+        scale: Vec<f64>,
+    },
+    /// A snapshot of the rolling window (a plain copy of its arrays, cheap for the control
+    /// loop); the worker splits it. `split: None`: everything trains (the first model);
+    /// `Some(t)`: samples before `t` train (with `anchor` in front), the rest validate.
+    Window {
+        /// The snapshot.
+        window: RollingBuffer,
+        /// Train/validation split time.
+        split: Option<f64>,
+        /// Exploration data kept for every refit.
+        anchor: Option<Arc<Dataset>>,
+    },
+}
+
+impl FitData {
+    fn prepare(&self) -> (Dataset, Dataset, Vec<f64>) {
+        match self {
+            FitData::Prepared {
+                train,
+                valid,
+                scale,
+            } => (train.clone(), valid.clone(), scale.clone()),
+            FitData::Window {
+                window,
+                split,
+                anchor,
+            } => {
+                let scale = window.state_scale();
+                match split {
+                    None => (
+                        window.dataset(f64::NEG_INFINITY, f64::INFINITY),
+                        Dataset::new(window.n, window.m),
+                        scale,
+                    ),
+                    Some(t) => {
+                        let mut train = match anchor {
+                            Some(a) => (**a).clone(),
+                            None => Dataset::new(window.n, window.m),
+                        };
+                        train.append(&window.dataset(f64::NEG_INFINITY, *t));
+                        (train, window.dataset(*t, f64::INFINITY), scale)
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Verdict of the health gates.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Verdict {
+    /// Passed; swap it in.
+    Accepted,
+    /// Refused, with the reason.
+    Rejected(String),
+}
+
+/// Result of a fit job.
+pub struct FitOutcome {
+    /// Job id.
+    pub id: u64,
+    /// The verdict.
+    pub verdict: Verdict,
+    /// The model and its ready predictor when accepted.
+    pub model: Option<(Arc<KoopmanModel>, KoopmanPredictor)>,
+    /// Held-out multi-step error of the new model (normalised), when computed.
+    pub err_new: Option<f64>,
+    /// The same for the current model.
+    pub err_current: Option<f64>,
+    /// The first model's training data (kept as the anchor when accepted).
+    pub first_data: Option<Arc<Dataset>>,
+    /// The window snapshot, handed back for reuse.
+    pub window: Option<RollingBuffer>,
+}
+
+/// Fit, check and prepare a model; pure and blocking, meant for a worker thread.
+///
+/// Gates, in order: the fit succeeds; A, B are finite; the Gram condition number is at most
+/// `max_condition`; the horizon maps and predictor build; and, when there is a current model
+/// and held-out data, the new model's multi-step (one horizon) error on the held-out newest
+/// data is at most `margin` times the current model's. The spectral radius is reported, not
+/// gated: identified models of integrators and unstable plants sit slightly above 1.
+pub fn run_fit_job(mut job: FitJob) -> FitOutcome {
+    let (train, valid, scale) = job.data.prepare();
+    let first = matches!(job.data, FitData::Window { split: None, .. });
+    let mut out = check_fit(&job, &train, &valid, &scale);
+    let window = match std::mem::replace(
+        &mut job.data,
+        FitData::Prepared {
+            train: Dataset::new(0, 0),
+            valid: Dataset::new(0, 0),
+            scale: Vec::new(),
+        },
+    ) {
+        FitData::Window { window, .. } => Some(window),
+        FitData::Prepared { .. } => None,
+    };
+    if first && out.verdict == Verdict::Accepted {
+        out.first_data = Some(Arc::new(train));
+    }
+    out.window = window;
+    out
+}
+
+fn check_fit(job: &FitJob, train: &Dataset, valid: &Dataset, scale: &[f64]) -> FitOutcome {
+    let reject = |why: String, err_new, err_current| FitOutcome {
+        id: job.id,
+        verdict: Verdict::Rejected(why),
+        model: None,
+        err_new,
+        err_current,
+        first_data: None,
+        window: None,
+    };
+    let basis = match Basis::new(&job.basis, &job.states, &job.inputs) {
+        Ok(b) => b,
+        Err(e) => return reject(format!("basis: {e}"), None, None),
+    };
+    let model = match koopman::fit(
+        &basis,
+        train,
+        job.dt,
+        &job.states,
+        &job.inputs,
+        &FitSettings { ridge: job.ridge },
+    ) {
+        Ok(m) => m,
+        Err(e) => return reject(format!("fit: {e}"), None, None),
+    };
+    if !model.a.iter().chain(model.b.iter()).all(|v| v.is_finite()) {
+        return reject("non-finite A or B".into(), None, None);
+    }
+    let cond = model.stats.condition_number;
+    if cond.is_nan() || cond > job.gates.max_condition {
+        return reject(
+            format!(
+                "condition number {cond:.3e} above {:.3e}",
+                job.gates.max_condition
+            ),
+            None,
+            None,
+        );
+    }
+    let pred = match KoopmanPredictor::new(&model, &job.outputs, job.horizon_s, job.variant) {
+        Ok(p) => p,
+        Err(e) => return reject(format!("predictor: {e}"), None, None),
+    };
+    let steps = ((job.horizon_s / job.dt).round() as usize).max(1);
+    let err_new = model.multi_step_error(&basis, valid, steps, scale);
+    let err_current = job
+        .current
+        .as_ref()
+        .and_then(|c| c.multi_step_error(&basis, valid, steps, scale));
+    if let Some(e) = err_new {
+        if !e.is_finite() {
+            return reject("non-finite held-out error".into(), err_new, err_current);
+        }
+    }
+    if let (Some(en), Some(ec)) = (err_new, err_current) {
+        if en > job.gates.margin * ec {
+            return reject(
+                format!(
+                    "held-out error {en:.3e} worse than the current model's {ec:.3e} x {}",
+                    job.gates.margin
+                ),
+                err_new,
+                err_current,
+            );
+        }
+    }
+    FitOutcome {
+        id: job.id,
+        verdict: Verdict::Accepted,
+        model: Some((Arc::new(model), pred)),
+        err_new,
+        err_current,
+        first_data: None,
+        window: None,
+    }
+}
+
+/// The model slot and the schedule of fit jobs.
+#[derive(Default)]
+pub(super) struct Learner {
+    /// The model in use.
+    pub model: Option<Arc<KoopmanModel>>,
+    /// Its version (0: none yet).
+    pub version: u32,
+    /// The job out, if any.
+    in_flight: Option<u64>,
+    next_id: u64,
+    /// When the next job is due (steady seconds; infinity: not scheduled).
+    next_refit: f64,
+    /// Why the last model was refused.
+    pub last_rejection: Option<String>,
+    /// The exploration data, kept for every refit (`koopman.keep_explore_data`).
+    anchor: Option<Arc<Dataset>>,
+    /// Newest sample time of the first model's data.
+    first_data_until: f64,
+    /// A window snapshot handed back by a worker, reused by the next job.
+    spare_window: Option<RollingBuffer>,
+    /// `~/freeze_learning`.
+    pub frozen: bool,
+}
+
+impl Learner {
+    pub(super) fn new() -> Self {
+        Self {
+            next_id: 1,
+            next_refit: f64::INFINITY,
+            first_data_until: f64::NEG_INFINITY,
+            ..Self::default()
+        }
+    }
+
+    /// A job is due at `at`.
+    pub(super) fn schedule(&mut self, at: f64) {
+        self.next_refit = at;
+    }
+
+    /// Whether a job is out.
+    pub(super) fn in_flight(&self) -> bool {
+        self.in_flight.is_some()
+    }
+
+    /// Forget the model, the anchor and any job out (its outcome is then stale).
+    pub(super) fn reset(&mut self) {
+        self.model = None;
+        self.anchor = None;
+        self.in_flight = None;
+        self.next_refit = f64::INFINITY;
+    }
+
+    /// A job over `buffer`, when one is due at `now` and none is out. The first (no model yet,
+    /// exploration not ended) trains on everything; later ones hold out the newest
+    /// `validation_s` and train on the anchor plus the rest.
+    pub(super) fn take_job(
+        &mut self,
+        cfg: &Config,
+        now: f64,
+        buffer: &RollingBuffer,
+        explore_ended: bool,
+        counters: &mut Counters,
+    ) -> Option<FitJob> {
+        if self.in_flight.is_some() || now < self.next_refit || self.frozen {
+            return None;
+        }
+        let first = self.model.is_none();
+        if first && explore_ended {
+            return None;
+        }
+        let newest = buffer.newest_t()?;
+        let oldest = buffer.oldest_t()?;
+        let split = (!first).then(|| (newest - cfg.koopman.validation_s).max(oldest));
+        // a plain copy of the ring into a reused snapshot: no per-sample work in the loop
+        let mut window = self
+            .spare_window
+            .take()
+            .unwrap_or_else(|| RollingBuffer::new(buffer.n, buffer.m, 2));
+        window.clone_from(buffer);
+        if first {
+            self.first_data_until = newest;
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        self.in_flight = Some(id);
+        counters.fits_attempted += 1;
+        self.next_refit = now + cfg.koopman.refit_period_s;
+        let data = FitData::Window {
+            window,
+            split,
+            anchor: self.anchor.clone(),
+        };
+        Some(FitJob::new(cfg, id, data, self.model.clone()))
+    }
+
+    /// A job came back at `now`: the model and predictor to install, or why not. The first
+    /// model's data becomes the anchor (and leaves `buffer`, which then holds closed-loop data
+    /// only).
+    pub(super) fn finish(
+        &mut self,
+        cfg: &Config,
+        now: f64,
+        outcome: FitOutcome,
+        buffer: &mut RollingBuffer,
+        counters: &mut Counters,
+    ) -> Result<(Arc<KoopmanModel>, KoopmanPredictor), String> {
+        if let Some(w) = outcome.window {
+            self.spare_window = Some(w);
+        }
+        if self.in_flight != Some(outcome.id) {
+            // a job from before a model reset
+            return Err("stale fit (the model was reset)".into());
+        }
+        self.in_flight = None;
+        if let Some(data) = outcome.first_data {
+            if cfg.koopman.keep_explore_data && self.anchor.is_none() {
+                self.anchor = Some(data);
+                buffer.trim_before(self.first_data_until + 1e-9);
+            }
+        }
+        let refused = match (self.frozen, outcome.verdict, outcome.model) {
+            // a fit that was running when learning was frozen: the model in use stays
+            (true, _, _) => "learning frozen while the fit ran".to_string(),
+            (false, Verdict::Accepted, Some(ready)) => {
+                counters.fits_accepted += 1;
+                return Ok(ready);
+            }
+            (false, Verdict::Accepted, None) => {
+                counters.fits_rejected += 1;
+                return Err("accepted without a model".into());
+            }
+            (false, Verdict::Rejected(why), _) => why,
+        };
+        counters.fits_rejected += 1;
+        self.last_rejection = Some(refused.clone());
+        if self.model.is_none() {
+            // try again with more data
+            self.next_refit = now + cfg.koopman.refit_period_s;
+        }
+        Err(refused)
+    }
+
+    /// Put `model` in the slot.
+    pub(super) fn install(&mut self, model: Arc<KoopmanModel>) {
+        self.version += 1;
+        self.model = Some(model);
+    }
+}

@@ -1,0 +1,688 @@
+//! The online controller: explore, then track, with background re-identification.
+//!
+//! This is the daemon's brain with every ROS and clock concern taken out, in the manner of a
+//! pure controller struct wrapped by a task (`knr::ros::controller`). Time is always an argument
+//! (`now`, seconds on the node's steady clock); nothing here reads a clock, prints, or touches
+//! the network, so the whole protocol is testable in-process and deterministic for a seed.
+//!
+//! It is assembled from four parts, each a type with its own tests, and this module only
+//! sequences them through the phases:
+//! - `explorer`: the excitation of the explore phase (free steps or the paper's trials);
+//! - [`pairing`]: timed states and commands into snapshot pairs, in a rolling buffer;
+//! - [`learner`]: fit jobs, their health gates and the model slot;
+//! - `tracker`: Newton-Raphson on the model, with delay compensation and the tracking error.
+//!
+//! Life cycle:
+//! - **Explore** (no model yet): the explorer drives the plant (through
+//!   [`OnlineController::take_reset_request`] in trials mode).
+//! - When exploration is over, a first fit job is handed out; excitation goes on until its
+//!   model comes back ([`OnlineController::finish_fit`]), so the tick never waits.
+//! - **Track**: Newton-Raphson on the Koopman predictor. Every `refit_period_s` a new fit job is
+//!   handed out over the rolling window; its model replaces the current one only if it passes
+//!   the health gates ([`run_fit_job`]).
+//! - **Safe**: the state is older than `state_timeout_s` (or there is none yet): the safe
+//!   command is published and the reason is reported; the previous phase resumes when a fresh
+//!   state arrives.
+//!
+//! A reset, a safe phase or a gap of more than 1.5 periods starts a new data segment, so no
+//! snapshot pair spans a hole ([`pairing`]).
+
+mod explorer;
+pub mod learner;
+pub mod pairing;
+mod tracker;
+
+pub use learner::{run_fit_job, FitData, FitJob, FitOutcome, GateSettings, Verdict};
+pub use pairing::{PairingRules, RollingBuffer};
+
+use crate::config::{Config, ExploreMode, SafeCommand};
+use crate::expr::Program;
+use crate::koopman::{KoopmanError, KoopmanModel};
+use crate::newton::{InputBox, KoopmanPredictor, NrSettings, StepStatus};
+use explorer::{Explorer, Seen};
+use learner::Learner;
+use pairing::DataPairing;
+use std::sync::Arc;
+use tracker::{TrackInput, Tracker};
+
+/// Controller phase (the numbering is `knr_msgs/ControllerStatus.phase`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Exciting the plant and collecting data; no model yet.
+    Explore = 0,
+    /// Tracking with Newton-Raphson on the model.
+    Track = 1,
+    /// Stale or missing state: the safe command is published.
+    Safe = 2,
+}
+
+/// Why an input message was refused. The message never reaches the buffer or the law.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum InputError {
+    /// Wrong number of values.
+    #[error("{topic}: expected {expected} values, got {got}")]
+    Length {
+        /// Topic.
+        topic: &'static str,
+        /// Expected count.
+        expected: usize,
+        /// Received count.
+        got: usize,
+    },
+    /// NaN or infinity.
+    #[error("{topic}: value {index} is not finite ({value})")]
+    NonFinite {
+        /// Topic.
+        topic: &'static str,
+        /// Index of the first bad value.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+}
+
+fn check(topic: &'static str, data: &[f64], expected: usize) -> Result<(), InputError> {
+    if data.len() != expected {
+        return Err(InputError::Length {
+            topic,
+            expected,
+            got: data.len(),
+        });
+    }
+    if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(InputError::NonFinite {
+            topic,
+            index,
+            value,
+        });
+    }
+    Ok(())
+}
+
+/// Counters reported in status and the summary.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Counters {
+    /// Ticks computed.
+    pub ticks: u64,
+    /// Refused input messages (any topic).
+    pub rejected_messages: u64,
+    /// Times the state went stale (transitions into Safe after having had a state).
+    pub state_timeouts: u64,
+    /// Fit jobs handed out.
+    pub fits_attempted: u64,
+    /// Models accepted.
+    pub fits_accepted: u64,
+    /// Models rejected by the gates.
+    pub fits_rejected: u64,
+    /// Ticks per NR status (converged, saturated, singular, non-finite).
+    pub step_status: [u64; 4],
+    /// Reset requests sent (trials mode).
+    pub resets: u64,
+}
+
+/// Tracking error statistics (over states used in track, one sample per state).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct TrackingStats {
+    /// Sum of squared errors over the track phase.
+    pub sum: f64,
+    /// Samples.
+    pub count: u64,
+    /// Sum after the settling time.
+    pub sum_settled: f64,
+    /// Samples after the settling time.
+    pub count_settled: u64,
+}
+
+impl TrackingStats {
+    /// Whole-track MSE.
+    pub fn mse(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sum / self.count as f64)
+    }
+    /// Settled MSE.
+    pub fn mse_settled(&self) -> Option<f64> {
+        (self.count_settled > 0).then(|| self.sum_settled / self.count_settled as f64)
+    }
+}
+
+/// What one tick produced (borrowed from the controller; copy what you keep).
+#[derive(Clone, Debug)]
+pub struct TickReport {
+    /// Phase of this tick.
+    pub phase: Phase,
+    /// Command to publish (m values, finite, inside the box).
+    pub u: Vec<f64>,
+    /// NR status when tracking.
+    pub step: Option<StepStatus>,
+    /// Age of the state used (s), if any.
+    pub state_age_s: Option<f64>,
+    /// Seconds since the track phase began (0 before).
+    pub t_track: f64,
+    /// Reference r(t + T) when tracking (k values).
+    pub reference: Vec<f64>,
+    /// Prediction g(x, u) when tracking (k values).
+    pub prediction: Vec<f64>,
+    /// Output y = h(x) of the state used (k values).
+    pub output: Vec<f64>,
+    /// Reference at the tick's own time, r(t), when tracking (k values; NaN otherwise).
+    pub reference_now: Vec<f64>,
+    /// Whether this tick used a state no earlier tick used.
+    pub fresh_state: bool,
+    /// Why the phase is what it is.
+    pub message: &'static str,
+}
+
+impl TickReport {
+    /// Before the first tick: safe, nothing known.
+    fn new(m: usize, k: usize) -> Self {
+        TickReport {
+            phase: Phase::Safe,
+            u: vec![0.0; m],
+            step: None,
+            state_age_s: None,
+            t_track: 0.0,
+            reference: vec![0.0; k],
+            prediction: vec![0.0; k],
+            output: vec![f64::NAN; k],
+            reference_now: vec![f64::NAN; k],
+            fresh_state: false,
+            message: "no state received yet",
+        }
+    }
+}
+
+/// Errors building the online controller.
+#[derive(Debug, thiserror::Error)]
+pub enum OnlineError {
+    /// Output program.
+    #[error("outputs: {0}")]
+    Outputs(String),
+    /// Loaded model does not fit the config.
+    #[error("model: {0}")]
+    Model(String),
+    /// Koopman.
+    #[error(transparent)]
+    Koopman(#[from] KoopmanError),
+}
+
+/// The latest state and whether a tick used it yet.
+struct LatestState {
+    x: Vec<f64>,
+    /// Sample time (steady seconds), none before the first state.
+    t: Option<f64>,
+    /// States received.
+    seq: u64,
+    /// `seq` of the state the last tick used.
+    used_seq: u64,
+    /// `seq` when the plant answered the last reset request.
+    reply_seq: u64,
+}
+
+/// The command of the last tick, the one being made, and the safe one.
+struct Commands {
+    u: Vec<f64>,
+    u_new: Vec<f64>,
+    /// Zero clipped into the input box.
+    safe: Vec<f64>,
+    input_box: InputBox,
+}
+
+impl Commands {
+    fn new(cfg: &Config) -> Self {
+        let m = cfg.plant.m();
+        let c = &cfg.controller;
+        let input_box = InputBox::new(c.u_min.clone(), c.u_max.clone());
+        let mut safe = vec![0.0; m];
+        input_box.safe_zero(&mut safe);
+        Self {
+            u: safe.clone(),
+            u_new: vec![0.0; m],
+            safe,
+            input_box,
+        }
+    }
+
+    fn set_box(&mut self, input_box: InputBox) {
+        input_box.safe_zero(&mut self.safe);
+        self.input_box = input_box;
+    }
+}
+
+/// The current phase, the one to return to after Safe, and the exploration's span.
+struct Phases {
+    now: Phase,
+    resume: Phase,
+    explore_started: Option<f64>,
+    explore_ended: Option<f64>,
+}
+
+/// The online controller (see the module docs).
+pub struct OnlineController {
+    cfg: Config,
+    phases: Phases,
+    state: LatestState,
+    cmd: Commands,
+    explorer: Explorer,
+    pairing: DataPairing,
+    learner: Learner,
+    tracker: Tracker,
+    report: TickReport,
+    /// Counters.
+    pub counters: Counters,
+    /// Tracking error.
+    pub tracking: TrackingStats,
+}
+
+impl OnlineController {
+    /// Build from a validated config; with `model`, start in track (the first state begins it).
+    pub fn new(cfg: &Config, model: Option<KoopmanModel>) -> Result<Self, OnlineError> {
+        let (n, m) = (cfg.plant.n(), cfg.plant.m());
+        let k = cfg.controller.outputs.len();
+        let dt = cfg.controller.dt();
+        let states: Vec<&str> = cfg.plant.states.iter().map(String::as_str).collect();
+        let srcs: Vec<&str> = cfg.controller.outputs.iter().map(String::as_str).collect();
+        let outputs = Program::compile(&srcs, &states, &states)
+            .map_err(|e| OnlineError::Outputs(e.to_string()))?;
+        let cap = ((cfg.koopman.window_s / dt).ceil() as usize).saturating_mul(2) + 16;
+        let cmd = Commands::new(cfg);
+        let mut me = Self {
+            cfg: cfg.clone(),
+            phases: Phases {
+                now: Phase::Safe,
+                resume: Phase::Explore,
+                explore_started: None,
+                explore_ended: None,
+            },
+            state: LatestState {
+                x: vec![0.0; n],
+                t: None,
+                seq: 0,
+                used_seq: 0,
+                reply_seq: 0,
+            },
+            pairing: DataPairing::new(n, m, dt, cap, &cmd.safe),
+            cmd,
+            explorer: Explorer::new(cfg),
+            learner: Learner::new(),
+            tracker: Tracker::new(cfg, outputs),
+            report: TickReport::new(m, k),
+            counters: Counters::default(),
+            tracking: TrackingStats::default(),
+        };
+        if let Some(model) = model {
+            me.warm_start(model)?;
+        }
+        Ok(me)
+    }
+
+    /// Start from a given model: track from the first state on.
+    fn warm_start(&mut self, model: KoopmanModel) -> Result<(), OnlineError> {
+        let cfg = &self.cfg;
+        if model.states != cfg.plant.states || model.inputs != cfg.plant.inputs {
+            return Err(OnlineError::Model(format!(
+                "states {:?} / inputs {:?} differ from the config's {:?} / {:?}",
+                model.states, model.inputs, cfg.plant.states, cfg.plant.inputs
+            )));
+        }
+        let c = &cfg.controller;
+        let pred = KoopmanPredictor::new(&model, &c.outputs, c.horizon_s, cfg.koopman.variant)?;
+        self.install_model(Arc::new(model), pred, 0.0);
+        self.phases.resume = Phase::Track;
+        self.phases.explore_ended = Some(0.0);
+        Ok(())
+    }
+
+    /// The config in use.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+    /// Current phase.
+    pub fn phase(&self) -> Phase {
+        self.phases.now
+    }
+    /// The model in use.
+    pub fn model(&self) -> Option<&Arc<KoopmanModel>> {
+        self.learner.model.as_ref()
+    }
+    /// Version of the model in use (0: none).
+    pub fn model_version(&self) -> u32 {
+        self.learner.version
+    }
+    /// Seconds spent exploring (until the first model), if exploration ended.
+    pub fn explore_duration(&self) -> Option<f64> {
+        match (self.phases.explore_started, self.phases.explore_ended) {
+            (Some(a), Some(b)) => Some(b - a),
+            (None, Some(_)) => Some(0.0),
+            _ => None,
+        }
+    }
+    /// The reason of the last rejected model.
+    pub fn last_rejection(&self) -> Option<&str> {
+        self.learner.last_rejection.as_deref()
+    }
+    /// Samples in the rolling buffer.
+    pub fn buffer_len(&self) -> usize {
+        self.pairing.buffer().len()
+    }
+    /// Capacity of the rolling buffer.
+    pub fn buffer_capacity(&self) -> usize {
+        self.pairing.buffer().capacity()
+    }
+    /// Time of the newest state (steady clock), if any.
+    pub fn state_time(&self) -> Option<f64> {
+        self.state.t
+    }
+
+    /// Estimated time from publishing a command to the plant applying it (s), clamped to
+    /// `[0, dt/2]` ([`PairingRules::actuation_latency`]); the data pairing switches the
+    /// recorded input at `tick + latency`. Default 0. The node sets it from the measured
+    /// state transport latency.
+    pub fn set_actuation_latency(&mut self, seconds: f64) {
+        self.pairing.set_actuation_latency(seconds);
+    }
+
+    /// A state message sampled at `now` (the caller subtracts the transport latency when it
+    /// knows it) arrived. Bad messages are counted and dropped.
+    pub fn on_state(&mut self, now: f64, data: &[f64]) -> Result<(), InputError> {
+        if let Err(e) = check("state", data, self.state.x.len()) {
+            self.counters.rejected_messages += 1;
+            return Err(e);
+        }
+        self.state.x.copy_from_slice(data);
+        self.state.t = Some(now);
+        self.state.seq += 1;
+        // the trials of the paper's protocol are kept whole for the first fit
+        let keep_all =
+            self.phases.now != Phase::Track && self.cfg.koopman.explore_mode == ExploreMode::Trials;
+        self.pairing
+            .on_state(now, data, self.cfg.koopman.window_s, keep_all);
+        Ok(())
+    }
+
+    /// A reference message (k values, a setpoint held until the next).
+    pub fn on_reference(&mut self, data: &[f64]) -> Result<(), InputError> {
+        if let Err(e) = check("reference", data, self.report.reference.len()) {
+            self.counters.rejected_messages += 1;
+            return Err(e);
+        }
+        self.tracker.set_setpoint(&self.cfg, data);
+        Ok(())
+    }
+
+    /// Count a message that could not even be decoded.
+    pub fn count_rejected(&mut self) {
+        self.counters.rejected_messages += 1;
+    }
+
+    /// A reset request for the plant (trials mode), to send through its `~/reset_state`.
+    pub fn take_reset_request(&mut self) -> Option<Vec<f64>> {
+        self.explorer.take_reset_request()
+    }
+
+    /// The plant answered the reset request (`ok`) at `now`.
+    pub fn reset_done(&mut self, now: f64, ok: bool) {
+        let _ = now;
+        // states that arrived before the reply may predate the reset: the trial starts with
+        // the first state that arrives after it
+        self.state.reply_seq = self.state.seq;
+        self.explorer.reset_done(ok);
+    }
+
+    /// One control tick at `now`: decide the phase and the command. Never allocates.
+    pub fn tick(&mut self, now: f64) -> &TickReport {
+        self.counters.ticks += 1;
+        let age = self.state.t.map(|t| now - t);
+        self.report.fresh_state = self.state.seq != self.state.used_seq;
+        self.report.state_age_s = age;
+        self.report.step = None;
+        match age {
+            Some(a) if a <= self.cfg.controller.state_timeout_s => {
+                if self.phases.now == Phase::Safe {
+                    self.leave_safe(now);
+                }
+                match self.phases.now {
+                    Phase::Explore => self.explore_tick(now),
+                    Phase::Track => self.track_tick(now),
+                    Phase::Safe => unreachable!("left above"),
+                }
+            }
+            _ => self.safe_tick(age.is_none()),
+        }
+        self.state.used_seq = self.state.seq;
+        self.finish_tick(now)
+    }
+
+    /// The state is stale or missing: the safe command.
+    fn safe_tick(&mut self, never_had_state: bool) {
+        if self.phases.now != Phase::Safe {
+            self.phases.resume = self.phases.now;
+            self.counters.state_timeouts += 1;
+            self.pairing.stop();
+        }
+        self.phases.now = Phase::Safe;
+        match self.cfg.controller.safe_command {
+            SafeCommand::Zero => self.cmd.u_new.copy_from_slice(&self.cmd.safe),
+            SafeCommand::Hold => self.cmd.u_new.copy_from_slice(&self.cmd.u),
+        }
+        self.report.message = if never_had_state {
+            "no state received yet: safe command"
+        } else {
+            "state is stale: safe command"
+        };
+    }
+
+    /// A fresh state after a safe phase: back to the phase it interrupted.
+    fn leave_safe(&mut self, now: f64) {
+        self.phases.now = self.phases.resume;
+        match self.phases.now {
+            Phase::Track => {
+                self.pairing.start();
+                if self.tracker.ready()
+                    && self.phases.explore_ended.is_some()
+                    && self.tracking.count == 0
+                {
+                    // first state after loading a model: the track clock starts now
+                    self.begin_track(now);
+                }
+            }
+            Phase::Explore => {
+                self.phases.explore_started.get_or_insert(now);
+                self.explorer.resume(&self.cfg, now, &mut self.pairing);
+            }
+            Phase::Safe => {}
+        }
+    }
+
+    /// The command into the box, the data pairing told, the report completed.
+    fn finish_tick(&mut self, now: f64) -> &TickReport {
+        if self.state.t.is_some() {
+            self.tracker.output(&self.state.x, &mut self.report.output);
+        }
+        let tracking = self.phases.now == Phase::Track;
+        self.tracker
+            .reference_now(tracking, now, &mut self.report.reference_now);
+        // never publish a non-finite or out-of-box command
+        self.cmd.input_box.sanitize(&mut self.cmd.u_new);
+        self.pairing.on_command(now, &self.cmd.u_new);
+        self.cmd.u.copy_from_slice(&self.cmd.u_new);
+        self.report.u.copy_from_slice(&self.cmd.u_new);
+        self.report.phase = self.phases.now;
+        self.report.t_track = if tracking || self.phases.resume == Phase::Track {
+            now - self.tracker.start()
+        } else {
+            0.0
+        };
+        &self.report
+    }
+
+    fn explore_tick(&mut self, now: f64) {
+        let seen = Seen {
+            x: &self.state.x,
+            t: self.state.t.unwrap_or(now),
+            after_reset: self.state.seq > self.state.reply_seq,
+        };
+        self.cmd.u_new.copy_from_slice(&self.cmd.u);
+        let (message, done) = self.explorer.tick(
+            &self.cfg,
+            now,
+            seen,
+            &mut self.pairing,
+            &self.cmd.safe,
+            &mut self.cmd.u_new,
+        );
+        self.counters.resets = self.explorer.resets;
+        self.report.message = message;
+        if done && self.phases.explore_ended.is_none() && !self.learner.in_flight() {
+            // ask for the first model over everything collected
+            self.learner.schedule(now); // take_fit_job hands it out
+        }
+    }
+
+    fn begin_track(&mut self, now: f64) {
+        self.learner.schedule(now + self.cfg.koopman.refit_period_s);
+        self.tracking = TrackingStats::default();
+        self.tracker.begin(&self.cfg, now, &self.state.x);
+    }
+
+    fn track_tick(&mut self, now: f64) {
+        let input = TrackInput {
+            x: &self.state.x,
+            x_t: self.state.t.unwrap_or(now),
+            fresh: self.report.fresh_state,
+            u: &self.cmd.u,
+        };
+        let model = self.learner.model.as_deref();
+        let (out, message) = self.tracker.step(
+            &self.cfg,
+            model,
+            now,
+            input,
+            &mut self.cmd.u_new,
+            &mut self.tracking,
+        );
+        self.counters.step_status[out.status as usize] += 1;
+        self.report.step = Some(out.status);
+        for i in 0..out.prediction.len() {
+            self.report.prediction[i] = out.prediction[i];
+            self.report.reference[i] = out.prediction[i] + out.error[i];
+        }
+        self.report.message = message;
+    }
+
+    /// A fit job, when one is due at `now` and none is running. Allocates (a copy of the
+    /// window); call it after the tick, not inside it.
+    pub fn take_fit_job(&mut self, now: f64) -> Option<FitJob> {
+        self.learner.take_job(
+            &self.cfg,
+            now,
+            self.pairing.buffer(),
+            self.phases.explore_ended.is_some(),
+            &mut self.counters,
+        )
+    }
+
+    /// A fit job came back at `now`. Returns the verdict; on acceptance the model is in use
+    /// from the next tick (and the track phase begins if this was the first model).
+    pub fn finish_fit(&mut self, now: f64, outcome: FitOutcome) -> Verdict {
+        let buffer = self.pairing.buffer_mut();
+        match self
+            .learner
+            .finish(&self.cfg, now, outcome, buffer, &mut self.counters)
+        {
+            Ok((model, pred)) => {
+                self.install_model(model, pred, now);
+                Verdict::Accepted
+            }
+            Err(why) => Verdict::Rejected(why),
+        }
+    }
+
+    fn install_model(&mut self, model: Arc<KoopmanModel>, pred: KoopmanPredictor, now: f64) {
+        let first = self.tracker.install(&self.cfg, &model, pred);
+        self.learner.install(model);
+        if !first || self.phases.explore_ended.is_some() {
+            return;
+        }
+        self.phases.explore_ended = Some(now);
+        if self.phases.now == Phase::Explore {
+            self.phases.now = Phase::Track;
+            self.begin_track(now);
+            self.pairing.start();
+        } else {
+            self.phases.resume = Phase::Track;
+            self.begin_track(now);
+        }
+    }
+
+    /// Whether a fit job is running.
+    pub fn fit_in_flight(&self) -> bool {
+        self.learner.in_flight()
+    }
+
+    /// The last command.
+    pub fn command(&self) -> &[f64] {
+        &self.cmd.u
+    }
+
+    /// Marker for the explore trial in progress (trials mode): (trial index, total).
+    pub fn trial_progress(&self) -> Option<(usize, usize)> {
+        self.explorer
+            .trial()
+            .map(|trial| (trial, self.cfg.koopman.trials))
+    }
+
+    /// Apply changed runtime settings (the `ros2 param set` ones: alpha, damping, input box,
+    /// timeout, safe command, status decimation, delay compensation, refit period, ridge,
+    /// gates); they take effect at the next tick. Structural settings must not differ from the
+    /// running ones (the parameter layer refuses them).
+    pub fn update_settings(&mut self, cfg: &Config) -> Result<(), String> {
+        let s = NrSettings::from_config(&cfg.controller);
+        s.validate(self.cmd.u.len())?;
+        self.cmd.set_box(s.input_box.clone());
+        self.tracker.set_settings(s);
+        self.cfg = cfg.clone();
+        Ok(())
+    }
+
+    /// Freeze (true) or resume (false) learning: while frozen no fit job is handed out, a fit
+    /// that was already running is discarded when it comes back, and the model in use stays
+    /// (`~/freeze_learning`).
+    pub fn freeze_learning(&mut self, frozen: bool) {
+        self.learner.frozen = frozen;
+    }
+
+    /// Whether learning is frozen.
+    pub fn learning_frozen(&self) -> bool {
+        self.learner.frozen
+    }
+
+    /// Forget the model and the data, and explore again from `now` (`~/reset_model`). A fit
+    /// in flight is ignored when it returns.
+    pub fn reset_model(&mut self, now: f64) {
+        self.learner.reset();
+        self.tracker.reset();
+        self.pairing.buffer_mut().trim_before(f64::INFINITY);
+        self.phases.explore_started = Some(now);
+        self.phases.explore_ended = None;
+        self.explorer.restart(&self.cfg, now);
+        if self.phases.now == Phase::Safe {
+            self.phases.resume = Phase::Explore;
+        } else {
+            self.phases.now = Phase::Explore;
+        }
+        self.pairing.start();
+    }
+
+    /// What the last tick produced.
+    pub fn last_report(&self) -> &TickReport {
+        &self.report
+    }
+
+    /// The state used by the last tick.
+    pub fn state(&self) -> &[f64] {
+        &self.state.x
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,140 @@
+//! The controller's `summary.json`: what a run did, assembled at its end from the loop's timing
+//! ([`crate::stats::LoopStats`]), the online controller's counters and the recorder's statistics.
+//! It lives with the node, not in the core, because it joins all three (README "summary.json").
+
+use crate::online::{Counters, TrackingStats};
+use crate::stats::{LoopStats, Percentiles, P50P99};
+use serde::Serialize;
+
+/// Model identification counts.
+#[derive(Clone, Copy, Debug, Serialize, serde::Deserialize, PartialEq)]
+pub struct Identifications {
+    /// Fits run.
+    pub attempted: u64,
+    /// Fits swapped in.
+    pub accepted: u64,
+    /// Fits refused by the health gates.
+    pub rejected: u64,
+}
+
+/// The controller's `summary.json`.
+#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
+pub struct Summary {
+    /// Ticks computed.
+    pub ticks: u64,
+    /// Timer deadlines skipped.
+    pub missed_ticks: u64,
+    /// Period jitter (us).
+    pub period_jitter_us: Percentiles,
+    /// Tick compute time (us).
+    pub tick_compute_us: Percentiles,
+    /// MSE over the whole track phase (null if it never tracked).
+    pub tracking_mse: Option<f64>,
+    /// MSE of the track phase after its first `settle_s`.
+    pub tracking_mse_settled: Option<f64>,
+    /// Age of the state used by each tick (us).
+    pub state_age_us: P50P99,
+    /// Seconds of exploration before the first model (null if it never ended).
+    pub explore_s: Option<f64>,
+    /// Identifications.
+    pub identifications: Identifications,
+    /// Refused input messages.
+    pub rejected_messages: u64,
+    /// Times the state went stale.
+    pub state_timeouts: u64,
+    /// Extra: trigger mode, rate, duration, NR status counts, model version.
+    pub details: SummaryDetails,
+}
+
+/// Extra fields of the summary, beyond the fields the design document names.
+#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
+pub struct SummaryDetails {
+    /// `timer` or `state`.
+    pub trigger: String,
+    /// Tick rate (Hz).
+    pub rate_hz: f64,
+    /// Wall time the node ran (s).
+    pub run_s: f64,
+    /// Seconds tracked.
+    pub track_s: f64,
+    /// Ticks per NR status: converged, saturated, singular_jacobian, non_finite.
+    pub step_status: [u64; 4],
+    /// Version of the model in use at exit.
+    pub model_version: u32,
+    /// Reset requests sent (trials mode).
+    pub resets: u64,
+    /// Samples used for the settled MSE.
+    pub settled_samples: u64,
+    /// Whole tick time (us): command, status, diagnostics and their recording.
+    #[serde(default)]
+    pub tick_total_us: Option<Percentiles>,
+    /// Messages published per topic (successful `publish` calls).
+    #[serde(default)]
+    pub published: Published,
+    /// The recording (`--record`), when there was one.
+    #[serde(default)]
+    pub recording: Option<crate::record::RecordStats>,
+}
+
+/// Messages a controller published, per topic.
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize, PartialEq)]
+pub struct Published {
+    /// `command`.
+    pub command: u64,
+    /// `status`.
+    pub status: u64,
+    /// `model`.
+    pub model: u64,
+    /// `/diagnostics`.
+    pub diagnostics: u64,
+}
+
+impl Summary {
+    /// Assemble from the node's timing and the controller's counters.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        loop_stats: &LoopStats,
+        counters: &Counters,
+        tracking: &TrackingStats,
+        explore_s: Option<f64>,
+        trigger: &str,
+        rate_hz: f64,
+        run_s: f64,
+        track_s: f64,
+        model_version: u32,
+    ) -> Self {
+        Summary {
+            ticks: counters.ticks,
+            missed_ticks: loop_stats.missed_ticks,
+            period_jitter_us: loop_stats.period_jitter.summary(),
+            tick_compute_us: loop_stats.tick_compute.summary(),
+            tracking_mse: tracking.mse(),
+            tracking_mse_settled: tracking.mse_settled(),
+            state_age_us: P50P99 {
+                p50: loop_stats.state_age.quantile_us(0.5),
+                p99: loop_stats.state_age.quantile_us(0.99),
+            },
+            explore_s,
+            identifications: Identifications {
+                attempted: counters.fits_attempted,
+                accepted: counters.fits_accepted,
+                rejected: counters.fits_rejected,
+            },
+            rejected_messages: counters.rejected_messages,
+            state_timeouts: counters.state_timeouts,
+            details: SummaryDetails {
+                trigger: trigger.to_string(),
+                rate_hz,
+                run_s,
+                track_s,
+                step_status: counters.step_status,
+                model_version,
+                resets: counters.resets,
+                settled_samples: tracking.count_settled,
+                tick_total_us: Some(loop_stats.tick_total.summary()),
+                published: Published::default(),
+                recording: None,
+            },
+        }
+    }
+}
