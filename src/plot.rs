@@ -4,6 +4,8 @@
 //! * [`xy_path_figure`]: the car's planar path `y[0]` vs `y[1]` against the reference path.
 //! * [`panels_figure`]: generic stacked time-series panels with shaded intervals and vertical
 //!   marks (e.g. explore/track phases and refits of a daemon run).
+//! * [`tick_figure`]: a node's run tick by tick (`knr demo` without a recording) on
+//!   [`panels_figure`].
 //!
 //! Non-finite samples are never drawn: a series is split into runs of consecutive finite points
 //! and the axis ranges are computed from finite values only (padded 5 %, or +-1 around a single
@@ -634,6 +636,94 @@ pub fn xy_path_figure(path: &Path, title: &str, traces: &[Labeled]) -> Result<()
     Ok(())
 }
 
+/// One tick of a node's run for [`tick_figure`] (e.g. a row of `knr controller --trace`).
+pub struct Tick<'a> {
+    /// Seconds since the node started.
+    pub t: f64,
+    /// Label of the shaded interval this tick belongs to (`None`: not shaded).
+    pub shade: Option<&'a str>,
+    /// Outputs y (NaN where unknown).
+    pub y: &'a [f64],
+    /// References r, one per output (NaN where none).
+    pub r: &'a [f64],
+    /// Commands u.
+    pub u: &'a [f64],
+}
+
+/// A run tick by tick: each output (solid) with its reference (dashed, "r: NAME") in the top
+/// panel "output / reference", the inputs in the panel "input", every run of consecutive ticks
+/// with the same shade label shaded from its first tick to its last, and dashed grey marks at
+/// `marks` (e.g. when tracking began). Missing components of a tick are drawn as gaps.
+pub fn tick_figure<'a>(
+    path: &Path,
+    title: &str,
+    outputs: &[String],
+    inputs: &[String],
+    ticks: &[Tick<'a>],
+    marks: &[f64],
+) -> Result<(), PlotError> {
+    let t: Vec<f64> = ticks.iter().map(|k| k.t).collect();
+    let column = |f: fn(&Tick<'a>) -> &'a [f64], i: usize| -> Vec<f64> {
+        ticks
+            .iter()
+            .map(|k| f(k).get(i).copied().unwrap_or(f64::NAN))
+            .collect()
+    };
+    let mut out_series = Vec::new();
+    for (i, name) in outputs.iter().enumerate() {
+        out_series.push(Series {
+            label: name.clone(),
+            t: &t,
+            v: column(|k| k.y, i),
+            dashed: false,
+        });
+        out_series.push(Series {
+            label: format!("r: {name}"),
+            t: &t,
+            v: column(|k| k.r, i),
+            dashed: true,
+        });
+    }
+    let in_series: Vec<Series> = inputs
+        .iter()
+        .enumerate()
+        .map(|(j, name)| Series {
+            label: name.clone(),
+            t: &t,
+            v: column(|k| k.u, j),
+            dashed: false,
+        })
+        .collect();
+    let panels = [
+        Panel {
+            y_label: "output / reference",
+            series: out_series,
+        },
+        Panel {
+            y_label: "input",
+            series: in_series,
+        },
+    ];
+    panels_figure(path, title, &panels, &tick_shades(ticks), marks)
+}
+
+/// The runs of consecutive ticks with the same shade label, from first to last tick.
+fn tick_shades(ticks: &[Tick]) -> Vec<Shade> {
+    let mut shades = Vec::new();
+    // chunk_by yields no empty run
+    for run in ticks.chunk_by(|a, b| a.shade == b.shade) {
+        let (first, last) = (&run[0], &run[run.len() - 1]);
+        if let Some(label) = first.shade {
+            shades.push(Shade {
+                t0: first.t,
+                t1: last.t,
+                label: label.into(),
+            });
+        }
+    }
+    shades
+}
+
 fn panel_specs<'a>(panels: &'a [Panel<'a>]) -> Vec<PanelSpec<'a>> {
     panels
         .iter()
@@ -796,6 +886,52 @@ mod tests {
         )
         .unwrap();
         assert!(std::fs::read(&p).unwrap().starts_with(&PNG_SIGNATURE));
+    }
+
+    /// Ticks of a short run: explore, track, a safe spell, track again; `y` is missing before
+    /// the first state.
+    fn ticks<'a>(y: &'a [f64], r: &'a [f64], u: &'a [f64]) -> Vec<Tick<'a>> {
+        let shade = |i: usize| match i {
+            0..=9 => Some("explore"),
+            14..=16 => Some("safe"),
+            _ => None,
+        };
+        (0..30)
+            .map(|i| Tick {
+                t: i as f64 * 0.1,
+                shade: shade(i),
+                y: if i == 0 { &[] } else { y },
+                r: if shade(i).is_none() { r } else { &[f64::NAN] },
+                u,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn tick_figure_and_its_shades() {
+        let dir = tempfile::tempdir().unwrap();
+        let ticks = ticks(&[0.5], &[1.0], &[0.1, -0.2]);
+        let shades = tick_shades(&ticks);
+        let got: Vec<(f64, f64, &str)> = shades
+            .iter()
+            .map(|s| (s.t0, s.t1, s.label.as_str()))
+            .collect();
+        assert_eq!(got.len(), 2);
+        assert_eq!(got[0].2, "explore");
+        assert!((got[0].0 - 0.0).abs() < 1e-12 && (got[0].1 - 0.9).abs() < 1e-12);
+        assert_eq!(got[1].2, "safe");
+        assert!((got[1].0 - 1.4).abs() < 1e-12 && (got[1].1 - 1.6).abs() < 1e-12);
+        let p = dir.path().join("ticks.png");
+        tick_figure(
+            &p,
+            "daemon run",
+            &names(&["x1"]),
+            &names(&["u1", "u2"]),
+            &ticks,
+            &[1.0],
+        )
+        .unwrap();
+        check_png(&p);
     }
 
     #[test]
