@@ -1,0 +1,72 @@
+//! `knr bench-timer`: the benchmark baseline of the steady ticker alone, no DDS and no
+//! controller, so a loop benchmark can tell the timer's own jitter from the node's.
+
+use super::node::runtime;
+use anyhow::{bail, Result};
+use clap::Args;
+use knr::ros::ticker::Ticker;
+use knr::stats::{MicrosHistogram, Percentiles};
+use std::time::{Duration, Instant};
+
+#[derive(Args)]
+pub struct BenchTimerArgs {
+    /// Rate (Hz).
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    /// Seconds.
+    #[arg(long, default_value_t = 30.0)]
+    duration: f64,
+    /// SCHED_FIFO priority (0: normal scheduling).
+    #[arg(long, default_value_t = 0)]
+    rt_priority: i32,
+}
+
+/// What one run measured.
+struct TimerRun {
+    /// |period - nominal| percentiles (us).
+    jitter: Percentiles,
+    /// Deadlines the ticker skipped.
+    missed: u64,
+    /// Ticks seen.
+    ticks: u64,
+}
+
+pub fn run(a: BenchTimerArgs) -> Result<()> {
+    if !(a.rate > 0.0 && a.duration > 0.0) {
+        bail!("--rate and --duration must be positive");
+    }
+    let period = Duration::from_secs_f64(1.0 / a.rate);
+    let r = runtime()?.block_on(measure(period, a.duration, a.rt_priority));
+    println!(
+        "{}",
+        serde_json::json!({"rate_hz": a.rate, "ticks": r.ticks, "missed_ticks": r.missed, "period_jitter_us": r.jitter})
+    );
+    Ok(())
+}
+
+async fn measure(period: Duration, dur: f64, rt_priority: i32) -> TimerRun {
+    if rt_priority > 0 {
+        let _ = knr::ros::ticker::set_realtime(rt_priority);
+    }
+    let start = Instant::now();
+    let mut ticker = Ticker::start(start, period, rt_priority);
+    let mut h = MicrosHistogram::default();
+    let mut last: Option<Instant> = None;
+    let mut ticks = 0u64;
+    while start.elapsed().as_secs_f64() < dur {
+        if ticker.tick().await.is_none() {
+            break;
+        }
+        let now = Instant::now();
+        if let Some(p) = last {
+            h.record_s(((now - p).as_secs_f64() - period.as_secs_f64()).abs());
+        }
+        last = Some(now);
+        ticks += 1;
+    }
+    TimerRun {
+        jitter: h.summary(),
+        missed: ticker.missed(),
+        ticks,
+    }
+}

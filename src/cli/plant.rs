@@ -1,0 +1,59 @@
+//! `knr plant`: the companion plant simulator node, on wall time or (with `--clock`) on the
+//! simulated time it publishes itself.
+
+use super::args::{self, NodeArgs, RecordArgs};
+use super::node::{runtime, shutdown_signal};
+use anyhow::{bail, Result};
+use clap::Args;
+use knr::ros::plant::{PlantNode, PlantOptions};
+
+/// The plant's `--record` records less than the controller's, and says so.
+const RECORD_HELP: &str = "Record state (published) and command (received) into this MCAP file";
+
+#[derive(Args)]
+#[command(mut_arg("record", |a| a.help(RECORD_HELP)))]
+pub struct PlantArgs {
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// Stop after this many seconds (simulated seconds with --clock).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Publish /clock and run on simulated time (one exact period per tick).
+    #[arg(long)]
+    clock: bool,
+    /// Simulated seconds per wall second with --clock.
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// With --clock: wait for the command after each state (reproducible runs).
+    #[arg(long)]
+    lockstep: bool,
+    #[command(flatten)]
+    record: RecordArgs,
+}
+
+pub fn run(a: PlantArgs) -> Result<()> {
+    let record_split = a.record.split()?;
+    if a.lockstep && !a.clock {
+        bail!("--lockstep needs --clock");
+    }
+    if !(a.speed.is_finite() && a.speed > 0.0) {
+        bail!("--speed must be positive, got {}", a.speed);
+    }
+    let setup = a.node.setup("plant")?;
+    let opts = PlantOptions {
+        namespace: setup.namespace,
+        node_name: setup.node_name,
+        duration: args::duration(a.duration)?,
+        remaps: setup.remaps,
+        clock: a.clock,
+        speed: a.speed,
+        lockstep: a.lockstep,
+        record: a.record.record,
+        record_split,
+    };
+    let rt = runtime()?;
+    let ctx = knr::ros::context()?;
+    let node = PlantNode::new(&ctx, &setup.cfg, opts)?;
+    rt.block_on(node.run(shutdown_signal()));
+    Ok(())
+}
