@@ -289,6 +289,71 @@ fn configure_mesh<'a, 'b: 'a>(
         .map_err(|e| e.to_string())
 }
 
+/// The time and value ranges of a panel: `((t0, t1), (y0, y1))`.
+type Area = ((f64, f64), (f64, f64));
+
+/// Shades (below the lines, clipped to the time range), one legend entry per distinct label;
+/// whether any legend entry was made.
+fn draw_shades<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    shades: &[Shade],
+    ((t0, t1), (y0, y1)): Area,
+    shade_color: &dyn Fn(&str) -> RGBColor,
+) -> Result<bool, String> {
+    let mut labelled: Vec<&str> = Vec::new();
+    for s in shades {
+        if !(s.t0.is_finite() && s.t1.is_finite()) {
+            continue;
+        }
+        let (a, b) = (s.t0.min(s.t1).max(t0), s.t0.max(s.t1).min(t1));
+        if a >= b {
+            continue;
+        }
+        let color = shade_color(&s.label);
+        let fill = color.mix(0.18).filled();
+        let anno = chart
+            .draw_series(std::iter::once(Rectangle::new([(a, y0), (b, y1)], fill)))
+            .map_err(|e| e.to_string())?;
+        if !s.label.is_empty() && !labelled.contains(&s.label.as_str()) {
+            labelled.push(&s.label);
+            anno.label(s.label.as_str()).legend(move |(x, y)| {
+                Rectangle::new([(x, y - 7), (x + 24, y + 7)], color.mix(0.35).filled())
+            });
+        }
+    }
+    Ok(!labelled.is_empty())
+}
+
+/// Dashed grey vertical lines at the marks inside the time range, with one legend entry
+/// `mark_label` (none if empty); whether it was made.
+fn draw_marks<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    marks: &[f64],
+    ((t0, t1), (y0, y1)): Area,
+    mark_label: &str,
+) -> Result<bool, String> {
+    let mut mark_labelled = false;
+    for &m in marks {
+        if m.is_finite() && (t0..=t1).contains(&m) {
+            let anno = chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(m, y0), (m, y1)],
+                    6,
+                    4,
+                    MARK.stroke_width(2),
+                ))
+                .map_err(|e| e.to_string())?;
+            if !mark_label.is_empty() && !mark_labelled {
+                mark_labelled = true;
+                anno.label(mark_label).legend(move |(x, y)| {
+                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 6, 4, MARK.stroke_width(2))
+                });
+            }
+        }
+    }
+    Ok(mark_labelled)
+}
+
 /// Render stacked time panels sharing one time axis.
 fn render_panels(
     path: &Path,
@@ -355,60 +420,18 @@ fn render_panels(
             .map_err(|e| draw_err(path, e))?;
         configure_mesh(&mut chart, "t [s]", &panel.y_label).map_err(|e| draw_err(path, e))?;
 
-        // Shades below the lines; one legend entry per distinct label.
-        let mut labelled: Vec<&str> = Vec::new();
-        for s in shades {
-            if !(s.t0.is_finite() && s.t1.is_finite()) {
-                continue;
-            }
-            let (a, b) = (s.t0.min(s.t1).max(t0), s.t0.max(s.t1).min(t1));
-            if a >= b {
-                continue;
-            }
-            let color = shade_color(&s.label);
-            let fill = color.mix(0.18).filled();
-            let anno = chart
-                .draw_series(std::iter::once(Rectangle::new([(a, y0), (b, y1)], fill)))
-                .map_err(|e| draw_err(path, e))?;
-            if !s.label.is_empty() && !labelled.contains(&s.label.as_str()) {
-                labelled.push(&s.label);
-                anno.label(s.label.as_str()).legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 7), (x + 24, y + 7)], color.mix(0.35).filled())
-                });
-            }
-        }
-        let mut mark_labelled = false;
-        for &m in marks {
-            if m.is_finite() && (t0..=t1).contains(&m) {
-                let anno = chart
-                    .draw_series(DashedLineSeries::new(
-                        vec![(m, y0), (m, y1)],
-                        6,
-                        4,
-                        MARK.stroke_width(2),
-                    ))
-                    .map_err(|e| draw_err(path, e))?;
-                if !mark_label.is_empty() && !mark_labelled {
-                    mark_labelled = true;
-                    anno.label(mark_label).legend(move |(x, y)| {
-                        DashedPathElement::new(
-                            vec![(x, y), (x + 24, y)],
-                            6,
-                            4,
-                            MARK.stroke_width(2),
-                        )
-                    });
-                }
-            }
-        }
+        let area = ((t0, t1), (y0, y1));
+        let labelled =
+            draw_shades(&mut chart, shades, area, &shade_color).map_err(|e| draw_err(path, e))?;
+        let mark_labelled =
+            draw_marks(&mut chart, marks, area, mark_label).map_err(|e| draw_err(path, e))?;
         for l in &panel.lines {
             let pts = l.t.iter().copied().zip(l.v.iter().copied());
             draw_line(&mut chart, pts, &l.label, l.color, l.dashed)
                 .map_err(|e| draw_err(path, e))?;
         }
-        let has_legend = !labelled.is_empty()
-            || mark_labelled
-            || panel.lines.iter().any(|l| !l.label.is_empty());
+        let has_legend =
+            labelled || mark_labelled || panel.lines.iter().any(|l| !l.label.is_empty());
         if has_legend {
             draw_legend(&mut chart).map_err(|e| draw_err(path, e))?;
         }
