@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Every check and test of knr, as CI runs it (.ci/run calls exactly this script).
-# 0. test dependencies (launch_scripts/install_test_deps.sh); 1. formatting and lints; 2. build everything while the package registry is reachable;
+# 0. test dependencies (launch_scripts/install_test_deps.sh); 1. formatting and lints, and the core
+#    without the I/O crates; 2. build everything while the package registry is reachable;
 # 3. run all tests offline inside a private network namespace (launch_scripts/isolated.sh),
 #    so no test can send a packet anywhere but loopback.
 set -euo pipefail
@@ -11,6 +12,9 @@ echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy --all-targets -- -D warnings"
 cargo clippy --all-targets -- -D warnings
+echo "== the numeric core builds without the I/O crates (cargo check --lib --no-default-features)"
+cargo check --lib --no-default-features
+cargo clippy --lib --no-default-features -- -D warnings
 echo "== build (release, all targets)"
 cargo build --release --all-targets
 echo "== tests (isolated network namespace, offline)"

@@ -1,21 +1,28 @@
 //! The numeric core must stay pure: no ROS / async runtime, no clocks, no printing, no file or
-//! network I/O. Only `config.rs` may read its file, and only via `std::fs::read_to_string`.
+//! network I/O. Only `config` may read its file, and only via `std::fs::read_to_string`.
+//!
+//! The first line of defence is the compiler: `cargo check --lib --no-default-features` (CI runs
+//! it) builds the core without ros2-client, tokio, mcap or plotters. This scan is the second: it
+//! also catches what the compiler allows, such as clocks, printing and `std::fs`.
 
 use std::path::{Path, PathBuf};
 
-/// Core modules, as `src/<name>.rs` or `src/<name>/`.
-const CORE: &[&str] = &[
-    "expr",
-    "plant",
-    "koopman",
-    "newton",
-    "reference",
-    "sim",
-    "config",
-    "linalg",
-    "online",
-    "stats",
-];
+/// The core modules, as `src/lib.rs` lists them under `// 1. the numeric core` (up to the
+/// next `// 2.` section), so the two lists cannot disagree. Each is `src/<name>.rs` or
+/// `src/<name>/`.
+fn core_modules(root: &Path) -> Vec<String> {
+    let lib = std::fs::read_to_string(root.join("src/lib.rs")).expect("src/lib.rs");
+    let start = lib
+        .find("// 1. the numeric core")
+        .expect("src/lib.rs marks its core modules with `// 1. the numeric core`");
+    let section = &lib[start..];
+    let end = section.find("// 2.").unwrap_or(section.len());
+    section[..end]
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("pub mod "))
+        .map(|l| l.trim_end_matches(';').to_string())
+        .collect()
+}
 
 /// Substrings no (non-comment) line of the core may contain.
 const FORBIDDEN: &[&str] = &[
@@ -107,9 +114,11 @@ fn core_modules_are_pure() {
     let src = root.join("src");
     let mut violations = Vec::new();
     let mut scanned = 0;
-    for name in CORE {
+    let core = core_modules(root);
+    assert!(core.len() >= 10, "core modules of src/lib.rs: {core:?}");
+    for name in &core {
         for path in module_files(&src, name) {
-            let is_config = path == src.join("config.rs");
+            let is_config = path == src.join("config.rs") || path.starts_with(src.join("config"));
             let text = std::fs::read_to_string(&path)
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             scanned += 1;
@@ -128,7 +137,7 @@ fn core_modules_are_pure() {
             }
         }
     }
-    assert!(scanned >= CORE.len());
+    assert!(scanned >= core.len());
     assert!(
         violations.is_empty(),
         "the pure core uses I/O, clocks, printing or ROS:\n{}",
