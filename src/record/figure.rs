@@ -67,209 +67,272 @@ fn labels(names: &[String], units: &[String], dim: usize, default: &str) -> Vec<
         .collect()
 }
 
+/// Names and units of the run, from the bag's `knr` metadata record (empty when it has none).
+struct Names {
+    states: Vec<String>,
+    inputs: Vec<String>,
+    outputs: Vec<String>,
+    state_units: Vec<String>,
+    input_units: Vec<String>,
+    /// An output that is a state has the state's unit.
+    output_units: Vec<String>,
+}
+
+impl Names {
+    fn of(bag: &Bag) -> Self {
+        let states = meta_list(bag, "states");
+        let outputs = meta_list(bag, "outputs");
+        let state_units = meta_list(bag, "state_units");
+        let output_units = outputs
+            .iter()
+            .map(|o| {
+                states
+                    .iter()
+                    .position(|s| s == o)
+                    .and_then(|i| state_units.get(i).cloned())
+                    .unwrap_or_default()
+            })
+            .collect();
+        Self {
+            inputs: meta_list(bag, "inputs"),
+            input_units: meta_list(bag, "input_units"),
+            states,
+            outputs,
+            state_units,
+            output_units,
+        }
+    }
+}
+
+/// An axis label: the names joined, or `fallback`.
+fn axis(ls: &[String], fallback: &str) -> String {
+    if ls.is_empty() {
+        fallback.to_string()
+    } else {
+        ls.join(", ")
+    }
+}
+
+/// Seconds since the bag's first message.
+struct Clock(u64);
+
+impl Clock {
+    fn of(bag: &Bag) -> Self {
+        Self(bag.messages.iter().map(|m| m.log_time).min().unwrap_or(0))
+    }
+    fn secs(&self, ns: u64) -> f64 {
+        (ns as i128 - self.0 as i128) as f64 * 1e-9
+    }
+}
+
 /// Draw the figure of `bag` into `path` (PNG).
 pub fn figure(bag: &Bag, path: &Path, title: &str) -> Result<FigureReport, FigureError> {
-    let t0 = bag.messages.iter().map(|m| m.log_time).min().unwrap_or(0);
-    let secs = |ns: u64| (ns as i128 - t0 as i128) as f64 * 1e-9;
-    let states = meta_list(bag, "states");
-    let inputs = meta_list(bag, "inputs");
-    let outputs = meta_list(bag, "outputs");
-    let state_units = meta_list(bag, "state_units");
-    let input_units = meta_list(bag, "input_units");
-    // an output that is a state has the state's unit
-    let output_units: Vec<String> = outputs
-        .iter()
-        .map(|o| {
-            states
-                .iter()
-                .position(|s| s == o)
-                .and_then(|i| state_units.get(i).cloned())
-                .unwrap_or_default()
-        })
-        .collect();
-    let axis = |ls: &[String], fallback: &str| {
-        if ls.is_empty() {
-            fallback.to_string()
-        } else {
-            ls.join(", ")
-        }
-    };
+    let clock = Clock::of(bag);
+    let names = Names::of(bag);
     let model_times: Vec<f64> = bag
         .find("knr_msgs/msg/KoopmanModel", "model")
         .ok()
-        .map(|ch| bag.on(ch).iter().map(|m| secs(m.log_time)).collect())
+        .map(|ch| bag.on(ch).iter().map(|m| clock.secs(m.log_time)).collect())
         .unwrap_or_default();
-
+    let marks = Marks {
+        path,
+        title,
+        model_times: &model_times,
+    };
     if let Ok(ch) = bag.find("knr_msgs/msg/ControllerStatus", "status") {
-        let msgs = bag.on(ch);
-        let mut t = Vec::with_capacity(msgs.len());
-        let mut rows: Vec<ControllerStatus> = Vec::with_capacity(msgs.len());
-        for m in &msgs {
+        let mut t = Vec::new();
+        let mut rows: Vec<ControllerStatus> = Vec::new();
+        for m in bag.on(ch) {
             if let Ok(s) = bag.decode::<ControllerStatus>(m) {
-                t.push(secs(m.log_time));
+                t.push(clock.secs(m.log_time));
                 rows.push(s);
             }
         }
         if !rows.is_empty() {
-            let k = rows.iter().map(|r| r.output.len()).max().unwrap_or(0);
-            let mm = rows.iter().map(|r| r.command.len()).max().unwrap_or(0);
-            let y_names = labels(&outputs, &output_units, k, "y");
-            let u_names = labels(&inputs, &input_units, mm, "u");
-            let col = |f: &dyn Fn(&ControllerStatus) -> &Vec<f64>, i: usize| -> Vec<f64> {
-                rows.iter()
-                    .map(|r| f(r).get(i).copied().unwrap_or(f64::NAN))
-                    .collect()
-            };
-            let mut out_series = Vec::new();
-            for (i, name) in y_names.iter().enumerate() {
-                out_series.push(Series {
-                    label: format!("y: {name}"),
-                    t: &t,
-                    v: col(&|r| &r.output, i),
-                    dashed: false,
-                });
-                out_series.push(Series {
-                    label: format!("r: {name}"),
-                    t: &t,
-                    v: col(&|r| &r.setpoint, i),
-                    dashed: true,
-                });
-            }
-            let in_series: Vec<Series> = u_names
-                .iter()
-                .enumerate()
-                .map(|(j, name)| Series {
-                    label: name.clone(),
-                    t: &t,
-                    v: col(&|r| &r.command, j),
-                    dashed: false,
-                })
-                .collect();
-            let mut shades = Vec::new();
-            let mut i = 0;
-            while i < rows.len() {
-                let p = rows[i].phase;
-                let mut j = i;
-                while j + 1 < rows.len() && rows[j + 1].phase == p {
-                    j += 1;
-                }
-                let label = match p {
-                    0 => Some("explore"),
-                    2 => Some("safe (stale state)"),
-                    _ => None,
-                };
-                if let Some(l) = label {
-                    // to the start of the next phase, so adjacent phases touch
-                    let end = t.get(j + 1).copied().unwrap_or(t[j]);
-                    shades.push(Shade {
-                        t0: t[i],
-                        t1: end,
-                        label: l.into(),
-                    });
-                }
-                i = j + 1;
-            }
-            let y_axis = format!("output / reference: {}", axis(&y_names, "y"));
-            let u_axis = format!("command: {}", axis(&u_names, "u"));
-            crate::plot::panels_figure_marked(
-                path,
-                title,
-                &[
-                    Panel {
-                        y_label: &y_axis,
-                        series: out_series,
-                    },
-                    Panel {
-                        y_label: &u_axis,
-                        series: in_series,
-                    },
-                ],
-                &shades,
-                &model_times,
-                "model accepted",
-            )?;
-            return Ok(FigureReport {
-                status_samples: rows.len(),
-                state_samples: 0,
-                models: model_times.len(),
-                duration_s: t.last().copied().unwrap_or(0.0) - t[0],
-            });
+            return status_figure(&marks, &names, &t, &rows);
         }
     }
+    plant_figure(bag, &clock, &marks, &names)
+}
 
-    // a plant-side (or foreign) bag: states and commands
-    let arr = "std_msgs/msg/Float64MultiArray";
-    let read = |suffix: &str| -> (Vec<f64>, Vec<Vec<f64>>) {
-        let mut t = Vec::new();
-        let mut v = Vec::new();
-        if let Ok(ch) = bag.find(arr, suffix) {
-            for m in bag.on(ch) {
-                if let Ok(a) = bag.decode::<Float64MultiArray>(m) {
-                    t.push(secs(m.log_time));
-                    v.push(a.data);
-                }
+/// Where the figure goes and the model lines it carries.
+struct Marks<'a> {
+    path: &'a Path,
+    title: &'a str,
+    model_times: &'a [f64],
+}
+
+impl Marks<'_> {
+    fn draw(&self, panels: &[Panel], shades: &[Shade]) -> Result<(), PlotError> {
+        let (path, title) = (self.path, self.title);
+        crate::plot::panels_figure_marked(
+            path,
+            title,
+            panels,
+            shades,
+            self.model_times,
+            "model accepted",
+        )
+    }
+}
+
+/// The explore and safe phases of the status rows as shaded spans; each reaches the start of
+/// the next phase, so adjacent phases touch.
+fn phase_shades(t: &[f64], rows: &[ControllerStatus]) -> Vec<Shade> {
+    let mut shades = Vec::new();
+    let mut i = 0;
+    while i < rows.len() {
+        let p = rows[i].phase;
+        let mut j = i;
+        while j + 1 < rows.len() && rows[j + 1].phase == p {
+            j += 1;
+        }
+        let label = match p {
+            0 => Some("explore"),
+            2 => Some("safe (stale state)"),
+            _ => None,
+        };
+        if let Some(l) = label {
+            let end = t.get(j + 1).copied().unwrap_or(t[j]);
+            shades.push(Shade {
+                t0: t[i],
+                t1: end,
+                label: l.into(),
+            });
+        }
+        i = j + 1;
+    }
+    shades
+}
+
+/// A controller's bag: outputs against the reference, and the commands, from `status`.
+fn status_figure(
+    marks: &Marks,
+    names: &Names,
+    t: &[f64],
+    rows: &[ControllerStatus],
+) -> Result<FigureReport, FigureError> {
+    let k = rows.iter().map(|r| r.output.len()).max().unwrap_or(0);
+    let mm = rows.iter().map(|r| r.command.len()).max().unwrap_or(0);
+    let y_names = labels(&names.outputs, &names.output_units, k, "y");
+    let u_names = labels(&names.inputs, &names.input_units, mm, "u");
+    let col = |f: &dyn Fn(&ControllerStatus) -> &Vec<f64>, i: usize| -> Vec<f64> {
+        rows.iter()
+            .map(|r| f(r).get(i).copied().unwrap_or(f64::NAN))
+            .collect()
+    };
+    let mut out_series = Vec::new();
+    for (i, name) in y_names.iter().enumerate() {
+        out_series.push(Series {
+            label: format!("y: {name}"),
+            t,
+            v: col(&|r| &r.output, i),
+            dashed: false,
+        });
+        out_series.push(Series {
+            label: format!("r: {name}"),
+            t,
+            v: col(&|r| &r.setpoint, i),
+            dashed: true,
+        });
+    }
+    let in_series: Vec<Series> = u_names
+        .iter()
+        .enumerate()
+        .map(|(j, name)| Series {
+            label: name.clone(),
+            t,
+            v: col(&|r| &r.command, j),
+            dashed: false,
+        })
+        .collect();
+    let y_axis = format!("output / reference: {}", axis(&y_names, "y"));
+    let u_axis = format!("command: {}", axis(&u_names, "u"));
+    let panels = [
+        Panel {
+            y_label: &y_axis,
+            series: out_series,
+        },
+        Panel {
+            y_label: &u_axis,
+            series: in_series,
+        },
+    ];
+    marks.draw(&panels, &phase_shades(t, rows))?;
+    Ok(FigureReport {
+        status_samples: rows.len(),
+        state_samples: 0,
+        models: marks.model_times.len(),
+        duration_s: t.last().copied().unwrap_or(0.0) - t[0],
+    })
+}
+
+/// The times and values of a `Float64MultiArray` channel named `.../suffix` (none: empty).
+fn arrays(bag: &Bag, clock: &Clock, suffix: &str) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let mut t = Vec::new();
+    let mut v = Vec::new();
+    if let Ok(ch) = bag.find("std_msgs/msg/Float64MultiArray", suffix) {
+        for m in bag.on(ch) {
+            if let Ok(a) = bag.decode::<Float64MultiArray>(m) {
+                t.push(clock.secs(m.log_time));
+                v.push(a.data);
             }
         }
-        (t, v)
-    };
-    let (ts, xs) = read("state");
-    let (tu, us) = read("command");
+    }
+    (t, v)
+}
+
+/// One series per component of `rows` (NaN where a row is short).
+fn component_series<'a>(names: &[String], t: &'a [f64], rows: &[Vec<f64>]) -> Vec<Series<'a>> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| Series {
+            label: name.clone(),
+            t,
+            v: rows
+                .iter()
+                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+            dashed: false,
+        })
+        .collect()
+}
+
+/// A plant-side (or foreign) bag: states and commands.
+fn plant_figure(
+    bag: &Bag,
+    clock: &Clock,
+    marks: &Marks,
+    names: &Names,
+) -> Result<FigureReport, FigureError> {
+    let (ts, xs) = arrays(bag, clock, "state");
+    let (tu, us) = arrays(bag, clock, "command");
     if ts.is_empty() && tu.is_empty() {
         return Err(FigureError::Empty(bag.path.clone()));
     }
     let n = xs.iter().map(Vec::len).max().unwrap_or(0);
     let mm = us.iter().map(Vec::len).max().unwrap_or(0);
-    let x_names = labels(&states, &state_units, n, "x");
-    let u_names = labels(&inputs, &input_units, mm, "u");
-    let comp = |rows: &[Vec<f64>], i: usize| -> Vec<f64> {
-        rows.iter()
-            .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
-            .collect()
-    };
-    let x_series = x_names
-        .iter()
-        .enumerate()
-        .map(|(i, name)| Series {
-            label: name.clone(),
-            t: &ts,
-            v: comp(&xs, i),
-            dashed: false,
-        })
-        .collect();
-    let u_series = u_names
-        .iter()
-        .enumerate()
-        .map(|(j, name)| Series {
-            label: name.clone(),
-            t: &tu,
-            v: comp(&us, j),
-            dashed: false,
-        })
-        .collect();
+    let x_names = labels(&names.states, &names.state_units, n, "x");
+    let u_names = labels(&names.inputs, &names.input_units, mm, "u");
     let x_axis = format!("state: {}", axis(&x_names, "x"));
     let u_axis = format!("command: {}", axis(&u_names, "u"));
-    crate::plot::panels_figure_marked(
-        path,
-        title,
-        &[
-            Panel {
-                y_label: &x_axis,
-                series: x_series,
-            },
-            Panel {
-                y_label: &u_axis,
-                series: u_series,
-            },
-        ],
-        &[],
-        &model_times,
-        "model accepted",
-    )?;
+    let panels = [
+        Panel {
+            y_label: &x_axis,
+            series: component_series(&x_names, &ts, &xs),
+        },
+        Panel {
+            y_label: &u_axis,
+            series: component_series(&u_names, &tu, &us),
+        },
+    ];
+    marks.draw(&panels, &[])?;
     let end = ts.last().or(tu.last()).copied().unwrap_or(0.0);
     Ok(FigureReport {
         status_samples: 0,
         state_samples: xs.len(),
-        models: model_times.len(),
+        models: marks.model_times.len(),
         duration_s: end,
     })
 }
