@@ -321,6 +321,8 @@ pub(crate) fn mk_neg(a: Ast) -> Ast {
     }
 }
 
+/// `a op b`, simplified: constants folded, identities applied, negations moved out (one rule
+/// set per operator below).
 pub(crate) fn mk_bin(op: BinOp, a: Ast, b: Ast) -> Ast {
     if let (Some(x), Some(y)) = (as_num(&a), as_num(&b)) {
         if let Some(c) = fold(op.apply(x, y)) {
@@ -328,113 +330,123 @@ pub(crate) fn mk_bin(op: BinOp, a: Ast, b: Ast) -> Ast {
         }
     }
     match op {
-        BinOp::Add => {
-            if is_num(&a, 0.0) {
-                return b;
-            }
-            if is_num(&b, 0.0) {
-                return a;
-            }
-            if let Ast::Neg(nb) = b {
-                return mk_bin(BinOp::Sub, a, *nb);
-            }
-            if let Ast::Num(v) = b {
-                if v < 0.0 {
-                    return mk_bin(BinOp::Sub, a, Ast::Num(-v));
-                }
-            }
-            if let Ast::Neg(na) = a {
-                return mk_bin(BinOp::Sub, b, *na);
-            }
-            bin(op, a, b)
-        }
-        BinOp::Sub => {
-            if is_num(&b, 0.0) {
-                return a;
-            }
-            if is_num(&a, 0.0) {
-                return mk_neg(b);
-            }
-            if a == b {
-                return num(0.0);
-            }
-            if let Ast::Neg(nb) = b {
-                return mk_bin(BinOp::Add, a, *nb);
-            }
-            if let Ast::Num(v) = b {
-                if v < 0.0 {
-                    return mk_bin(BinOp::Add, a, Ast::Num(-v));
-                }
-            }
-            bin(op, a, b)
-        }
-        BinOp::Mul => {
-            if is_num(&a, 0.0) || is_num(&b, 0.0) {
-                return num(0.0);
-            }
-            if is_num(&a, 1.0) {
-                return b;
-            }
-            if is_num(&b, 1.0) {
-                return a;
-            }
-            if is_num(&a, -1.0) {
-                return mk_neg(b);
-            }
-            if is_num(&b, -1.0) {
-                return mk_neg(a);
-            }
-            // constants to the left (multiplication is commutative in IEEE arithmetic)
-            if as_num(&b).is_some() && as_num(&a).is_none() {
-                return mk_bin(BinOp::Mul, b, a);
-            }
-            if let Some(c) = as_num(&a) {
-                // c1 * (c2 * x) = (c1*c2) * x
-                if let Ast::Bin(BinOp::Mul, l, r) = &b {
-                    if let Some(c2) = as_num(l) {
-                        if let Some(c12) = fold(c * c2) {
-                            return mk_bin(BinOp::Mul, c12, (**r).clone());
-                        }
-                    }
-                }
-                if let Ast::Neg(nb) = b {
-                    return mk_bin(BinOp::Mul, num(-c), *nb);
-                }
-            }
-            match (a, b) {
-                (Ast::Neg(na), Ast::Neg(nb)) => mk_bin(BinOp::Mul, *na, *nb),
-                (Ast::Neg(na), b) => mk_neg(mk_bin(BinOp::Mul, *na, b)),
-                (a, Ast::Neg(nb)) => mk_neg(mk_bin(BinOp::Mul, a, *nb)),
-                (a, b) => bin(op, a, b),
-            }
-        }
-        BinOp::Div => {
-            if is_num(&a, 0.0) {
-                return num(0.0);
-            }
-            if is_num(&b, 1.0) {
-                return a;
-            }
-            if is_num(&b, -1.0) {
-                return mk_neg(a);
-            }
-            match (a, b) {
-                (Ast::Neg(na), b) => mk_neg(mk_bin(BinOp::Div, *na, b)),
-                (a, b) => bin(op, a, b),
-            }
-        }
-        BinOp::Pow => {
-            if is_num(&b, 1.0) {
-                return a;
-            }
-            if is_num(&b, 0.0) || is_num(&a, 1.0) {
-                return num(1.0);
-            }
-            // (x^c1)^c2 = x^(c1*c2) is only valid for integer c1 or x >= 0: not done.
-            bin(op, a, b)
-        }
+        BinOp::Add => mk_add(a, b),
+        BinOp::Sub => mk_sub(a, b),
+        BinOp::Mul => mk_mul(a, b),
+        BinOp::Div => mk_div(a, b),
+        BinOp::Pow => mk_pow(a, b),
         BinOp::Lt | BinOp::Le | BinOp::Gt | BinOp::Ge => bin(op, a, b),
     }
+}
+
+fn mk_add(a: Ast, b: Ast) -> Ast {
+    if is_num(&a, 0.0) {
+        return b;
+    }
+    if is_num(&b, 0.0) {
+        return a;
+    }
+    if let Ast::Neg(nb) = b {
+        return mk_bin(BinOp::Sub, a, *nb);
+    }
+    if let Ast::Num(v) = b {
+        if v < 0.0 {
+            return mk_bin(BinOp::Sub, a, Ast::Num(-v));
+        }
+    }
+    if let Ast::Neg(na) = a {
+        return mk_bin(BinOp::Sub, b, *na);
+    }
+    bin(BinOp::Add, a, b)
+}
+
+fn mk_sub(a: Ast, b: Ast) -> Ast {
+    if is_num(&b, 0.0) {
+        return a;
+    }
+    if is_num(&a, 0.0) {
+        return mk_neg(b);
+    }
+    if a == b {
+        return num(0.0);
+    }
+    if let Ast::Neg(nb) = b {
+        return mk_bin(BinOp::Add, a, *nb);
+    }
+    if let Ast::Num(v) = b {
+        if v < 0.0 {
+            return mk_bin(BinOp::Add, a, Ast::Num(-v));
+        }
+    }
+    bin(BinOp::Sub, a, b)
+}
+
+fn mk_mul(a: Ast, b: Ast) -> Ast {
+    if is_num(&a, 0.0) || is_num(&b, 0.0) {
+        return num(0.0);
+    }
+    if is_num(&a, 1.0) {
+        return b;
+    }
+    if is_num(&b, 1.0) {
+        return a;
+    }
+    if is_num(&a, -1.0) {
+        return mk_neg(b);
+    }
+    if is_num(&b, -1.0) {
+        return mk_neg(a);
+    }
+    // constants to the left (multiplication is commutative in IEEE arithmetic)
+    if as_num(&b).is_some() && as_num(&a).is_none() {
+        return mk_bin(BinOp::Mul, b, a);
+    }
+    if let Some(c) = as_num(&a) {
+        // c1 * (c2 * x) = (c1*c2) * x
+        if let Ast::Bin(BinOp::Mul, l, r) = &b {
+            if let Some(c2) = as_num(l) {
+                if let Some(c12) = fold(c * c2) {
+                    return mk_bin(BinOp::Mul, c12, (**r).clone());
+                }
+            }
+        }
+        if let Ast::Neg(nb) = b {
+            return mk_bin(BinOp::Mul, num(-c), *nb);
+        }
+    }
+    match (a, b) {
+        (Ast::Neg(na), Ast::Neg(nb)) => mk_bin(BinOp::Mul, *na, *nb),
+        (Ast::Neg(na), b) => mk_neg(mk_bin(BinOp::Mul, *na, b)),
+        (a, Ast::Neg(nb)) => mk_neg(mk_bin(BinOp::Mul, a, *nb)),
+        (a, b) => bin(BinOp::Mul, a, b),
+    }
+}
+
+fn mk_div(a: Ast, b: Ast) -> Ast {
+    if is_num(&a, 0.0) {
+        return num(0.0);
+    }
+    if is_num(&b, 1.0) {
+        return a;
+    }
+    if is_num(&b, -1.0) {
+        return mk_neg(a);
+    }
+    match (a, b) {
+        (Ast::Neg(na), b) => mk_neg(mk_bin(BinOp::Div, *na, b)),
+        (a, b) => bin(BinOp::Div, a, b),
+    }
+}
+
+fn mk_pow(a: Ast, b: Ast) -> Ast {
+    if is_num(&b, 1.0) {
+        return a;
+    }
+    if is_num(&b, 0.0) || is_num(&a, 1.0) {
+        return num(1.0);
+    }
+    // (x^c1)^c2 = x^(c1*c2) is only valid for integer c1 or x >= 0: not done.
+    bin(BinOp::Pow, a, b)
 }
 
 fn bin(op: BinOp, a: Ast, b: Ast) -> Ast {
