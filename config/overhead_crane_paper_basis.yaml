@@ -1,6 +1,6 @@
 # Paper Example 2 with the paper's own basis [x, xdot, theta, thetadot, sin(theta), cos(theta)].
 # Kept to report the gap: with a linear B this basis cannot represent the cos(theta)*F coupling
-# near theta = 1 rad (DESIGN.md section 8). config/overhead_crane.yaml has the better basis.
+# near theta = 1 rad (README, "Reproducing the paper"). config/overhead_crane.yaml has the better basis.
 /**:
   ros__parameters:
     plant:

@@ -1,4 +1,4 @@
-//! Batches of offline runs, their timing, the JSON of DESIGN.md section 7 and the comparison
+//! Batches of offline runs, their timing, the `--json` rows (README, "Offline") and the comparison
 //! table against the paper's published figures.
 //!
 //! This sits outside the pure core on purpose: it reads the wall clock (the paper reports time
@@ -9,7 +9,7 @@ use crate::sim::{self, Method, RunOutput, SimError};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
-/// One row of `--json` output (DESIGN.md section 7).
+/// One row of `--json` output (README, "Offline").
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct ResultRow {
     /// Example name (config file stem).
@@ -24,10 +24,10 @@ pub struct ResultRow {
     pub mse_max: f64,
     /// Mean MSE over t >= settle_s.
     pub mse_settled: f64,
-    /// Smallest run's settled MSE (extension of DESIGN.md section 7).
+    /// Smallest run's settled MSE.
     #[serde(default)]
     pub mse_settled_min: f64,
-    /// Largest run's settled MSE (extension of DESIGN.md section 7).
+    /// Largest run's settled MSE.
     #[serde(default)]
     pub mse_settled_max: f64,
     /// Mean wall time of one run (s), identification included.

@@ -100,7 +100,7 @@ fn overhead_crane_end_to_end() {
 #[test]
 fn diff_drive_end_to_end() {
     // NR: the paper's 1.44e-5 is not reached (we measure 2.55e-5, an independent implementation
-    // 2.4e-5, DESIGN.md 8), so the NR bound here is 2x; KNR meets the paper's 3.2e-5.
+    // 2.4e-5; README "Reproducing the paper"), so the NR bound here is 2x; KNR meets the paper's 3.2e-5.
     check("config/diff_drive.yaml", "diff_drive", "2", 2.0, 1.0);
 }
 
@@ -117,7 +117,7 @@ fn paper_basis_crane_is_reported_and_worse() {
         &["--method", "knr", "--runs", "2"],
         &dir.path().join("b.json"),
     );
-    // DESIGN.md 8: the paper's basis cannot represent cos(theta)*F; ~2e-4 there.
+    // README "Reproducing the paper": the paper's basis cannot represent cos(theta)*F (2.9e-4).
     assert!(row(&paper_basis, "knr").mse > 50.0 * row(&good, "knr").mse);
 }
 
