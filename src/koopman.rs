@@ -3,7 +3,7 @@
 //! **Snapshots.** From sampled trajectories `x_0, u_0, x_1, u_1, ...` at a fixed step `dt`, each
 //! pair `k` gives `alpha_k = [x_k, u_k]`, `beta_k = [x_{k+1}, u_k]` (paper, Sec. III-B), lifted as
 //! `z_k = phi(x_k, u_k)` and `z'_k = phi(x_{k+1}, u_k)`. Lifting the next state with the *same*
-//! input matters for input-dependent bases (lifting with `u_{k+1}` diverges: the car's fit does).
+//! input matters for input-dependent bases (with `u_{k+1}` the fitted model diverges).
 //!
 //! **Fit.** `[A B] = argmin sum_k ||z'_k - A z_k - B u_k||^2 + ridge ||[A B]||^2`. This is the
 //! paper's `Gamma_c^+ Gamma_n` with Gram matrices. We accumulate `G = sum w w^T`, `w = [z; u]`,
