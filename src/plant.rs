@@ -35,6 +35,62 @@ fn names(v: &[&str]) -> Vec<String> {
     v.iter().map(|s| s.to_string()).collect()
 }
 
+/// One parameter of a built-in plant (`plant.params.<name>` in the config).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantParam {
+    /// Name in `plant.params`.
+    pub name: &'static str,
+    /// Default value.
+    pub default: f64,
+    /// Unit (empty: dimensionless).
+    pub unit: &'static str,
+    /// What it is.
+    pub doc: &'static str,
+}
+
+/// What the config and the tools know about a built-in plant: its `plant.model` name, state and
+/// input names with units, and parameters with defaults. Written once, here, beside the
+/// dynamics; the config, the ROS parameters, the README reference and the recordings' units read
+/// it from [`BUILTINS`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BuiltinPlant {
+    /// The `plant.model` name.
+    pub name: &'static str,
+    /// State names in order.
+    pub states: &'static [&'static str],
+    /// State units, one per state.
+    pub state_units: &'static [&'static str],
+    /// Input names in order.
+    pub inputs: &'static [&'static str],
+    /// Input units, one per input.
+    pub input_units: &'static [&'static str],
+    /// Parameters, in the order of the plant's constructor.
+    pub params: &'static [PlantParam],
+}
+
+impl BuiltinPlant {
+    /// State names as owned strings.
+    pub fn state_names(&self) -> Vec<String> {
+        names(self.states)
+    }
+    /// Input names as owned strings.
+    pub fn input_names(&self) -> Vec<String> {
+        names(self.inputs)
+    }
+    /// Default value of parameter `i`.
+    fn default_param(&self, i: usize) -> f64 {
+        self.params[i].default
+    }
+}
+
+/// The built-in plants.
+pub const BUILTINS: &[&BuiltinPlant] = &[&VanDerPol::SPEC, &OverheadCrane::SPEC, &DiffDrive::SPEC];
+
+/// The built-in plant called `name`.
+pub fn builtin(name: &str) -> Option<&'static BuiltinPlant> {
+    BUILTINS.iter().copied().find(|b| b.name == name)
+}
+
 /// Van der Pol oscillator with input on the velocity: `x1' = x2`,
 /// `x2' = -x1 + mu (1 - x1^2) x2 + u1` (paper Example 1 has mu = 1).
 #[derive(Clone, Debug)]
@@ -46,19 +102,34 @@ pub struct VanDerPol {
 }
 
 impl VanDerPol {
+    /// Names, units and parameters.
+    pub const SPEC: BuiltinPlant = BuiltinPlant {
+        name: "van_der_pol",
+        states: &["x1", "x2"],
+        state_units: &["", ""],
+        inputs: &["u1"],
+        input_units: &[""],
+        params: &[PlantParam {
+            name: "mu",
+            default: 1.0,
+            unit: "",
+            doc: "Van der Pol damping mu",
+        }],
+    };
+
     /// New oscillator with parameter `mu`.
     pub fn new(mu: f64) -> Self {
         Self {
             mu,
-            states: names(&["x1", "x2"]),
-            inputs: names(&["u1"]),
+            states: Self::SPEC.state_names(),
+            inputs: Self::SPEC.input_names(),
         }
     }
 }
 
 impl Default for VanDerPol {
     fn default() -> Self {
-        Self::new(1.0)
+        Self::new(Self::SPEC.default_param(0))
     }
 }
 
@@ -104,6 +175,41 @@ pub struct OverheadCrane {
 }
 
 impl OverheadCrane {
+    /// Names, units and parameters.
+    pub const SPEC: BuiltinPlant = BuiltinPlant {
+        name: "overhead_crane",
+        states: &["x", "xdot", "theta", "thetadot"],
+        state_units: &["m", "m/s", "rad", "rad/s"],
+        inputs: &["F"],
+        input_units: &["N"],
+        params: &[
+            PlantParam {
+                name: "M",
+                default: 6.5,
+                unit: "kg",
+                doc: "crane trolley mass M",
+            },
+            PlantParam {
+                name: "m",
+                default: 0.5,
+                unit: "kg",
+                doc: "crane load mass m",
+            },
+            PlantParam {
+                name: "l",
+                default: 0.75,
+                unit: "m",
+                doc: "crane rope length l",
+            },
+            PlantParam {
+                name: "g",
+                default: 9.81,
+                unit: "m/s^2",
+                doc: "gravity g",
+            },
+        ],
+    };
+
     /// New crane with the given parameters.
     pub fn new(big_m: f64, m: f64, l: f64, g: f64) -> Self {
         Self {
@@ -111,15 +217,16 @@ impl OverheadCrane {
             m,
             l,
             g,
-            states: names(&["x", "xdot", "theta", "thetadot"]),
-            inputs: names(&["F"]),
+            states: Self::SPEC.state_names(),
+            inputs: Self::SPEC.input_names(),
         }
     }
 }
 
 impl Default for OverheadCrane {
     fn default() -> Self {
-        Self::new(6.5, 0.5, 0.75, 9.81)
+        let p = |i| Self::SPEC.default_param(i);
+        Self::new(p(0), p(1), p(2), p(3))
     }
 }
 
@@ -181,20 +288,43 @@ pub struct DiffDrive {
 }
 
 impl DiffDrive {
+    /// Names, units and parameters.
+    pub const SPEC: BuiltinPlant = BuiltinPlant {
+        name: "diff_drive",
+        states: &["x", "y", "theta"],
+        state_units: &["m", "m", "rad"],
+        inputs: &["wL", "wR"],
+        input_units: &["rad/s", "rad/s"],
+        params: &[
+            PlantParam {
+                name: "rho",
+                default: 0.1,
+                unit: "m",
+                doc: "car wheel radius rho",
+            },
+            PlantParam {
+                name: "D",
+                default: 0.4,
+                unit: "m",
+                doc: "car track width D",
+            },
+        ],
+    };
+
     /// New car.
     pub fn new(rho: f64, d: f64) -> Self {
         Self {
             rho,
             d,
-            states: names(&["x", "y", "theta"]),
-            inputs: names(&["wL", "wR"]),
+            states: Self::SPEC.state_names(),
+            inputs: Self::SPEC.input_names(),
         }
     }
 }
 
 impl Default for DiffDrive {
     fn default() -> Self {
-        Self::new(0.1, 0.4)
+        Self::new(Self::SPEC.default_param(0), Self::SPEC.default_param(1))
     }
 }
 
@@ -410,12 +540,7 @@ pub fn finite_difference_jacobians(
 /// Units of the states and inputs of a built-in plant model (for figure labels): `(states,
 /// inputs)`, empty strings for dimensionless ones. `None` for `ode` and unknown names.
 pub fn builtin_units(model: &str) -> Option<(&'static [&'static str], &'static [&'static str])> {
-    match model {
-        "van_der_pol" => Some((&["", ""], &[""])),
-        "overhead_crane" => Some((&["m", "m/s", "rad", "rad/s"], &["N"])),
-        "diff_drive" => Some((&["m", "m", "rad"], &["rad/s", "rad/s"])),
-        _ => None,
-    }
+    builtin(model).map(|b| (b.state_units, b.input_units))
 }
 
 #[cfg(test)]

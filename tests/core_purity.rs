@@ -1,5 +1,6 @@
 //! The numeric core must stay pure: no ROS / async runtime, no clocks, no printing, no file or
-//! network I/O. Only `config.rs` may read its file, and only via `std::fs::read_to_string`.
+//! network I/O. Only `config/layers.rs` (`Config::load`) may read its file, and only via
+//! `std::fs::read_to_string`.
 
 use std::path::{Path, PathBuf};
 
@@ -17,6 +18,10 @@ const CORE: &[&str] = &[
     "stats",
 ];
 
+/// Files of core modules compiled only for tests (`#[cfg(test)] mod ...;`), not scanned: the
+/// README check reads and regenerates README.md.
+const TEST_ONLY: &[&str] = &["config/readme.rs"];
+
 /// Substrings no (non-comment) line of the core may contain.
 const FORBIDDEN: &[&str] = &[
     "tokio",
@@ -30,7 +35,7 @@ const FORBIDDEN: &[&str] = &[
     "std::net",
 ];
 
-/// The single allowed use, in `config.rs` only (`Config::load`).
+/// The single allowed use, in `config/layers.rs` only (`Config::load`).
 const CONFIG_ALLOWED: &str = "std::fs::read_to_string";
 
 /// The offences on one line (comments after `//` ignored).
@@ -109,7 +114,10 @@ fn core_modules_are_pure() {
     let mut scanned = 0;
     for name in CORE {
         for path in module_files(&src, name) {
-            let is_config = path == src.join("config.rs");
+            if TEST_ONLY.iter().any(|t| path == src.join(t)) {
+                continue;
+            }
+            let is_config = path == src.join("config/layers.rs");
             let text = std::fs::read_to_string(&path)
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             scanned += 1;
@@ -159,7 +167,7 @@ fn the_scanner_itself() {
     .is_empty());
     assert!(offences("let x = 1; // std::fs would be bad", false).is_empty());
     assert!(offences("use std::time::Duration;", false).is_empty());
-    // read_to_string: allowed in config.rs only, and nothing else from std::fs
+    // read_to_string: allowed in config/layers.rs only, and nothing else from std::fs
     assert!(offences("let s = std::fs::read_to_string(path)?;", true).is_empty());
     assert!(offences("let s = std::fs::read_to_string(path)?;", false).contains(&"std::fs"));
     assert!(offences("std::fs::write(path, s)?;", true).contains(&"std::fs"));

@@ -3,9 +3,11 @@
 //! `ros2 param list/get/describe/set/dump` work.
 //!
 //! ros2-client's own parameter server describes a parameter by its value only; ours adds the
-//! description, the unit, the range and `read_only`. A set request is validated by running the
-//! whole config validation on the candidate (so the reasons are the config's own); structural
-//! parameters (rates, dimensions, basis, plant, exploration) are read-only at runtime.
+//! description, the unit, the range and `read_only`, all from the config's parameter table
+//! (`crate::config::table`), which also says which parameters may change at runtime. A set
+//! request is validated by running the whole config validation on the candidate (so the reasons
+//! are the config's own); structural parameters (rates, dimensions, basis, plant, exploration)
+//! are read-only at runtime.
 //!
 //! Every accepted change is published on `/parameter_events` (`rcl_interfaces/msg/
 //! ParameterEvent`), as rclcpp does, so `ros2 topic echo /parameter_events`, rqt_reconfigure and
@@ -13,148 +15,11 @@
 //! `set_parameters`, one for all of them for `set_parameters_atomically`, none for a refused
 //! set. The declared parameters are announced once (`new_parameters`) when the node starts.
 
-use crate::config::{Config, ConfigError};
+use crate::config::table::{descriptor, is_runtime, NumRange};
+use crate::config::{set_path, Config, ConfigError};
 use ros2_client::parameters::raw;
 use serde_yaml_ng::{Mapping, Value};
 use std::path::Path;
-
-/// Parameters that can change while the node runs (the rest are read-only).
-const RUNTIME: &[&str] = &[
-    "controller.alpha",
-    "controller.damping",
-    "controller.u_min",
-    "controller.u_max",
-    "controller.state_timeout_s",
-    "controller.safe_command",
-    "controller.status_decimation",
-    "controller.delay_compensation",
-    "koopman.refit_period_s",
-    "koopman.ridge",
-    "koopman.validation_s",
-    "koopman.gate_max_condition",
-    "koopman.gate_margin",
-    "koopman.save_path",
-];
-
-/// (name, description, float range) of documented parameters; others get a generic text.
-fn describe_text(name: &str) -> (&'static str, Option<(f64, f64)>) {
-    match name {
-        "controller.alpha" => ("NR speed-up gain alpha (1/s), > 0", Some((1e-9, 1e6))),
-        "controller.rate_hz" => (
-            "tick rate (Hz); also the model's sampling step",
-            Some((1e-3, 1e5)),
-        ),
-        "controller.horizon_s" => ("look-ahead T of the NR predictor (s)", Some((1e-6, 1e3))),
-        "controller.damping" => (
-            "relative damping of the least-squares inverse",
-            Some((1e-12, 1e3)),
-        ),
-        "controller.u_min" => ("lower input bound per input (input units)", None),
-        "controller.u_max" => ("upper input bound per input (input units)", None),
-        "controller.state_timeout_s" => {
-            ("a state older than this is stale (s)", Some((1e-6, 3600.0)))
-        }
-        "controller.safe_command" => ("command while the state is stale: zero | hold", None),
-        "controller.trigger" => ("what starts a tick: timer | state", None),
-        "controller.outputs" => ("output expressions y = h(x)", None),
-        "controller.reference" => ("reference expressions of t (s since tracking began)", None),
-        "controller.settle_s" => ("excluded from the settled MSE (s)", Some((0.0, 1e6))),
-        "controller.status_decimation" => ("publish status every N ticks", None),
-        "controller.delay_compensation" => {
-            ("move the state forward by its age before the NR step", None)
-        }
-        "koopman.basis" => ("lifting functions; the first n are the states", None),
-        "koopman.ridge" => (
-            "ridge weight on unit-RMS regressors (dimensionless)",
-            Some((0.0, 1e6)),
-        ),
-        "koopman.window_s" => ("rolling data window (s)", Some((1e-3, 1e6))),
-        "koopman.refit_period_s" => ("re-identification period (s)", Some((1e-3, 1e6))),
-        "koopman.validation_s" => (
-            "newest seconds held out to validate a refit (s)",
-            Some((1e-3, 1e6)),
-        ),
-        "koopman.gate_max_condition" => {
-            ("largest accepted Gram condition number", Some((1.0, 1e300)))
-        }
-        "koopman.gate_margin" => (
-            "accept a refit if its held-out error <= margin x current",
-            Some((1e-9, 1e9)),
-        ),
-        "koopman.explore_mode" => ("exploration: free | trials", None),
-        "koopman.explore_s" => ("free exploration time (s)", Some((0.0, 1e6))),
-        "plant.model" => ("van_der_pol | overhead_crane | diff_drive | ode", None),
-        "plant.rate_hz" => (
-            "plant node publish / integration rate (Hz)",
-            Some((1e-3, 1e5)),
-        ),
-        "plant.params.mu" => ("Van der Pol damping mu", Some((1e-12, 1e6))),
-        "plant.params.M" => ("crane trolley mass M (kg)", Some((1e-12, 1e9))),
-        "plant.params.m" => ("crane load mass m (kg)", Some((1e-12, 1e9))),
-        "plant.params.l" => ("crane rope length l (m)", Some((1e-12, 1e6))),
-        "plant.params.g" => ("gravity g (m/s^2)", Some((1e-12, 1e3))),
-        "plant.params.rho" => ("car wheel radius rho (m)", Some((1e-12, 1e3))),
-        "plant.params.D" => ("car track width D (m)", Some((1e-12, 1e3))),
-        "plant.states" => ("state names (ode plants)", None),
-        "plant.inputs" => ("input names (ode plants)", None),
-        "plant.dynamics" => (
-            "dx_i/dt expressions of states and inputs (ode plants)",
-            None,
-        ),
-        "plant.initial_state" => ("initial state, n values (state units)", None),
-        "plant.substeps" => ("RK4 sub-steps per plant period", None),
-        "plant.noise_std" => (
-            "std of Gaussian measurement noise per state (state units)",
-            None,
-        ),
-        "plant.noise_seed" => ("seed of the measurement noise", None),
-        "controller.nr_derivative" => (
-            "dg/du of the model-based NR baseline: finite_difference | sensitivity",
-            None,
-        ),
-        "controller.rt_priority" => (
-            "SCHED_FIFO priority of ticker and loop threads, 0 = off",
-            None,
-        ),
-        "controller.reset_service" => {
-            ("the plant's reset service, relative to the namespace", None)
-        }
-        "controller.service_mapping" => ("DDS service mapping: enhanced | cyclone | basic", None),
-        "koopman.variant" => ("horizon maps: discrete (A^M) | continuous (logm)", None),
-        "koopman.explore_u_min" => ("lower input bound of the excitation (input units)", None),
-        "koopman.explore_u_max" => ("upper input bound of the excitation (input units)", None),
-        "koopman.trials" => ("trials of the paper's protocol (trials exploration)", None),
-        "koopman.trial_s" => ("length of one trial (s)", Some((1e-6, 1e6))),
-        "koopman.trial_x_min" => ("lower corner of the box of trial initial states", None),
-        "koopman.trial_x_max" => ("upper corner of the box of trial initial states", None),
-        "koopman.explore_hold_min_s" => (
-            "shortest hold of a free-exploration input step (s)",
-            Some((1e-6, 1e6)),
-        ),
-        "koopman.explore_hold_max_s" => (
-            "longest hold of a free-exploration input step (s)",
-            Some((1e-6, 1e6)),
-        ),
-        "koopman.keep_explore_data" => {
-            ("refits train on the exploration data plus the window", None)
-        }
-        "koopman.save_path" => ("file that ~/save_model writes (YAML)", None),
-        "koopman.fit_inline" => (
-            "fit inside the tick (deterministic lockstep runs only)",
-            None,
-        ),
-        "koopman.seed" => ("seed of the online excitation and trial states", None),
-        "sim.tf_s" => ("offline run length (knr sim) (s)", Some((1e-6, 1e9))),
-        "sim.runs" => ("offline runs (knr sim)", None),
-        "sim.seed" => ("offline base seed (knr sim)", None),
-        "use_sim_time" => ("run on the time of /clock (rosgraph_msgs/Clock)", None),
-        n if n.starts_with("qos.") => (
-            "QoS override of a topic: reliability, durability, depth",
-            None,
-        ),
-        _ => ("a knr setting (see the README's configuration table)", None),
-    }
-}
 
 /// A parameter value as ROS sees it.
 pub fn to_value(v: &Value) -> raw::ParameterValue {
@@ -251,25 +116,12 @@ fn leaves(m: &Mapping, prefix: &str, out: &mut Vec<(String, Value)>) {
     }
 }
 
-fn set_path(m: &mut Mapping, name: &str, v: Value) {
-    match name.split_once('.') {
-        None => {
-            m.insert(Value::String(name.into()), v);
-        }
-        Some((head, rest)) => {
-            let entry = m
-                .entry(Value::String(head.into()))
-                .or_insert_with(|| Value::Mapping(Mapping::new()));
-            if let Value::Mapping(inner) = entry {
-                set_path(inner, rest, v);
-            }
-        }
-    }
-}
-
 /// The parameter store of one node.
 pub struct Params {
-    runtime: &'static [&'static str],
+    /// The table's runtime-settable parameters may change (the controller), or none (the plant).
+    runtime: bool,
+    /// `plant.model`, for the descriptions of `plant.params.*`.
+    model: &'static str,
     source: std::path::PathBuf,
     params: Mapping,
     list: Vec<(String, Value)>,
@@ -278,21 +130,22 @@ pub struct Params {
 impl Params {
     /// From the node's validated config.
     pub fn new(cfg: &Config) -> Self {
-        Self::with_runtime(cfg, RUNTIME)
+        Self::with_runtime(cfg, true)
     }
 
     /// The plant node's store: every parameter read-only (nothing of the plant changes while
     /// it runs).
     pub fn read_only(cfg: &Config) -> Self {
-        Self::with_runtime(cfg, &[])
+        Self::with_runtime(cfg, false)
     }
 
-    fn with_runtime(cfg: &Config, runtime: &'static [&'static str]) -> Self {
+    fn with_runtime(cfg: &Config, runtime: bool) -> Self {
         let params = cfg.to_params();
         let mut list = Vec::new();
         leaves(&params, "", &mut list);
         Params {
             runtime,
+            model: cfg.plant.model.name(),
             source: cfg.source.clone(),
             params,
             list,
@@ -313,32 +166,47 @@ impl Params {
             .unwrap_or_else(|| to_value(&Value::Null))
     }
 
-    /// Descriptor of a name.
+    /// Whether a name may change now.
+    fn settable(&self, name: &str) -> bool {
+        self.runtime && is_runtime(name)
+    }
+
+    /// Descriptor of a name: description, unit, range and read-only from the parameter table.
     pub fn describe(&self, name: &str) -> raw::ParameterDescriptor {
-        let (text, range) = describe_text(name);
         let ty = self.get(name).ptype;
         let known = self.list.iter().any(|(n, _)| n == name);
+        let d = descriptor(name, self.model).filter(|_| known);
+        let range = d.as_ref().and_then(|d| d.range);
         raw::ParameterDescriptor {
             name: name.to_string(),
             r#type: ty,
-            description: if known {
-                text.to_string()
-            } else {
-                "not a parameter of this node".into()
+            description: match &d {
+                Some(d) => d.description.clone(),
+                None => "not a parameter of this node".into(),
             },
             additional_constraints: "validated as the params file is (file: key: reason)".into(),
-            read_only: !self.runtime.contains(&name),
+            read_only: !self.settable(name),
             dynamic_typing: false,
-            floating_point_range: range
-                .filter(|_| ty == raw::ParameterType::DOUBLE)
-                .map(|(a, b)| raw::FloatingPointRange {
-                    from_value: a,
-                    to_value: b,
-                    step: 0.0,
-                })
-                .into_iter()
-                .collect(),
-            integer_range: Vec::new(),
+            floating_point_range: match range {
+                Some(NumRange::Float(from_value, to_value)) if ty == raw::ParameterType::DOUBLE => {
+                    vec![raw::FloatingPointRange {
+                        from_value,
+                        to_value,
+                        step: 0.0,
+                    }]
+                }
+                _ => Vec::new(),
+            },
+            integer_range: match range {
+                Some(NumRange::Int(from_value, to_value)) if ty == raw::ParameterType::INTEGER => {
+                    vec![raw::IntegerRange {
+                        from_value,
+                        to_value,
+                        step: 1,
+                    }]
+                }
+                _ => Vec::new(),
+            },
         }
     }
 
@@ -349,7 +217,7 @@ impl Params {
             let Some((_, current)) = self.list.iter().find(|(n, _)| *n == p.name) else {
                 return Err(format!("{}: not a parameter of this node", p.name));
             };
-            if !self.runtime.contains(&p.name.as_str()) {
+            if !self.settable(&p.name) {
                 return Err(format!(
                     "{}: read-only while running (a structural setting: restart the node with the new value)",
                     p.name
@@ -633,7 +501,10 @@ mod tests {
             let all = Params::new(&Config::load(Path::new(&path)).unwrap());
             for n in all.names() {
                 let d = all.describe(&n).description;
-                assert!(!d.contains("configuration table"), "{n} has no description");
+                assert!(
+                    !d.is_empty() && !d.contains("not a parameter"),
+                    "{n} has no description"
+                );
             }
         }
         // the dump is a params file we load

@@ -1,0 +1,532 @@
+//! Configuration: one ROS 2 params file drives `knr sim`, `knr controller` and `knr plant`.
+//!
+//! The file has the ROS 2 layout (`<node name or /**>: ros__parameters: {...}`); the
+//! `ros__parameters` maps of all node entries are deep-merged in file order, so a file written
+//! for `ros2 run ... --params-file` works here unchanged. Parameters are grouped as
+//! `plant.*`, `controller.*`, `koopman.*`, `sim.*` and `qos.*`.
+//!
+//! Each parameter is defined once, in the table of [`table::PARAMS`] (kind, default, unit,
+//! range, description, runtime-settable); validation, [`Config::to_params`], the ROS parameter
+//! descriptors and the README's reference are read from it. The pieces:
+//! - [`layers`]: params files and `-p` overrides merged as ROS 2 does, with provenance;
+//! - [`validate`]: the merged mapping against the table, into the typed settings below;
+//! - [`table`]: the table itself and what is generated from it.
+//!
+//! Every error names the file, the key and the reason. Settings are validated once, here; the
+//! numeric core trusts them afterwards.
+
+mod layers;
+#[cfg(test)]
+mod readme;
+pub mod table;
+mod validate;
+
+pub use layers::{node_matches, Layer};
+pub use table::{reference_markdown, ParamDef, PARAMS};
+
+use crate::koopman::HorizonVariant;
+use crate::newton::Derivative;
+use crate::plant::{BuiltinPlant, DiffDrive, OdePlant, OverheadCrane, Plant, VanDerPol};
+use serde::{Deserialize, Serialize};
+use serde_yaml_ng::{Mapping, Value};
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A configuration error: file, key (dotted path) and reason.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The file.
+    pub file: PathBuf,
+    /// Dotted key path, e.g. `koopman.basis[2]`.
+    pub key: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}: {}", self.file.display(), self.key, self.reason)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Which plant.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlantModel {
+    /// Built-in Van der Pol, parameter `mu`.
+    VanDerPol {
+        /// mu
+        mu: f64,
+    },
+    /// Built-in overhead crane.
+    OverheadCrane {
+        /// trolley mass (kg)
+        big_m: f64,
+        /// payload mass (kg)
+        m: f64,
+        /// rod length (m)
+        l: f64,
+        /// gravity (m/s^2)
+        g: f64,
+    },
+    /// Built-in differential-drive car.
+    DiffDrive {
+        /// wheel radius (m)
+        rho: f64,
+        /// track width (m)
+        d: f64,
+    },
+    /// Expression-defined ODE.
+    Ode {
+        /// `dx_i/dt` expressions
+        dynamics: Vec<String>,
+    },
+}
+
+/// Plant settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PlantConfig {
+    /// Which model (`plant.model`, `plant.params`, `plant.dynamics`; set by validation).
+    #[serde(skip, default = "PlantModel::placeholder")]
+    pub model: PlantModel,
+    /// State names (built-ins have fixed names).
+    #[serde(skip)]
+    pub states: Vec<String>,
+    /// Input names.
+    #[serde(skip)]
+    pub inputs: Vec<String>,
+    /// Initial state (default zeros).
+    pub initial_state: Vec<f64>,
+    /// Publish / integration rate of the plant node (Hz), default 100.
+    pub rate_hz: f64,
+    /// RK4 sub-steps per period, default 4.
+    pub substeps: usize,
+    /// Standard deviation of the Gaussian measurement noise added to the published state, per
+    /// state (state units), default zeros. The noise never enters the integrated state.
+    pub noise_std: Vec<f64>,
+    /// Seed of the measurement noise, default 1.
+    pub noise_seed: u64,
+}
+
+impl PlantConfig {
+    /// Instantiate the plant.
+    pub fn build(&self) -> Arc<dyn Plant> {
+        match &self.model {
+            PlantModel::VanDerPol { mu } => Arc::new(VanDerPol::new(*mu)),
+            PlantModel::OverheadCrane { big_m, m, l, g } => {
+                Arc::new(OverheadCrane::new(*big_m, *m, *l, *g))
+            }
+            PlantModel::DiffDrive { rho, d } => Arc::new(DiffDrive::new(*rho, *d)),
+            PlantModel::Ode { dynamics } => Arc::new(
+                OdePlant::new(&self.states, &self.inputs, dynamics).expect("validated at load"),
+            ),
+        }
+    }
+    /// n
+    pub fn n(&self) -> usize {
+        self.states.len()
+    }
+    /// m
+    pub fn m(&self) -> usize {
+        self.inputs.len()
+    }
+}
+
+/// Controller settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Tick rate (Hz), default 100. Also the Euler step and the data sampling step.
+    pub rate_hz: f64,
+    /// Look-ahead T (s), default 0.15.
+    pub horizon_s: f64,
+    /// Speed-up alpha (1/s), default 20.
+    pub alpha: f64,
+    /// Output expressions of the states (default: the first state).
+    pub outputs: Vec<String>,
+    /// Reference expressions of t; `None`: follow the reference topic.
+    pub reference: Option<Vec<String>>,
+    /// Input bounds.
+    pub u_min: Vec<f64>,
+    /// Input bounds.
+    pub u_max: Vec<f64>,
+    /// State older than this is stale (s), default 0.5.
+    pub state_timeout_s: f64,
+    /// Relative damping of the least-squares inverse, default 1e-3.
+    pub damping: f64,
+    /// dg/du of the model-based NR baseline, default finite differences.
+    pub nr_derivative: Derivative,
+    /// Settling time excluded from the settled MSE (s), default 2.
+    pub settle_s: f64,
+    /// What starts a tick, default [`Trigger::Timer`].
+    pub trigger: Trigger,
+    /// `SCHED_FIFO` priority (1-99) for the nodes' ticker and event-loop threads, 0 = normal
+    /// scheduling (default). Needs `CAP_SYS_NICE` or an rtprio limit; refused requests are
+    /// logged and the node runs on.
+    pub rt_priority: i32,
+    /// Move the state forward by its age (time since it arrived) through the model before the
+    /// NR step, default true. Matters in timer mode, where a state is up to a period old.
+    pub delay_compensation: bool,
+    /// Command published while the state is stale, default [`SafeCommand::Zero`].
+    pub safe_command: SafeCommand,
+    /// Publish `status` every this many ticks, default 1.
+    pub status_decimation: usize,
+    /// The plant's reset service, relative to the controller's namespace, default
+    /// `plant/reset_state` (the `~/reset_state` of a plant node named `plant`).
+    pub reset_service: String,
+    /// Request/reply mapping of services on DDS, default [`ServiceMapping::Enhanced`].
+    pub service_mapping: ServiceMapping,
+}
+
+/// What starts a control tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trigger {
+    /// A fixed-rate timer on the steady clock; each tick uses the newest state.
+    Timer,
+    /// Each new state starts a tick at once (at most 2x `rate_hz`); the timer stays as a
+    /// watchdog.
+    State,
+}
+
+/// The command published while the state is stale or missing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafeCommand {
+    /// Zero, clipped into `[u_min, u_max]`.
+    Zero,
+    /// The last command published before the state went stale.
+    Hold,
+}
+
+/// How ROS 2 services map onto DDS topics (see ros2-client's `ServiceMapping`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ServiceMapping {
+    /// RPC over DDS "enhanced": rmw_fastrtps and ros2-client peers.
+    Enhanced,
+    /// rmw_cyclonedds' mapping.
+    Cyclone,
+    /// RPC over DDS "basic".
+    Basic,
+}
+
+/// Reliability of a topic's QoS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reliability {
+    /// Reliable.
+    Reliable,
+    /// Best effort.
+    BestEffort,
+}
+
+/// Durability of a topic's QoS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Durability {
+    /// Volatile.
+    Volatile,
+    /// Transient local ("latched").
+    TransientLocal,
+}
+
+/// Overrides of one topic's QoS from the config's `qos.<topic>` map; unset fields keep the
+/// defaults of DESIGN.md section 5 (built in `knr::ros::qos`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QosOverride {
+    /// `reliable` or `best_effort`.
+    pub reliability: Option<Reliability>,
+    /// `volatile` or `transient_local`.
+    pub durability: Option<Durability>,
+    /// Keep-last depth, >= 1.
+    pub depth: Option<usize>,
+}
+
+/// QoS overrides per topic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QosConfig {
+    /// `state` subscription (controller) and publisher (plant).
+    pub state: QosOverride,
+    /// `reference` subscription.
+    pub reference: QosOverride,
+    /// `command` publisher (controller) and subscription (plant).
+    pub command: QosOverride,
+    /// `status` publisher.
+    pub status: QosOverride,
+    /// `model` publisher.
+    pub model: QosOverride,
+    /// `/diagnostics` publisher.
+    pub diagnostics: QosOverride,
+}
+
+impl ControllerConfig {
+    /// Control period (s).
+    pub fn dt(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// How the controller explores before the first model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExploreMode {
+    /// Random excitation from wherever the plant is.
+    Free,
+    /// The paper's protocol: trials from random initial states (needs a reset service online).
+    Trials,
+}
+
+/// Koopman / identification settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KoopmanConfig {
+    /// Basis functions (first n are the states). Default: the states.
+    pub basis: Vec<String>,
+    /// Ridge (dimensionless, on unit-RMS regressors), default 1e-8.
+    pub ridge: f64,
+    /// Horizon map variant, default discrete.
+    pub variant: HorizonVariant,
+    /// Rolling window (s), default 20.
+    pub window_s: f64,
+    /// Refit period (s), default 1.
+    pub refit_period_s: f64,
+    /// Exploration mode, default free.
+    pub explore_mode: ExploreMode,
+    /// Free exploration time (s), default 20.
+    pub explore_s: f64,
+    /// Excitation / data box for inputs (default: u_min/u_max).
+    pub explore_u_min: Vec<f64>,
+    /// Excitation / data box for inputs.
+    pub explore_u_max: Vec<f64>,
+    /// Ns, default 10.
+    pub trials: usize,
+    /// Ts (s), default 2.
+    pub trial_s: f64,
+    /// Box of random initial states for the trials (default [-1, 1]^n).
+    pub trial_x_min: Vec<f64>,
+    /// Box of random initial states for the trials.
+    pub trial_x_max: Vec<f64>,
+    /// Free exploration: each random input step is held for a uniform time in
+    /// `[explore_hold_min_s, explore_hold_max_s]` (s), defaults 0.1 and 0.5.
+    pub explore_hold_min_s: f64,
+    /// See `explore_hold_min_s`.
+    pub explore_hold_max_s: f64,
+    /// Online refits: the newest this many seconds of the window are held out to validate the
+    /// new model against the current one (s), default 2.
+    pub validation_s: f64,
+    /// Health gate: reject a model whose normalised Gram condition number exceeds this,
+    /// default 1e12.
+    pub gate_max_condition: f64,
+    /// Health gate: accept a refit only if its held-out multi-step error is at most
+    /// `gate_margin` times the current model's, default 1.0 (no worse).
+    pub gate_margin: f64,
+    /// Online refits train on the exploration data plus the rolling window (true, default),
+    /// or on the window alone (false). Closed-loop data alone excites the inputs poorly: the
+    /// input response of refits drifts (measured: the car's settled MSE 4e-4 with the window
+    /// alone against 4e-5 with the exploration data kept, in-process, no delay).
+    pub keep_explore_data: bool,
+    /// Where `~/save_model` writes the model in use (YAML, `knr-koopman-v1`), default
+    /// `knr_model.yaml` (relative to the node's working directory).
+    pub save_path: String,
+    /// Run each fit inside the tick that asks for it instead of on the worker thread, default
+    /// false. Only for deterministic simulated-time runs (`knr plant --clock --lockstep`), where
+    /// the plant waits: on a real plant it would stall the loop.
+    pub fit_inline: bool,
+    /// Seed of the online exploration (excitation and trial states), default 1.
+    pub seed: u64,
+}
+
+/// Offline simulation settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Final time tf (s), default 20.
+    pub tf_s: f64,
+    /// Runs, default 10.
+    pub runs: usize,
+    /// Base seed, default 1.
+    pub seed: u64,
+}
+
+/// A validated configuration.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// Where it came from.
+    pub source: PathBuf,
+    /// Plant.
+    pub plant: PlantConfig,
+    /// Controller.
+    pub controller: ControllerConfig,
+    /// Koopman.
+    pub koopman: KoopmanConfig,
+    /// Simulation.
+    pub sim: SimConfig,
+    /// QoS overrides.
+    pub qos: QosConfig,
+    /// ROS's `use_sim_time`: the controller runs on the time of `/clock` (default false).
+    pub use_sim_time: bool,
+}
+
+impl PlantModel {
+    /// A built-in model with its parameter values, in the order of `plant::BUILTINS`.
+    pub fn from_builtin(b: &BuiltinPlant, v: &[f64]) -> PlantModel {
+        match b.name {
+            "overhead_crane" => PlantModel::OverheadCrane {
+                big_m: v[0],
+                m: v[1],
+                l: v[2],
+                g: v[3],
+            },
+            "diff_drive" => PlantModel::DiffDrive { rho: v[0], d: v[1] },
+            _ => PlantModel::VanDerPol { mu: v[0] },
+        }
+    }
+
+    /// The parameter values of a built-in model, in the order of its `plant::BUILTINS` entry.
+    fn values(&self) -> Vec<f64> {
+        match self {
+            PlantModel::VanDerPol { mu } => vec![*mu],
+            PlantModel::OverheadCrane { big_m, m, l, g } => vec![*big_m, *m, *l, *g],
+            PlantModel::DiffDrive { rho, d } => vec![*rho, *d],
+            PlantModel::Ode { .. } => vec![],
+        }
+    }
+
+    /// What a typed `PlantConfig` holds before validation sets the model.
+    fn placeholder() -> PlantModel {
+        PlantModel::Ode {
+            dynamics: Vec::new(),
+        }
+    }
+
+    /// The `plant.model` name (`van_der_pol`, `overhead_crane`, `diff_drive`, `ode`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            PlantModel::VanDerPol { .. } => "van_der_pol",
+            PlantModel::OverheadCrane { .. } => "overhead_crane",
+            PlantModel::DiffDrive { .. } => "diff_drive",
+            PlantModel::Ode { .. } => "ode",
+        }
+    }
+}
+
+impl Config {
+    /// Every parameter with its effective value (defaults included), as the nested
+    /// `ros__parameters` mapping of a params file, in table order: `Config::from_params` of it
+    /// gives this config back, so it is also what `ros2 param dump` should print.
+    pub fn to_params(&self) -> Mapping {
+        let all = self.serialized();
+        let mut out = Mapping::new();
+        for key in table::concrete_keys() {
+            if let Some(v) = get_path(&all, &key).filter(|v| !v.is_null()) {
+                set_path(&mut out, &key, v.clone());
+            }
+        }
+        out
+    }
+
+    /// The typed settings through serde, plus what validation derives from the plant model.
+    fn serialized(&self) -> Mapping {
+        let value = |v: Result<Value, serde_yaml_ng::Error>| v.expect("settings serialize");
+        let mut plant = match value(serde_yaml_ng::to_value(&self.plant)) {
+            Value::Mapping(m) => m,
+            _ => Mapping::new(),
+        };
+        let p = &self.plant;
+        plant.insert("model".into(), p.model.name().into());
+        if let Some(b) = crate::plant::builtin(p.model.name()) {
+            let mut params = Mapping::new();
+            for (def, v) in b.params.iter().zip(p.model.values()) {
+                params.insert(def.name.into(), v.into());
+            }
+            plant.insert("params".into(), Value::Mapping(params));
+        }
+        if let PlantModel::Ode { dynamics } = &p.model {
+            let strings = |v: &[String]| value(serde_yaml_ng::to_value(v));
+            plant.insert("states".into(), strings(&p.states));
+            plant.insert("inputs".into(), strings(&p.inputs));
+            plant.insert("dynamics".into(), strings(dynamics));
+        }
+        let mut all = Mapping::new();
+        all.insert("plant".into(), Value::Mapping(plant));
+        all.insert(
+            "controller".into(),
+            value(serde_yaml_ng::to_value(&self.controller)),
+        );
+        all.insert(
+            "koopman".into(),
+            value(serde_yaml_ng::to_value(&self.koopman)),
+        );
+        all.insert("sim".into(), value(serde_yaml_ng::to_value(&self.sim)));
+        all.insert("qos".into(), value(serde_yaml_ng::to_value(self.qos)));
+        all.insert("use_sim_time".into(), Value::Bool(self.use_sim_time));
+        all
+    }
+
+    /// Validate a `ros__parameters` mapping (as [`Config::to_params`] makes); `source` names
+    /// it in errors.
+    pub fn from_params(params: Mapping, source: &Path) -> Result<Config, ConfigError> {
+        validate::finish(params, &[], source)
+    }
+}
+
+/// The value at a dotted key of a nested mapping.
+pub(crate) fn get_path<'a>(m: &'a Mapping, key: &str) -> Option<&'a Value> {
+    match key.split_once('.') {
+        None => m.get(key),
+        Some((head, rest)) => match m.get(head)? {
+            Value::Mapping(inner) => get_path(inner, rest),
+            _ => None,
+        },
+    }
+}
+
+/// Set a dotted key of a nested mapping, creating the mappings on the way.
+pub(crate) fn set_path(m: &mut Mapping, key: &str, v: Value) {
+    match key.split_once('.') {
+        None => {
+            m.insert(Value::String(key.into()), v);
+        }
+        Some((head, rest)) => {
+            let entry = m
+                .entry(Value::String(head.into()))
+                .or_insert_with(|| Value::Mapping(Mapping::new()));
+            if let Value::Mapping(inner) = entry {
+                set_path(inner, rest, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> Result<Config, ConfigError> {
+        Config::from_str(text, Path::new("test.yaml"))
+    }
+
+    #[test]
+    fn minimal_file_gets_defaults() {
+        let c = load("/**:\n  ros__parameters:\n    plant:\n      model: van_der_pol\n").unwrap();
+        assert_eq!(c.plant.states, vec!["x1", "x2"]);
+        assert_eq!(c.controller.alpha, 20.0);
+        assert_eq!(c.koopman.basis, vec!["x1", "x2"]);
+        assert_eq!(c.sim.runs, 10);
+    }
+
+    #[test]
+    fn node_entries_merge_in_order() {
+        let c = load(
+            "/**:\n  ros__parameters:\n    controller: {alpha: 10.0, horizon_s: 0.2}\nknr_controller:\n  ros__parameters:\n    controller: {alpha: 15}\n",
+        )
+        .unwrap();
+        assert_eq!(c.controller.alpha, 15.0);
+        assert_eq!(c.controller.horizon_s, 0.2);
+    }
+}
