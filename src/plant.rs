@@ -95,7 +95,7 @@ pub fn builtin(name: &str) -> Option<&'static BuiltinPlant> {
 /// `x2' = -x1 + mu (1 - x1^2) x2 + u1` (paper Example 1 has mu = 1).
 #[derive(Clone, Debug)]
 pub struct VanDerPol {
-    /// Damping parameter mu (dimensionless), default 1.
+    /// Damping parameter mu (dimensionless; default: [`VanDerPol::SPEC`]).
     pub mu: f64,
     states: Vec<String>,
     inputs: Vec<String>,
@@ -162,13 +162,13 @@ impl Plant for VanDerPol {
 /// `x'' = (F + m sin th (l th'^2 + g cos th)) / (M + m sin^2 th)`, `th'' = -(cos th x'' + g sin th) / l`.
 #[derive(Clone, Debug)]
 pub struct OverheadCrane {
-    /// Trolley mass (kg), default 6.5.
+    /// Trolley mass (kg; defaults of all four: [`OverheadCrane::SPEC`]).
     pub big_m: f64,
-    /// Payload mass (kg), default 0.5.
+    /// Payload mass (kg).
     pub m: f64,
-    /// Rod length (m), default 0.75.
+    /// Rod length (m).
     pub l: f64,
-    /// Gravity (m/s^2), default 9.81.
+    /// Gravity (m/s^2).
     pub g: f64,
     states: Vec<String>,
     inputs: Vec<String>,
@@ -275,8 +275,8 @@ impl Plant for OverheadCrane {
 }
 
 /// Differentially driven car (paper Example 3): states `[x, y, theta]` (m, m, rad), inputs
-/// `[wL, wR]` wheel speeds (rad/s); wheel radius `rho` (m, default 0.1), track width `D`
-/// (m, default 0.4).
+/// `[wL, wR]` wheel speeds (rad/s); wheel radius `rho` (m) and track width `D` (m), defaults in
+/// [`DiffDrive::SPEC`].
 #[derive(Clone, Debug)]
 pub struct DiffDrive {
     /// Wheel radius (m).

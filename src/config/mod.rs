@@ -52,6 +52,9 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
+/// The `plant.model` of an expression-defined plant.
+pub(crate) const ODE: &str = "ode";
+
 /// Which plant.
 #[derive(Clone, Debug, PartialEq)]
 pub enum PlantModel {
@@ -85,7 +88,7 @@ pub enum PlantModel {
     },
 }
 
-/// Plant settings.
+/// Plant settings. Defaults, ranges and units of every field: the table in [`table`].
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PlantConfig {
     /// Which model (`plant.model`, `plant.params`, `plant.dynamics`; set by validation).
@@ -97,16 +100,16 @@ pub struct PlantConfig {
     /// Input names.
     #[serde(skip)]
     pub inputs: Vec<String>,
-    /// Initial state (default zeros).
+    /// Initial state.
     pub initial_state: Vec<f64>,
-    /// Publish / integration rate of the plant node (Hz), default 100.
+    /// Publish / integration rate of the plant node (Hz).
     pub rate_hz: f64,
-    /// RK4 sub-steps per period, default 4.
+    /// RK4 sub-steps per period.
     pub substeps: usize,
     /// Standard deviation of the Gaussian measurement noise added to the published state, per
-    /// state (state units), default zeros. The noise never enters the integrated state.
+    /// state (state units). The noise never enters the integrated state.
     pub noise_std: Vec<f64>,
-    /// Seed of the measurement noise, default 1.
+    /// Seed of the measurement noise.
     pub noise_seed: u64,
 }
 
@@ -134,17 +137,17 @@ impl PlantConfig {
     }
 }
 
-/// Controller settings.
+/// Controller settings (defaults, ranges and units: the table in [`table`]).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Tick rate (Hz), default 100. Also the Euler step and the data sampling step.
+    /// Tick rate (Hz). Also the Euler step and the data sampling step.
     pub rate_hz: f64,
-    /// Look-ahead T (s), default 0.15.
+    /// Look-ahead T (s).
     pub horizon_s: f64,
-    /// Speed-up alpha (1/s), default 20.
+    /// Speed-up alpha (1/s).
     pub alpha: f64,
-    /// Output expressions of the states (default: the first state).
+    /// Output expressions of the states.
     pub outputs: Vec<String>,
     /// Reference expressions of t; `None`: follow the reference topic.
     pub reference: Option<Vec<String>>,
@@ -152,31 +155,31 @@ pub struct ControllerConfig {
     pub u_min: Vec<f64>,
     /// Input bounds.
     pub u_max: Vec<f64>,
-    /// State older than this is stale (s), default 0.5.
+    /// State older than this is stale (s).
     pub state_timeout_s: f64,
-    /// Relative damping of the least-squares inverse, default 1e-3.
+    /// Relative damping of the least-squares inverse.
     pub damping: f64,
-    /// dg/du of the model-based NR baseline, default finite differences.
+    /// dg/du of the model-based NR baseline.
     pub nr_derivative: Derivative,
-    /// Settling time excluded from the settled MSE (s), default 2.
+    /// Settling time excluded from the settled MSE (s).
     pub settle_s: f64,
-    /// What starts a tick, default [`Trigger::Timer`].
+    /// What starts a tick.
     pub trigger: Trigger,
     /// `SCHED_FIFO` priority (1-99) for the nodes' ticker and event-loop threads, 0 = normal
-    /// scheduling (default). Needs `CAP_SYS_NICE` or an rtprio limit; refused requests are
+    /// scheduling. Needs `CAP_SYS_NICE` or an rtprio limit; refused requests are
     /// logged and the node runs on.
     pub rt_priority: i32,
     /// Move the state forward by its age (time since it arrived) through the model before the
-    /// NR step, default true. Matters in timer mode, where a state is up to a period old.
+    /// NR step. Matters in timer mode, where a state is up to a period old.
     pub delay_compensation: bool,
-    /// Command published while the state is stale, default [`SafeCommand::Zero`].
+    /// Command published while the state is stale.
     pub safe_command: SafeCommand,
-    /// Publish `status` every this many ticks, default 1.
+    /// Publish `status` every this many ticks.
     pub status_decimation: usize,
-    /// The plant's reset service, relative to the controller's namespace, default
-    /// `plant/reset_state` (the `~/reset_state` of a plant node named `plant`).
+    /// The plant's reset service, relative to the controller's namespace (the default is the
+    /// `~/reset_state` of a plant node named `plant`).
     pub reset_service: String,
-    /// Request/reply mapping of services on DDS, default [`ServiceMapping::Enhanced`].
+    /// Request/reply mapping of services on DDS.
     pub service_mapping: ServiceMapping,
 }
 
@@ -281,75 +284,73 @@ pub enum ExploreMode {
     Trials,
 }
 
-/// Koopman / identification settings.
+/// Koopman / identification settings (defaults, ranges and units: the table in [`table`]).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct KoopmanConfig {
-    /// Basis functions (first n are the states). Default: the states.
+    /// Basis functions (first n are the states).
     pub basis: Vec<String>,
-    /// Ridge (dimensionless, on unit-RMS regressors), default 1e-8.
+    /// Ridge (dimensionless, on unit-RMS regressors).
     pub ridge: f64,
-    /// Horizon map variant, default discrete.
+    /// Horizon map variant.
     pub variant: HorizonVariant,
-    /// Rolling window (s), default 20.
+    /// Rolling window (s).
     pub window_s: f64,
-    /// Refit period (s), default 1.
+    /// Refit period (s).
     pub refit_period_s: f64,
-    /// Exploration mode, default free.
+    /// Exploration mode.
     pub explore_mode: ExploreMode,
-    /// Free exploration time (s), default 20.
+    /// Free exploration time (s).
     pub explore_s: f64,
-    /// Excitation / data box for inputs (default: u_min/u_max).
+    /// Excitation / data box for inputs.
     pub explore_u_min: Vec<f64>,
     /// Excitation / data box for inputs.
     pub explore_u_max: Vec<f64>,
-    /// Ns, default 10.
+    /// Ns.
     pub trials: usize,
-    /// Ts (s), default 2.
+    /// Ts (s).
     pub trial_s: f64,
-    /// Box of random initial states for the trials (default [-1, 1]^n).
+    /// Box of random initial states for the trials.
     pub trial_x_min: Vec<f64>,
     /// Box of random initial states for the trials.
     pub trial_x_max: Vec<f64>,
     /// Free exploration: each random input step is held for a uniform time in
-    /// `[explore_hold_min_s, explore_hold_max_s]` (s), defaults 0.1 and 0.5.
+    /// `[explore_hold_min_s, explore_hold_max_s]` (s).
     pub explore_hold_min_s: f64,
     /// See `explore_hold_min_s`.
     pub explore_hold_max_s: f64,
     /// Online refits: the newest this many seconds of the window are held out to validate the
-    /// new model against the current one (s), default 2.
+    /// new model against the current one (s).
     pub validation_s: f64,
-    /// Health gate: reject a model whose normalised Gram condition number exceeds this,
-    /// default 1e12.
+    /// Health gate: reject a model whose normalised Gram condition number exceeds this.
     pub gate_max_condition: f64,
     /// Health gate: accept a refit only if its held-out multi-step error is at most
-    /// `gate_margin` times the current model's, default 1.0 (no worse).
+    /// `gate_margin` times the current model's (1: no worse).
     pub gate_margin: f64,
-    /// Online refits train on the exploration data plus the rolling window (true, default),
-    /// or on the window alone (false). Closed-loop data alone excites the inputs poorly: the
+    /// Online refits train on the exploration data plus the rolling window (true), or on the
+    /// window alone (false). Closed-loop data alone excites the inputs poorly: the
     /// input response of refits drifts (measured: the car's settled MSE 4e-4 with the window
     /// alone against 4e-5 with the exploration data kept, in-process, no delay).
     pub keep_explore_data: bool,
-    /// Where `~/save_model` writes the model in use (YAML, `knr-koopman-v1`), default
-    /// `knr_model.yaml` (relative to the node's working directory).
+    /// Where `~/save_model` writes the model in use (YAML, `knr-koopman-v1`; relative to the
+    /// node's working directory).
     pub save_path: String,
-    /// Run each fit inside the tick that asks for it instead of on the worker thread, default
-    /// false. Only for deterministic simulated-time runs (`knr plant --clock --lockstep`), where
+    /// Run each fit inside the tick that asks for it instead of on the worker thread. Only for deterministic simulated-time runs (`knr plant --clock --lockstep`), where
     /// the plant waits: on a real plant it would stall the loop.
     pub fit_inline: bool,
-    /// Seed of the online exploration (excitation and trial states), default 1.
+    /// Seed of the online exploration (excitation and trial states).
     pub seed: u64,
 }
 
-/// Offline simulation settings.
+/// Offline simulation settings (defaults, ranges and units: the table in [`table`]).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
-    /// Final time tf (s), default 20.
+    /// Final time tf (s).
     pub tf_s: f64,
-    /// Runs, default 10.
+    /// Runs.
     pub runs: usize,
-    /// Base seed, default 1.
+    /// Base seed.
     pub seed: u64,
 }
 
@@ -368,22 +369,24 @@ pub struct Config {
     pub sim: SimConfig,
     /// QoS overrides.
     pub qos: QosConfig,
-    /// ROS's `use_sim_time`: the controller runs on the time of `/clock` (default false).
+    /// ROS's `use_sim_time`: the controller runs on the time of `/clock`.
     pub use_sim_time: bool,
 }
 
 impl PlantModel {
     /// A built-in model with its parameter values, in the order of `plant::BUILTINS`.
     pub fn from_builtin(b: &BuiltinPlant, v: &[f64]) -> PlantModel {
-        match b.name {
-            "overhead_crane" => PlantModel::OverheadCrane {
+        if *b == OverheadCrane::SPEC {
+            PlantModel::OverheadCrane {
                 big_m: v[0],
                 m: v[1],
                 l: v[2],
                 g: v[3],
-            },
-            "diff_drive" => PlantModel::DiffDrive { rho: v[0], d: v[1] },
-            _ => PlantModel::VanDerPol { mu: v[0] },
+            }
+        } else if *b == DiffDrive::SPEC {
+            PlantModel::DiffDrive { rho: v[0], d: v[1] }
+        } else {
+            PlantModel::VanDerPol { mu: v[0] }
         }
     }
 
@@ -407,10 +410,10 @@ impl PlantModel {
     /// The `plant.model` name (`van_der_pol`, `overhead_crane`, `diff_drive`, `ode`).
     pub fn name(&self) -> &'static str {
         match self {
-            PlantModel::VanDerPol { .. } => "van_der_pol",
-            PlantModel::OverheadCrane { .. } => "overhead_crane",
-            PlantModel::DiffDrive { .. } => "diff_drive",
-            PlantModel::Ode { .. } => "ode",
+            PlantModel::VanDerPol { .. } => VanDerPol::SPEC.name,
+            PlantModel::OverheadCrane { .. } => OverheadCrane::SPEC.name,
+            PlantModel::DiffDrive { .. } => DiffDrive::SPEC.name,
+            PlantModel::Ode { .. } => ODE,
         }
     }
 }

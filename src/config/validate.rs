@@ -313,18 +313,18 @@ fn plant(values: &Values) -> VResult<Shape> {
             b.state_names(),
             b.input_names(),
         )
-    } else if name == "ode" {
+    } else if name == super::ODE {
         let (model, states, inputs) = ode(values)?;
         if let Some(k) = params.keys().next() {
             return bad(
                 &format!("plant.params.{k}"),
-                "unknown parameter for model ode (known: none)",
+                format!("unknown parameter for model {name} (known: none)"),
             );
         }
         (model, states, inputs)
     } else {
         let mut known: Vec<&str> = crate::plant::BUILTINS.iter().map(|b| b.name).collect();
-        known.push("ode");
+        known.push(super::ODE);
         return bad(
             "plant.model",
             format!("unknown model \"{name}\" (known: {})", known.join(", ")),
