@@ -595,4 +595,19 @@ mod tests {
         assert!(find("controller.nope").is_none());
         assert!(is_runtime("controller.alpha") && !is_runtime("controller.rate_hz"));
     }
+
+    #[test]
+    fn descriptors_carry_unit_range_and_runtime() {
+        let d = descriptor("controller.alpha", "van_der_pol").unwrap();
+        assert_eq!(d.description, "NR speed-up gain alpha (1/s)");
+        assert_eq!(d.range, Some(NumRange::Float(f64::MIN_POSITIVE, f64::MAX)));
+        assert!(d.runtime);
+        let d = descriptor("qos.state.depth", "van_der_pol").unwrap();
+        assert_eq!(d.range, Some(NumRange::Int(1, 10_000)));
+        assert!(!d.runtime);
+        let d = descriptor("plant.params.l", "overhead_crane").unwrap();
+        assert_eq!(d.description, "crane rope length l (m)");
+        assert!(descriptor("plant.params.l", "van_der_pol").is_none());
+        assert!(descriptor("controller.nope", "van_der_pol").is_none());
+    }
 }
