@@ -26,7 +26,7 @@ fn bad<T>(key: &str, reason: impl Into<String>) -> VResult<T> {
     Err((key.to_string(), reason.into()))
 }
 
-/// Checked values by dotted key, in the order they were read.
+/// Checked values by dotted key.
 type Values = BTreeMap<String, Value>;
 
 /// Names of the expression language's functions (not usable as variable names).
