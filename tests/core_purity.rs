@@ -1,5 +1,6 @@
 //! The numeric core must stay pure: no ROS / async runtime, no clocks, no printing, no file or
-//! network I/O. Only `config` may read its file, and only via `std::fs::read_to_string`.
+//! network I/O. Only `config/layers.rs` (`Config::load`) may read its file, and only via
+//! `std::fs::read_to_string`.
 //!
 //! The first line of defence is the compiler: `cargo check --lib --no-default-features` (CI runs
 //! it) builds the core without ros2-client, tokio, mcap or plotters. This scan is the second: it
@@ -24,6 +25,10 @@ fn core_modules(root: &Path) -> Vec<String> {
         .collect()
 }
 
+/// Files of core modules compiled only for tests (`#[cfg(test)] mod ...;`), not scanned: the
+/// README check reads and regenerates README.md.
+const TEST_ONLY: &[&str] = &["config/readme.rs"];
+
 /// Substrings no (non-comment) line of the core may contain.
 const FORBIDDEN: &[&str] = &[
     "tokio",
@@ -37,7 +42,7 @@ const FORBIDDEN: &[&str] = &[
     "std::net",
 ];
 
-/// The single allowed use, in `config.rs` only (`Config::load`).
+/// The single allowed use, in `config/layers.rs` only (`Config::load`).
 const CONFIG_ALLOWED: &str = "std::fs::read_to_string";
 
 /// The offences on one line (comments after `//` ignored).
@@ -118,7 +123,10 @@ fn core_modules_are_pure() {
     assert!(core.len() >= 10, "core modules of src/lib.rs: {core:?}");
     for name in &core {
         for path in module_files(&src, name) {
-            let is_config = path == src.join("config.rs") || path.starts_with(src.join("config"));
+            if TEST_ONLY.iter().any(|t| path == src.join(t)) {
+                continue;
+            }
+            let is_config = path == src.join("config/layers.rs");
             let text = std::fs::read_to_string(&path)
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             scanned += 1;
@@ -168,7 +176,7 @@ fn the_scanner_itself() {
     .is_empty());
     assert!(offences("let x = 1; // std::fs would be bad", false).is_empty());
     assert!(offences("use std::time::Duration;", false).is_empty());
-    // read_to_string: allowed in config.rs only, and nothing else from std::fs
+    // read_to_string: allowed in config/layers.rs only, and nothing else from std::fs
     assert!(offences("let s = std::fs::read_to_string(path)?;", true).is_empty());
     assert!(offences("let s = std::fs::read_to_string(path)?;", false).contains(&"std::fs"));
     assert!(offences("std::fs::write(path, s)?;", true).contains(&"std::fs"));
