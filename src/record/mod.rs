@@ -14,6 +14,7 @@
 //! - [`identify`]: fits a Koopman model from the `state` and `command` channels of a bag.
 //! - [`figure`]: the tracking figure of a recorded run.
 
+#[cfg(feature = "plot")]
 pub mod figure;
 pub mod identify;
 pub mod reader;

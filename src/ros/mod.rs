@@ -15,10 +15,7 @@ pub mod params;
 pub mod plant;
 pub mod qos;
 pub mod rosout;
-
-/// The real-time module's old path, kept so `main.rs` (being split on another branch) builds;
-/// new code names [`crate::rt`].
-pub use crate::rt as ticker;
+pub mod summary;
 
 use ros2_client::Name;
 

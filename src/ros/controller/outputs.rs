@@ -13,7 +13,8 @@ use crate::config::Config;
 use crate::koopman::KoopmanModel;
 use crate::online::{OnlineController, Phase};
 use crate::record::{ChannelId, Recorder};
-use crate::stats::{LoopStats, Published};
+use crate::ros::summary::Published;
+use crate::stats::LoopStats;
 use ros2_client::{Node, Publisher, QosProfile};
 use tracing::{debug, warn};
 

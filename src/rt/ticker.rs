@@ -1,5 +1,4 @@
-//! Real-time scheduling: the steady ticker thread and the thread policies (`SCHED_FIFO` for the
-//! ticks, `SCHED_IDLE` for the recorder's writer, nice for fits).
+//! The steady ticker: a thread of its own sleeping to absolute deadlines.
 //!
 //! Why a thread of its own: tokio's timer wheel has a 1 ms resolution, which shows up as up to
 //! a millisecond of period jitter; a dedicated thread sleeping to absolute deadlines on the
@@ -11,8 +10,6 @@
 //! when the next one is due is replaced and counted as missed, and deadlines the ticker itself
 //! woke too late for (by a whole period) are skipped and counted. After a stall the loop gets
 //! the newest deadline once and then the regular grid again.
-//!
-//! Knows nothing of ROS; both nodes and the recorder use it.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -41,7 +38,7 @@ pub struct Ticker {
 
 impl Ticker {
     /// Start ticking every `period` from `start + period`; with `rt_priority` > 0 the thread
-    /// asks for `SCHED_FIFO` at that priority (see [`set_realtime`]).
+    /// asks for `SCHED_FIFO` at that priority (see [`super::set_realtime`]).
     pub fn start(start: Instant, period: Duration, rt_priority: i32) -> Self {
         let shared = Arc::new(Shared {
             slot: Mutex::new(None),
@@ -60,7 +57,7 @@ impl Ticker {
                     libc::prctl(libc::PR_SET_TIMERSLACK, 1u64, 0u64, 0u64, 0u64);
                 }
                 if rt_priority > 0 {
-                    let _ = set_realtime(rt_priority);
+                    let _ = super::set_realtime(rt_priority);
                 }
                 tick_loop(&s, start, period);
             })
@@ -200,52 +197,6 @@ impl MonotonicBase {
                 }
             }
         }
-    }
-}
-
-/// Ask for `SCHED_FIFO` at `priority` (1-99) for the calling thread. Needs `CAP_SYS_NICE` or an
-/// `rtprio` limit (e.g. `/etc/security/limits.d`), as ros2_control's real-time threads do;
-/// returns the OS error otherwise and the thread keeps its normal policy.
-pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
-    let param = libc::sched_param {
-        sched_priority: priority.clamp(1, 99),
-    };
-    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
-    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::from_raw_os_error(rc))
-    }
-}
-
-/// Run the calling thread only when a CPU is otherwise idle (`SCHED_IDLE`): any other thread
-/// that wakes preempts it at once. For work that may lag but must never delay a tick, such as
-/// the recorder's writer. Falls back to [`set_background`] if refused.
-pub fn set_idle() {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
-    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_IDLE, &param) };
-    if rc != 0 {
-        set_background();
-    }
-}
-
-/// Put the calling thread back on the normal policy (`SCHED_OTHER`), e.g. a recorder's writer
-/// once the loop has stopped and the file must be finished soon. Best effort: without the
-/// right (RLIMIT_NICE) the thread stays where it is.
-pub fn set_normal() {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
-    let _ = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
-}
-
-/// Lower the calling thread's priority (nice), for background work such as fits.
-pub fn set_background() {
-    // SAFETY: gettid has no preconditions; setpriority on our own thread id.
-    unsafe {
-        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
     }
 }
 
