@@ -221,7 +221,7 @@ fn recording_a_message_does_not_allocate_once_warm() {
     let tick = |r: &mut Recorder, k: u64| {
         r.record(ChannelId(0), k, k, &cmd);
         r.record(ChannelId(1), k, k, &status);
-        if k % 10 == 0 {
+        if k.is_multiple_of(10) {
             r.record(ChannelId(2), k, k, &diagnostics);
         }
     };

@@ -624,6 +624,11 @@ impl OnlineController {
         &self.cmd.u
     }
 
+    /// The safe command of the input box in force (zero clipped into it).
+    pub fn safe_command(&self) -> &[f64] {
+        &self.cmd.safe
+    }
+
     /// Marker for the explore trial in progress (trials mode): (trial index, total).
     pub fn trial_progress(&self) -> Option<(usize, usize)> {
         self.explorer

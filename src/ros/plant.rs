@@ -463,7 +463,7 @@ impl PlantLoop {
             Ok((c, _)) => {
                 self.counts.rejected_commands += 1;
                 self.warned += 1;
-                if self.warned <= 10 || self.warned % 100 == 0 {
+                if self.warned <= 10 || self.warned.is_multiple_of(100) {
                     warn!(node = %self.name, data = ?c.data, "command refused: needs {m} finite values; the old input is held");
                 }
             }

@@ -206,7 +206,7 @@ mod tests {
     use futures::FutureExt;
 
     fn on_grid(start: Instant, period: Duration, d: Instant) -> bool {
-        (d - start).as_nanos() % period.as_nanos() == 0
+        (d - start).as_nanos().is_multiple_of(period.as_nanos())
     }
 
     #[test]

@@ -109,7 +109,7 @@ struct WarnBudget {
 impl WarnBudget {
     fn warn(&mut self, node: &str, what: &str) {
         self.count += 1;
-        if self.count <= 10 || self.count % 100 == 0 {
+        if self.count <= 10 || self.count.is_multiple_of(100) {
             warn!(node = %node, count = self.count, "{what}");
         }
     }
@@ -429,7 +429,7 @@ impl ControllerLoop {
         info!(node = %self.name, transition = h.label, from = ?h.from, to = ?h.to, "lifecycle");
         match (h.from, h.to) {
             (Primary::Active, Primary::Inactive) | (Primary::Active, Primary::Finalized) => {
-                let _ = self.out.send_safe(&self.clock, &self.cfg);
+                let _ = self.out.send_safe(&self.clock, self.core.safe_command());
             }
             (Primary::Inactive, Primary::Unconfigured) => {
                 let t = self.clock.core_time(Instant::now());
@@ -504,7 +504,7 @@ impl ControllerLoop {
     /// Status every `status_decimation` ticks; diagnostics and progress once a second.
     fn periodic_outputs(&mut self, now: Instant, t: f64, compute_s: f64) {
         let ticks = self.core.counters.ticks;
-        if ticks % self.cfg.controller.status_decimation as u64 == 0 {
+        if ticks.is_multiple_of(self.cfg.controller.status_decimation as u64) {
             self.out
                 .send_status(&self.clock, &self.core, &self.stats, compute_s);
         }
@@ -541,7 +541,7 @@ impl ControllerLoop {
     /// The loop has ended: leave the plant with the safe command, stop the fit worker, finish
     /// the recording; the run's summary.
     pub(super) fn finish(mut self) -> ControllerRun {
-        let _ = self.out.send_safe(&self.clock, &self.cfg);
+        let _ = self.out.send_safe(&self.clock, self.core.safe_command());
         self.fits.stop();
         let run_s = self.clock.start().elapsed().as_secs_f64();
         // in the controller's own time (ROS time with use_sim_time)

@@ -174,12 +174,9 @@ impl Outputs {
         r.map_err(|e| format!("{e:?}"))
     }
 
-    /// Publish the safe command (each input's 0 clamped to its bounds).
-    pub(super) fn send_safe(&mut self, clock: &NodeClock, cfg: &Config) -> Result<(), String> {
-        let c = &cfg.controller;
-        for j in 0..self.cmd.data.len() {
-            self.cmd.data[j] = 0.0f64.clamp(c.u_min[j], c.u_max[j]);
-        }
+    /// Publish the safe command (the controller's: zero clipped into the input box in force).
+    pub(super) fn send_safe(&mut self, clock: &NodeClock, safe: &[f64]) -> Result<(), String> {
+        self.cmd.data.copy_from_slice(safe);
         self.send_command(clock)
     }
 
