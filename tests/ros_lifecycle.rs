@@ -1,4 +1,4 @@
-//! REP-2006 lifecycle over the service wire from a separate process: a controller started with
+//! The ROS 2 managed-node lifecycle over the service wire from a separate process: a controller started with
 //! `--autostart false` publishes no commands until configured and activated, publishes the safe
 //! command once on deactivate, and ends on shutdown. Runs inside the private network namespace.
 

@@ -25,7 +25,7 @@ pub struct ControllerArgs {
     /// the controller's time; --duration still caps the run).
     #[arg(long)]
     track_duration: Option<f64>,
-    /// Write summary.json (DESIGN.md section 7) here at exit.
+    /// Write summary.json here at exit.
     #[arg(long)]
     summary: Option<PathBuf>,
     /// Write the per-tick trace (JSON) here at exit.
@@ -36,7 +36,7 @@ pub struct ControllerArgs {
     /// Print a progress line every second.
     #[arg(long)]
     progress: bool,
-    /// Configure and activate at start (REP-2006); `--autostart false` waits unconfigured
+    /// Configure and activate at start (ROS 2 managed-node lifecycle); `--autostart false` waits unconfigured
     /// for `ros2 lifecycle set`.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     autostart: bool,

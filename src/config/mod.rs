@@ -237,7 +237,7 @@ pub enum Durability {
 }
 
 /// Overrides of one topic's QoS from the config's `qos.<topic>` map; unset fields keep the
-/// defaults of DESIGN.md section 5 (built in `knr::ros::qos`).
+/// defaults of the README's topic table (built in `knr::ros::qos`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct QosOverride {

@@ -1,5 +1,6 @@
-//! REP-2006 managed-node state machine and the `lifecycle_msgs` wire types, so that
-//! `ros2 lifecycle get/set/list /knr/controller` work. ros2-client has no lifecycle support.
+//! The ROS 2 managed-node (lifecycle) state machine, as ROS 2's "Managed nodes" design and
+//! `lifecycle_msgs` define it, and its wire types, so that `ros2 lifecycle get/set/list
+//! /knr/controller` work. ros2-client has no lifecycle support.
 //!
 //! What the states mean for the controller: *unconfigured* and *inactive* publish no commands
 //! (deactivating publishes the safe command once); *active* ticks; *cleanup* forgets the model
@@ -141,7 +142,7 @@ impl Primary {
     }
 }
 
-/// The transitions of REP-2006 that a client may request: (id, label, from, to, intermediate
+/// The transitions of the managed-node design that a client may request: (id, label, from, to, intermediate
 /// state id and label).
 const TRANSITIONS: &[(u8, &str, Primary, Primary, u8, &str)] = &[
     (
@@ -466,7 +467,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn rep2006_transitions() {
+    fn managed_node_transitions() {
         let mut l = Lifecycle::new();
         let by_label = |s: &str| Transition {
             id: 0,

@@ -1,4 +1,4 @@
-//! QoS of every topic, built in one place (DESIGN.md section 5), with the config's
+//! QoS of every topic, built in one place (the README's topic table), with the config's
 //! `qos.<topic>` overrides applied on top.
 //!
 //! - `state` subscription: best effort, so it matches reliable *and* best-effort publishers

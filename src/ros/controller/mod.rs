@@ -56,7 +56,7 @@ pub struct ControllerOptions {
     pub trace: bool,
     /// Remap rules (`--ros-args -r from:=to`).
     pub remaps: Vec<super::args::Remap>,
-    /// Configure and activate at start (REP-2006 managed node), default true; otherwise the
+    /// Configure and activate at start (a ROS 2 managed node), default true; otherwise the
     /// node waits unconfigured for `ros2 lifecycle set`.
     pub autostart: bool,
     /// Record every topic of the node into this MCAP file (rosbag2 profile).
@@ -108,7 +108,7 @@ fn nan_as_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Er
 /// What a run returns.
 #[derive(Clone, Debug)]
 pub struct ControllerRun {
-    /// The summary of DESIGN.md section 7.
+    /// The summary (`summary.json`, README "The daemon").
     pub summary: Summary,
     /// The trace, if asked for.
     pub trace: Vec<TraceRow>,
