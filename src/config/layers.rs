@@ -45,7 +45,7 @@ impl Config {
                         reason: e.to_string(),
                     })?;
                     let m = file_params(&text, path, node_fqn)?;
-                    leaf_keys(&m, "", &mut |k| provenance.push((k, path.clone())));
+                    leaves(&m, "", &mut |k, _| provenance.push((k, path.clone())));
                     deep_merge(&mut merged, m);
                     first_file.get_or_insert_with(|| path.clone());
                 }
@@ -113,7 +113,12 @@ pub fn node_matches(pattern: &str, fqn: &str) -> bool {
     glob(&p, &f)
 }
 
-fn leaf_keys(m: &serde_yaml_ng::Mapping, prefix: &str, out: &mut impl FnMut(String)) {
+/// Each leaf of a nested mapping, as its dotted key (`controller.alpha`) and value.
+pub(crate) fn leaves(
+    m: &serde_yaml_ng::Mapping,
+    prefix: &str,
+    out: &mut impl FnMut(String, &serde_yaml_ng::Value),
+) {
     for (k, v) in m {
         let k = k.as_str().unwrap_or("?");
         let key = if prefix.is_empty() {
@@ -122,8 +127,8 @@ fn leaf_keys(m: &serde_yaml_ng::Mapping, prefix: &str, out: &mut impl FnMut(Stri
             format!("{prefix}.{k}")
         };
         match v {
-            serde_yaml_ng::Value::Mapping(inner) => leaf_keys(inner, &key, out),
-            _ => out(key),
+            serde_yaml_ng::Value::Mapping(inner) => leaves(inner, &key, out),
+            _ => out(key, v),
         }
     }
 }

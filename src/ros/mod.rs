@@ -127,6 +127,29 @@ pub(crate) fn start_recording(
     Ok(crate::record::Recorder::create(opts)?)
 }
 
+/// A node named `namespace`/`node_name` on `ctx` with `/rosout` logging, and the names of its
+/// topics after `remaps`: how the controller and the plant node both begin.
+pub(crate) fn new_node(
+    ctx: &ros2_client::Context,
+    namespace: &str,
+    node_name: &str,
+    remaps: &[args::Remap],
+) -> Result<(ros2_client::Node, args::Names), RosError> {
+    let names = args::RosArgs {
+        remaps: remaps.to_vec(),
+        ..Default::default()
+    }
+    .names(namespace, node_name);
+    let node = ctx.new_node(
+        ros2_client::NodeName::new(namespace, node_name)?,
+        ros2_client::NodeOptions::new()
+            .enable_rosout(true)
+            .start_parameter_services(false),
+    )?;
+    rosout::register(node.logging_handle(), &node.fully_qualified_name());
+    Ok((node, names))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

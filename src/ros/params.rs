@@ -101,19 +101,9 @@ fn from_value(v: &raw::ParameterValue, declared: u8) -> Result<Value, String> {
     })
 }
 
+/// Each leaf of the parameter mapping, as (dotted name, value).
 fn leaves(m: &Mapping, prefix: &str, out: &mut Vec<(String, Value)>) {
-    for (k, v) in m {
-        let k = k.as_str().unwrap_or("?");
-        let key = if prefix.is_empty() {
-            k.to_string()
-        } else {
-            format!("{prefix}.{k}")
-        };
-        match v {
-            Value::Mapping(inner) => leaves(inner, &key, out),
-            _ => out.push((key, v.clone())),
-        }
-    }
+    crate::config::leaves(m, prefix, &mut |k, v| out.push((k, v.clone())));
 }
 
 /// The parameter store of one node.

@@ -22,9 +22,7 @@ use futures::StreamExt;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use ros2_client::{
-    Context, MessageInfo, Node, NodeName, NodeOptions, Publisher, Server, Subscription,
-};
+use ros2_client::{Context, MessageInfo, Node, Publisher, Server, Subscription};
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
@@ -117,18 +115,8 @@ const REC_COMMAND: ChannelId = ChannelId(1);
 impl PlantNode {
     /// Create the node and its endpoints.
     pub fn new(ctx: &Context, cfg: &Config, opts: PlantOptions) -> Result<Self, RosError> {
-        let names = super::args::RosArgs {
-            remaps: opts.remaps.clone(),
-            ..Default::default()
-        }
-        .names(&opts.namespace, &opts.node_name);
-        let mut node = ctx.new_node(
-            NodeName::new(&opts.namespace, &opts.node_name)?,
-            NodeOptions::new()
-                .enable_rosout(true)
-                .start_parameter_services(false),
-        )?;
-        super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
+        let (mut node, names) =
+            super::new_node(ctx, &opts.namespace, &opts.node_name, &opts.remaps)?;
         let arr = msgs::types::float64_multi_array();
         let sq = qos::state_publisher(&cfg.qos.state);
         let t = node.create_topic(&names.name("state")?, arr.clone(), &sq)?;

@@ -30,7 +30,7 @@ use crate::rt::Ticker;
 use futures::StreamExt;
 use handlers::{ControllerLoop, FitWorker, Flow};
 use outputs::Outputs;
-use ros2_client::{Context, Node, NodeName, NodeOptions, ServiceMapping, Subscription};
+use ros2_client::{Context, Node, ServiceMapping, Subscription};
 use services::{ModelServices, ResetCall, ResetClient};
 use std::future::Future;
 use std::time::{Duration, Instant};
@@ -210,18 +210,8 @@ impl ControllerNode {
     /// Create the node and its endpoints on `ctx`.
     pub fn new(ctx: &Context, cfg: &Config, opts: ControllerOptions) -> Result<Self, RosError> {
         let core = OnlineController::new(cfg, opts.model.clone())?;
-        let names = super::args::RosArgs {
-            remaps: opts.remaps.clone(),
-            ..Default::default()
-        }
-        .names(&opts.namespace, &opts.node_name);
-        let mut node = ctx.new_node(
-            NodeName::new(&opts.namespace, &opts.node_name)?,
-            NodeOptions::new()
-                .enable_rosout(true)
-                .start_parameter_services(false),
-        )?;
-        super::rosout::register(node.logging_handle(), &node.fully_qualified_name());
+        let (mut node, names) =
+            super::new_node(ctx, &opts.namespace, &opts.node_name, &opts.remaps)?;
         let services = Services::new(ctx, &mut node, &names, cfg)?;
         let inputs = Inputs::new(&mut node, &names, cfg)?;
         let (out, offered) = Outputs::new(&mut node, &names, cfg)?;
