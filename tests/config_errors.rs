@@ -192,6 +192,57 @@ const CASES: &[(&str, &str, &[&str])] = &[
         "controller.nr_derivative",
         &["\"analytic\"", "finite_difference, sensitivity"],
     ),
+    // run-time behaviour keys (README: Topics, Timing, Safety, Refit)
+    (
+        "qos_reliability_bad.yaml",
+        "qos.state.reliability",
+        &["\"sometimes\"", "reliable, best_effort"],
+    ),
+    (
+        "qos_durability_bad.yaml",
+        "qos.model.durability",
+        &["\"persistent\"", "volatile, transient_local"],
+    ),
+    (
+        "qos_depth_zero.yaml",
+        "qos.command.depth",
+        &["1..=10000", "is 0"],
+    ),
+    (
+        "qos_unknown_topic.yaml",
+        "qos.clock",
+        &["unknown field", "clock"],
+    ),
+    (
+        "trigger_bad.yaml",
+        "controller.trigger",
+        &["\"event\"", "timer, state"],
+    ),
+    (
+        "safe_command_bad.yaml",
+        "controller.safe_command",
+        &["\"brake\"", "zero, hold"],
+    ),
+    (
+        "gate_margin_zero.yaml",
+        "koopman.gate_margin",
+        &["positive", "is 0"],
+    ),
+    (
+        "gate_max_condition_negative.yaml",
+        "koopman.gate_max_condition",
+        &["positive", "-1000000000000"],
+    ),
+    (
+        "window_s_zero.yaml",
+        "koopman.window_s",
+        &["positive", "is 0"],
+    ),
+    (
+        "validation_s_negative.yaml",
+        "koopman.validation_s",
+        &["positive", "is -2"],
+    ),
     // file structure
     ("malformed_yaml.yaml", "(yaml)", &["line"]),
     ("duplicate_key.yaml", "(yaml)", &["duplicate", "alpha"]),

@@ -1,0 +1,6 @@
+# qos.<topic>.durability is volatile or transient_local
+/**:
+  ros__parameters:
+    qos:
+      model:
+        durability: persistent

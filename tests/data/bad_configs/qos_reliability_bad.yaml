@@ -1,0 +1,6 @@
+# qos.<topic>.reliability is reliable or best_effort
+/**:
+  ros__parameters:
+    qos:
+      state:
+        reliability: sometimes

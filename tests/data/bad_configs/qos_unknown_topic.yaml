@@ -1,0 +1,6 @@
+# qos overrides exist only for the topics knr has
+/**:
+  ros__parameters:
+    qos:
+      clock:
+        depth: 5

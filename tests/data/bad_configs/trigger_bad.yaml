@@ -1,0 +1,5 @@
+# controller.trigger is timer or state
+/**:
+  ros__parameters:
+    controller:
+      trigger: event

@@ -1,0 +1,5 @@
+# koopman.validation_s must be positive
+/**:
+  ros__parameters:
+    koopman:
+      validation_s: -2.0
