@@ -5,6 +5,13 @@
 //! acceptance line) and for KNR where our shipped config meets the paper, 2x where it does not
 //! (Van der Pol KNR, the crane: see README "Reproducing the paper" for the measured figures and
 //! why). Runs are seeded, so each bound is checked on fixed numbers, not on luck.
+//!
+//! The whole-run MSE is almost all the first second's transient (Van der Pol: 1.9e-3 whole,
+//! 7e-8 settled), so each example also bounds `mse_settled` (after `settle_s`) from the
+//! figure measured with the same seed and runs: 10x where the settled error is orders below
+//! the whole run's (Van der Pol, crane: a broken steady state would hide in the whole-run
+//! figure), 2x for the car, whose settled error is most of its whole-run error (its runs
+//! spread by +-10%).
 
 use knr::report::{ResultRow, Results};
 use std::path::{Path, PathBuf};
@@ -52,7 +59,21 @@ fn paper(example: &str, method: &str) -> f64 {
         .mse
 }
 
-fn check(config: &str, example: &str, runs: &str, nr_factor: f64, knr_factor: f64) {
+/// The bounds of one example: factors on the paper's MSE and limits on the settled MSE.
+struct Bounds {
+    nr_factor: f64,
+    knr_factor: f64,
+    nr_settled: f64,
+    knr_settled: f64,
+}
+
+fn check(config: &str, example: &str, runs: &str, b: Bounds) {
+    let Bounds {
+        nr_factor,
+        knr_factor,
+        nr_settled,
+        knr_settled,
+    } = b;
     let dir = tempfile::tempdir().unwrap();
     let r = sim(
         config,
@@ -79,21 +100,51 @@ fn check(config: &str, example: &str, runs: &str, nr_factor: f64, knr_factor: f6
         "{example} KNR mse {} > {knr_factor} x paper {pk}",
         kn.mse
     );
+    eprintln!(
+        "{example}: settled NR {:.3e} KNR {:.3e}",
+        nr.mse_settled, kn.mse_settled
+    );
+    assert!(
+        nr.mse_settled <= nr_settled,
+        "{example} NR mse_settled {} > {nr_settled}",
+        nr.mse_settled
+    );
+    assert!(
+        kn.mse_settled <= knr_settled,
+        "{example} KNR mse_settled {} > {knr_settled}",
+        kn.mse_settled
+    );
 }
 
 #[test]
 fn van_der_pol_end_to_end() {
-    check("config/van_der_pol.yaml", "van_der_pol", "3", 1.5, 2.0);
+    // settled, measured: NR 1.96e-10, KNR 7.07e-8 (3 runs, seed 1)
+    check(
+        "config/van_der_pol.yaml",
+        "van_der_pol",
+        "3",
+        Bounds {
+            nr_factor: 1.5,
+            knr_factor: 2.0,
+            nr_settled: 2e-9,
+            knr_settled: 7e-7,
+        },
+    );
 }
 
 #[test]
 fn overhead_crane_end_to_end() {
+    // settled, measured: NR 3.94e-9, KNR 5.61e-7 (3 runs, seed 1)
     check(
         "config/overhead_crane.yaml",
         "overhead_crane",
         "3",
-        1.5,
-        2.0,
+        Bounds {
+            nr_factor: 1.5,
+            knr_factor: 2.0,
+            nr_settled: 4e-8,
+            knr_settled: 5.6e-6,
+        },
     );
 }
 
@@ -101,7 +152,18 @@ fn overhead_crane_end_to_end() {
 fn diff_drive_end_to_end() {
     // NR: the paper's 1.44e-5 is not reached (we measure 2.55e-5, an independent implementation
     // 2.4e-5, DESIGN.md 8), so the NR bound here is 2x; KNR meets the paper's 3.2e-5.
-    check("config/diff_drive.yaml", "diff_drive", "2", 2.0, 1.0);
+    // Settled, measured: NR 1.10e-5, KNR 1.77e-5 (2 runs, seed 1).
+    check(
+        "config/diff_drive.yaml",
+        "diff_drive",
+        "2",
+        Bounds {
+            nr_factor: 2.0,
+            knr_factor: 1.0,
+            nr_settled: 2.2e-5,
+            knr_settled: 3.5e-5,
+        },
+    );
 }
 
 #[test]

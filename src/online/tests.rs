@@ -77,7 +77,10 @@ fn van_der_pol_free_mode_learns_and_tracks() {
         oc.tracking.mse().unwrap(),
         oc.counters
     );
-    assert!(settled < 5e-5, "settled MSE {settled:e}");
+    // measured 2.54e-7 (deterministic: simulated time, seeded exploration); 10x that. The
+    // issue's old bound, 5e-5, passed a controller whose delay compensation was off (7.2e-6
+    // at a 9 ms tick delay, `delay_compensation_takes_the_state_to_the_tick`).
+    assert!(settled < 2.5e-6, "settled MSE {settled:e}");
     assert!(oc.counters.fits_accepted >= 1);
     assert!(oc.buffer_len() <= oc.buffer_capacity());
 }
@@ -201,7 +204,9 @@ fn gate_rejects_a_model_worse_on_held_out_data() {
 #[test]
 fn trials_mode_resets_the_plant_and_tracks() {
     let cfg = config("diff_drive", "");
-    let oc = run(&cfg, 60.0, 0.0, |_, _| {});
+    // 72 s: 19 s of trials and the first fit, then enough refits for a drifting learner to
+    // show (over 60 s the window-only regression below measured 4.5e-5, inside any bound)
+    let oc = run(&cfg, 72.0, 0.0, |_, _| {});
     assert_eq!(oc.phase(), Phase::Track);
     // the trials, then one reset to the initial state
     assert_eq!(oc.counters.resets, cfg.koopman.trials as u64 + 1);
@@ -210,7 +215,59 @@ fn trials_mode_resets_the_plant_and_tracks() {
         "car trials: settled {settled:.3e} counters {:?}",
         oc.counters
     );
-    assert!(settled < 1e-3, "{settled:e}");
+    // measured 2.97e-5 (deterministic); 10x that. Refits on the window alone
+    // (`keep_explore_data: false`, the regression README "Differences" describes) measured
+    // 4.36e-4 here and must fail.
+    assert!(settled < 3e-4, "{settled:e}");
+}
+
+/// README "Timing": in timer mode the state is up to a period old, and `delay_compensation`
+/// moves it forward by its age through the model. With the tick 9 ms after the state (0.9
+/// periods) the compensated loop tracks as at no delay; without compensation it does not.
+#[test]
+fn delay_compensation_takes_the_state_to_the_tick() {
+    let mut cfg = config("van_der_pol", "");
+    let on = run(&cfg, 45.0, 0.009, |_, _| {});
+    cfg.controller.delay_compensation = false;
+    let off = run(&cfg, 45.0, 0.009, |_, _| {});
+    let (on, off) = (
+        on.tracking.mse_settled().unwrap(),
+        off.tracking.mse_settled().unwrap(),
+    );
+    eprintln!("vdp 9 ms late: settled {on:.3e} compensated, {off:.3e} not");
+    // measured 2.58e-7 compensated (2.54e-7 at no delay), 7.19e-6 without: the bound is 10x
+    // the compensated figure, and the uncompensated run must exceed it, so that the harness
+    // really delays the tick
+    assert!(on < 2.6e-6, "compensated: {on:e}");
+    assert!(
+        off > 2.6e-6,
+        "uncompensated: {off:e} (the delay has no effect?)"
+    );
+}
+
+/// README "Using knr with ROS 2": a runtime parameter change is applied at the next tick.
+/// A narrower input box, set between two ticks, bounds the very next command.
+#[test]
+fn a_runtime_setting_takes_effect_at_the_next_tick() {
+    let cfg = config("van_der_pol", "");
+    let mut oc = run(&cfg, 25.0, 0.0, |_, _| {});
+    assert_eq!(oc.phase(), Phase::Track);
+    let t = 25.0;
+    let x = oc.state().to_vec();
+    oc.on_state(t, &x).unwrap();
+    let before = oc.tick(t).u[0];
+    let limit = 0.5 * before.abs();
+    assert!(limit > 0.0, "the command before the change is {before}");
+    let mut narrow = cfg.clone();
+    narrow.controller.u_min = vec![-limit];
+    narrow.controller.u_max = vec![limit];
+    oc.update_settings(&narrow).unwrap();
+    let dt = cfg.controller.dt();
+    oc.on_state(t + dt, &x).unwrap();
+    let after = oc.tick(t + dt).u[0];
+    eprintln!("command {before:.4} before the change, {after:.4} after (box +-{limit:.4})");
+    assert!(after.abs() <= limit, "{after} outside +-{limit}");
+    assert_eq!(oc.config().controller.u_max, vec![limit]);
 }
 
 /// Not a test: prints the settled MSE of in-process online runs for variants of a config

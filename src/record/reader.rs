@@ -426,11 +426,18 @@ mod tests {
         let bytes = record(&p, 400, false).unwrap();
         let full = Bag::from_bytes("k", &bytes).unwrap();
         assert!(full.recovered.is_some());
-        assert!(
-            full.messages.len() >= 2,
-            "{} messages on disk",
-            full.messages.len()
+        // `record` returns once the writer has flushed every one of the 2 x 400 messages, so
+        // every one of them is in a complete chunk and must come back, in order (it accepted
+        // 2 of 800 before: a reader that lost all but the first chunk passed)
+        assert_eq!(
+            full.messages.len(),
+            800,
+            "messages recovered of 800 on disk"
         );
+        for ch in 0..2 {
+            let seq: Vec<u32> = full.on(ch).iter().map(|m| m.sequence).collect();
+            assert_eq!(seq, (1..=400).collect::<Vec<u32>>(), "channel {ch}");
+        }
         // cut anywhere (seeded): what is read is a prefix of the stream, decodable, in order
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let mut last = 0;
