@@ -3,7 +3,15 @@
 //! network namespace of `launch_scripts/isolated.sh`.
 //!
 //! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:
-//! - Van der Pol (free exploration): <= 5e-5, the target.
+//! - Van der Pol (free exploration): <= 5e-6. Measured 2.6e-7 (timer) and 2.5e-7 (state);
+//!   20x, not 10x, because the loop runs in real time on a loaded 2-core VM (BENCHMARKS.md saw
+//!   1.3e-6 once); the old 5e-5 passed a tick 9 ms late without delay compensation (7.2e-6 in
+//!   process, online::tests).
+//! - `trigger: state` takes effect: the state a tick uses is fresh. Measured state age p50
+//!   0.22-0.30 ms with `state` against 5.7-6.7 ms with `timer` (a timer tick's state is up to a
+//!   period old, half of one on average); bound 2 ms (7x, real-time DDS on a loaded VM) and
+//!   below half the same example's timer figure. A controller that ignored the key ticks on
+//!   the timer and fails both.
 //! - Crane and car (trials exploration over `~/reset_state`): no worse than the offline KNR
 //!   `mse_settled` (mean of 10 runs) of `knr sim` with the same config over the same tracking
 //!   time, `max(sim.tf_s, 50 s)`: the car's whole path (130.7 s), 50 s of the crane. Online
@@ -122,11 +130,12 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         }
     }
     let mut failures = Vec::new();
+    let mut ages = std::collections::BTreeMap::new();
     for (stem, summary, c) in done {
         let s = summary_of(&summary);
         let settled = f(&s, "tracking_mse_settled");
         let bound = match c.example {
-            "van_der_pol" => 5e-5,
+            "van_der_pol" => 5e-6,
             e => offline[e].0,
         };
         eprintln!(
@@ -147,6 +156,15 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         assert!(s["identifications"]["accepted"].as_u64().unwrap() >= 1);
         if settled.is_nan() || settled > bound {
             failures.push(format!("{stem}: {settled:.3e} > {bound:.3e}"));
+        }
+        ages.insert((c.example, c.trigger), f(&s["state_age_us"], "p50"));
+    }
+    for example in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        let (timer, state) = (ages[&(example, "timer")], ages[&(example, "state")]);
+        if !(state <= 2000.0 && state < 0.5 * timer) {
+            failures.push(format!(
+                "{example}: state age p50 {state} us with trigger: state, {timer} us with timer"
+            ));
         }
     }
     assert!(failures.is_empty(), "{failures:?}");

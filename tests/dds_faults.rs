@@ -285,6 +285,8 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
         "{rejected_after} of {sent_after} after the first rejection"
     );
     assert!(max_rejected > 0, "status reports rejected messages");
-    assert!(settled <= 5e-5, "tracking suffered: {settled:e}");
+    // measured 4.3e-8 (over the few seconds of tracking here); 23x, not 10x: the loop runs in
+    // real time on a loaded 2-core VM while this test floods it
+    assert!(settled <= 1e-6, "tracking suffered: {settled:e}");
     assert_eq!(s["state_timeouts"], 0);
 }

@@ -453,12 +453,15 @@ fn identify_reproduces_the_last_model_and_a_warm_start_tracks_at_once() {
     eprintln!("identify: {out}");
     assert_eq!(rep["data"], "last");
     assert_eq!(c["version"], s1["details"]["model_version"]);
-    // the same model: matrices, horizon predictions and their input derivatives
+    // the same model: matrices, horizon predictions and their input derivatives. Measured
+    // (lockstep, deterministic) A 9.6e-5, B 2.9e-4, g 3.3e-5, dg/du 5.5e-6; each bound 10x
+    // that (the old 1e-2..5e-2 sat 100-1800x above and passed pairings that differ from the
+    // controller's)
     for (key, tol) in [
-        ("a_rel_diff", 1e-2),
-        ("b_rel_diff", 5e-2),
-        ("g_rel_diff", 1e-2),
-        ("jac_rel_diff", 1e-2),
+        ("a_rel_diff", 1e-3),
+        ("b_rel_diff", 3e-3),
+        ("g_rel_diff", 3.3e-4),
+        ("jac_rel_diff", 5.5e-5),
     ] {
         let v = c[key].as_f64().unwrap();
         assert!(v < tol, "{key} = {v}: {c}");

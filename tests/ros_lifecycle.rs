@@ -165,3 +165,79 @@ fn lifecycle_transitions_change_what_is_published() {
     assert!(summary.exists());
     plant.terminate();
 }
+
+/// README "Stop": SIGINT and SIGTERM publish the safe command, then dispose the DDS entities
+/// and write `--summary`. A peer listening to `command` sees exploration commands (random,
+/// non-zero) and then, last, the safe command (`zero`) of each signal; the node exits 0.
+#[test]
+fn sigint_and_sigterm_publish_the_safe_command_last() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 131;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::plant(domain, &cfg, 60.0, &dir.path().join("plant.log"));
+    let (_ctx, mut node) = peer_node(domain, "stop_listener");
+    let cq = QosProfile::subscription_default().history(History::KeepLast { depth: 1000 });
+    let t = node
+        .create_topic(
+            &Name::new("/knr", "command").unwrap(),
+            msgs::types::float64_multi_array(),
+            &cq,
+        )
+        .unwrap();
+    let commands = node
+        .create_subscription::<Float64MultiArray>(&t, Some(cq))
+        .unwrap();
+    let rt = tokio_rt();
+    for signal in ["INT", "TERM"] {
+        let summary = dir.path().join(format!("{signal}.json"));
+        let log = dir.path().join(format!("{signal}.log"));
+        let mut ctl = Node::controller(domain, &cfg, 60.0, &summary, &log);
+        // exploring: at least 100 commands (1 s) seen here
+        let seen = rt.block_on(async {
+            let t0 = Instant::now();
+            let mut v = Vec::new();
+            while v.len() < 100 {
+                assert!(t0.elapsed() < Duration::from_secs(30), "no commands");
+                v.extend(drain(&commands, Duration::from_millis(50)).await);
+            }
+            v
+        });
+        // (the first ones, before a state arrives, are already the safe command)
+        assert_ne!(
+            seen.last(),
+            Some(&vec![0.0]),
+            "exploring when the signal comes"
+        );
+        let st = Command::new("kill")
+            .args([&format!("-{signal}"), &ctl.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = ctl.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "SIG{signal}: still running"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let after = rt.block_on(drain(&commands, Duration::from_millis(500)));
+        eprintln!(
+            "SIG{signal}: exit {status}, {} commands after the signal, the last {:?}",
+            after.len(),
+            after.last()
+        );
+        assert!(status.success(), "SIG{signal}: {status}\n{}", tail(&log));
+        assert_eq!(
+            after.last(),
+            Some(&vec![0.0]),
+            "SIG{signal}: the safe command last"
+        );
+        assert!(summary.exists(), "SIG{signal}: no summary");
+    }
+    plant.terminate();
+}

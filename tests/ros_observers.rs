@@ -119,3 +119,88 @@ fn disable_rosout_logs_keeps_the_controller_off_rosout() {
     let log = std::fs::read_to_string(dir.path().join("ctl.log")).unwrap();
     assert!(log.contains("phase"), "{log}");
 }
+
+/// README "Track": with `controller.reference` set (all shipped configs set one) the
+/// `reference` topic is ignored with a warning. A peer publishes the setpoint 0.5 all along;
+/// the status `setpoint` still follows the configured `pi/8*sin(t) + pi/6`, the message is not
+/// counted as rejected, and the controller's log says why.
+#[test]
+fn a_configured_reference_ignores_the_topic_with_a_warning() {
+    use knr::ros::msgs::{self, ControllerStatus, Float64MultiArray};
+    use ros2_client::Name;
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 132;
+    let text = set_key(&config_text("van_der_pol"), "explore_s", "4.0");
+    assert!(text.contains("reference: [\"pi/8*sin(t) + pi/6\"]"));
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let plant = Node::plant(domain, &cfg, 30.0, &dir.path().join("plant.log"));
+    let summary = dir.path().join("s.json");
+    let log = dir.path().join("ctl.log");
+    let ctl = Node::controller(domain, &cfg, 14.0, &summary, &log);
+    let (_ctx, mut node) = peer_node(domain, "reference_peer");
+    let none = knr::config::QosOverride::default();
+    let rq = knr::ros::qos::reference_subscription(&none);
+    let t = node
+        .create_topic(
+            &Name::new("/knr", "reference").unwrap(),
+            msgs::types::float64_multi_array(),
+            &rq,
+        )
+        .unwrap();
+    let reference = node
+        .create_publisher::<Float64MultiArray>(&t, Some(rq))
+        .unwrap();
+    let sq = knr::ros::qos::status_publisher(&none)
+        .history(ros2_client::qos::History::KeepLast { depth: 1000 });
+    let t = node
+        .create_topic(
+            &Name::new("/knr", "status").unwrap(),
+            msgs::types::controller_status(),
+            &sq,
+        )
+        .unwrap();
+    let status = node
+        .create_subscription::<ControllerStatus>(&t, Some(sq))
+        .unwrap();
+    // 0.5 at 10 Hz until the controller has tracked for 3 s (6 s of status at the most)
+    let mut setpoints = Vec::new();
+    let t0 = std::time::Instant::now();
+    while setpoints.len() < 300 && t0.elapsed() < Duration::from_secs(25) {
+        let _ = reference.publish(Float64MultiArray {
+            layout: Default::default(),
+            data: vec![0.5],
+        });
+        std::thread::sleep(Duration::from_millis(100));
+        while let Ok(Some((s, _))) = status.take() {
+            if s.phase == 1 {
+                setpoints.push(s.setpoint[0]);
+            }
+        }
+    }
+    assert!(ctl.wait(Duration::from_secs(40)), "{}", tail(&log));
+    plant.terminate();
+    let (lo, hi) = setpoints
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    eprintln!(
+        "{} track statuses with the topic at 0.5: setpoint {lo:.3} .. {hi:.3}",
+        setpoints.len()
+    );
+    assert!(setpoints.len() >= 300, "{} track statuses", setpoints.len());
+    // 3 s of pi/8*sin(t) + pi/6 spans at least 0.3 (amplitude 0.39, period 6.3 s); the
+    // topic's held 0.5 would span nothing
+    assert!(
+        hi - lo > 0.3,
+        "setpoint {lo} .. {hi}: the topic was followed"
+    );
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.contains("reference topic ignored: the config sets controller.reference"),
+        "no warning in the log:\n{}",
+        tail(&log)
+    );
+    assert_eq!(common::summary(&summary)["rejected_messages"], 0);
+}

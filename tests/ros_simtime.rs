@@ -1,7 +1,7 @@
 //! Simulated time: `knr plant --clock --speed 10` drives a `use_sim_time` controller through
 //! `/clock` (rosgraph_msgs/msg/Clock); and a Cyclone DDS participant's `/clock` drives the
-//! controller's ticks. Runs inside the private network namespace. Wall time is reported, not
-//! asserted.
+//! controller's ticks. Runs inside the private network namespace. Wall time is not asserted;
+//! `--speed 10` is checked as a ratio (simulated seconds per wall second, at least 2).
 
 mod common;
 use common::*;
@@ -58,8 +58,15 @@ fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     let s = common::summary(&summary);
     let settled = f(&s, "tracking_mse_settled");
     let ticks = s["ticks"].as_u64().unwrap();
-    eprintln!("45 simulated s in {wall:.1} s wall; ticks {ticks}; settled MSE {settled:.3e} (real time, same config: 2.5e-7)");
-    assert!(settled <= 5e-5, "{settled:e}");
+    let speed = 45.0 / wall;
+    eprintln!("45 simulated s in {wall:.1} s wall ({speed:.1}x real time); ticks {ticks}; settled MSE {settled:.3e} (real time, same config: 2.5e-7)");
+    // measured 2.0e-7 (9.1e-7 and 1.0e-6 in other runs); a real-time DDS figure on a loaded
+    // 2-core VM, so 20x the usual 2.5e-7 (5x the worst seen): a tick 9 ms late without compensation
+    // gives 7.2e-6 in process (online::tests)
+    assert!(settled <= 5e-6, "{settled:e}");
+    // --speed 10: 45 simulated s took 4.6 s (9.8x); the wall time also holds process start
+    // and discovery, and the machine is shared, so at least 2x (a plant at real time: < 1x)
+    assert!(speed >= 2.0, "{speed:.2}x real time with --speed 10");
     // one tick per simulated state: 100 Hz over 45 s, less discovery and the first fit
     assert!(ticks >= 4000, "{ticks} ticks");
     assert!(
@@ -178,6 +185,8 @@ fn lockstep_run(
             "controller.trigger:=state",
             "-p",
             "koopman.fit_inline:=true",
+            "-p",
+            "controller.status_decimation:=7",
         ],
         &dir.join(format!("{tag}.ctl.log")),
     );
@@ -206,7 +215,14 @@ fn lockstep_runs_are_bit_identical() {
         r1.len(),
         r2.len()
     );
-    assert!(f(&s1, "tracking_mse_settled") <= 5e-5);
+    // lockstep is deterministic (bit-identical, below): measured 1.96e-7, 10x that
+    let settled = f(&s1, "tracking_mse_settled");
+    assert!(settled <= 2e-6, "{settled:e}");
+    // README: status every `status_decimation` ticks (7 here)
+    let ticks = s1["ticks"].as_u64().unwrap();
+    let status = s1["details"]["published"]["status"].as_u64().unwrap();
+    eprintln!("status_decimation 7: {status} status messages over {ticks} ticks");
+    assert_eq!(status, ticks / 7, "{status} status over {ticks} ticks");
     // the same commands at the same simulated times, bit for bit, over the common stretch
     let n = r1.len().min(r2.len());
     assert!(n > 2500, "{n} ticks");
