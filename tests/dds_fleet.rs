@@ -70,8 +70,9 @@ fn two_controllers_share_one_participant() {
         );
         let settled = s.tracking_mse_settled.expect("tracked");
         // measured 1.2e-7 and 1.6e-7; 20x, not 10x: the loops run in real time on a loaded
-        // 2-core VM (BENCHMARKS.md saw 1.3e-6 once for one pair); a tick 9 ms late without
-        // delay compensation gives 7.2e-6 (online::tests) and fails
+        // 2-core VM (BENCHMARKS.md saw 1.3e-6 once for one pair). A tick 9 ms late without
+        // delay compensation (7.2e-6 in process) fails; compensation off at this test's few
+        // ms of state age does not (6.4e-7 and 3.2e-7): online::tests guards that
         assert!(settled <= 3e-6, "{ns}: {settled:e}");
         assert_eq!(s.rejected_messages, 0);
         assert_eq!(s.state_timeouts, 0);

@@ -77,8 +77,8 @@ fn cyclone_plant_with_rclpy_qos_is_tracked() {
         s["identifications"]
     );
     // measured 2.5e-7 (README); 20x, not 10x: the loop runs in real time on a loaded 2-core
-    // VM (BENCHMARKS.md saw 1.3e-6 once); a tick 9 ms late without delay compensation gives
-    // 7.2e-6 (online::tests) and fails
+    // VM (BENCHMARKS.md saw 1.3e-6 once); a tick 9 ms late without delay compensation
+    // (7.2e-6 in process, online::tests) fails
     assert!(settled <= 5e-6, "settled MSE {settled:e}");
     assert_eq!(s["rejected_messages"], 0);
     // the plant really was driven by our commands

@@ -61,8 +61,8 @@ fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     let speed = 45.0 / wall;
     eprintln!("45 simulated s in {wall:.1} s wall ({speed:.1}x real time); ticks {ticks}; settled MSE {settled:.3e} (real time, same config: 2.5e-7)");
     // measured 2.0e-7 (9.1e-7 and 1.0e-6 in other runs); a real-time DDS figure on a loaded
-    // 2-core VM, so 20x the usual 2.5e-7 (5x the worst seen): a tick 9 ms late without compensation
-    // gives 7.2e-6 in process (online::tests)
+    // 2-core VM, so 20x the usual 2.5e-7 (5x the worst seen); a tick 9 ms late without
+    // compensation (7.2e-6 in process, online::tests) fails
     assert!(settled <= 5e-6, "{settled:e}");
     // --speed 10: 45 simulated s took 4.6 s (9.8x); the wall time also holds process start
     // and discovery, and the machine is shared, so at least 2x (a plant at real time: < 1x)
