@@ -3,16 +3,16 @@
 //! network namespace of `launch_scripts/isolated.sh`.
 //!
 //! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:
-//! - Van der Pol (free exploration): <= 5e-6. Measured 2.5e-7 (timer) and 2.5-3.2e-7
-//!   (state); 20x, not 10x, because the loop runs in real time on a loaded 2-core VM
+//! - Van der Pol (free exploration): <= 5e-6. Measured 2.5-5.6e-7 in either trigger mode
+//!   (5.6e-7 with other builds running); 20x the usual 2.5e-7, not 10x, because the loop runs in real time on a loaded 2-core VM
 //!   (BENCHMARKS.md saw 1.3e-6 once). The old 5e-5 passed a tick 9 ms late without delay
 //!   compensation (7.2e-6 in process); with the usual few ms of state age, compensation off
 //!   costs too little to see here (a fleet run without it: 6.4e-7), so
 //!   `online::tests::delay_compensation_takes_the_state_to_the_tick` is that guard.
 //! - `trigger: state` takes effect: the state a tick uses is fresh. Measured state age p50
-//!   0.22-0.30 ms with `state`; with `timer` it is wherever the controller's clock happens to
-//!   sit in the plant's period, 0-10 ms (5.3-6.7 ms here, 1.4 ms in BENCHMARKS.md). Bound:
-//!   1 ms for each example's `state` run, 3x the worst measured figure and not 10x, because a
+//!   0.20-0.30 ms with `state`; with `timer` it is wherever the controller's clock happens to
+//!   sit in the plant's period, 0-10 ms (0.97-9.6 ms in the runs here). Bound: 1 ms for each
+//!   example's `state` run, 3x the worst measured figure and not 10x, because a
 //!   controller that ignored the key (a timer tick in a random phase) must fail: it passes
 //!   one example with a chance of about 1 in 10 and all three with about 1 in 1000 (a build
 //!   that parsed `state` as `timer` measured 1.33 ms for Van der Pol).
