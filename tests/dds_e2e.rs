@@ -4,8 +4,8 @@
 //!
 //! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:
 //! - Van der Pol (free exploration): <= 5e-6. Measured 2.5-5.6e-7 in either trigger mode
-//!   (5.6e-7 with other builds running); 20x the usual 2.5e-7, not 10x, because the loop runs in real time on a loaded 2-core VM
-//!   (BENCHMARKS.md saw 1.3e-6 once). The old 5e-5 passed a tick 9 ms late without delay
+//!   (5.6e-7 with other builds running); 20x the usual 2.5e-7, not 10x, because the loop
+//!   runs in real time on a loaded 2-core VM (BENCHMARKS.md saw 1.3e-6 once). The old 5e-5 passed a tick 9 ms late without delay
 //!   compensation (7.2e-6 in process); with the usual few ms of state age, compensation off
 //!   costs too little to see here (a fleet run without it: 6.4e-7), so
 //!   `online::tests::delay_compensation_takes_the_state_to_the_tick` is that guard.
