@@ -3,7 +3,19 @@
 //! network namespace of `launch_scripts/isolated.sh`.
 //!
 //! Figures: the controller's `tracking_mse_settled` (summary.json). Bounds:
-//! - Van der Pol (free exploration): <= 5e-5, the target.
+//! - Van der Pol (free exploration): <= 5e-6. Measured 2.5-5.6e-7 in either trigger mode
+//!   (5.6e-7 with other builds running); 20x the usual 2.5e-7, not 10x, because the loop
+//!   runs in real time on a loaded 2-core VM (BENCHMARKS.md saw 1.3e-6 once). The old 5e-5 passed a tick 9 ms late without delay
+//!   compensation (7.2e-6 in process); with the usual few ms of state age, compensation off
+//!   costs too little to see here (a fleet run without it: 6.4e-7), so
+//!   `online::tests::delay_compensation_takes_the_state_to_the_tick` is that guard.
+//! - `trigger: state` takes effect: the state a tick uses is fresh. Measured state age p50
+//!   0.20-0.30 ms with `state`; with `timer` it is wherever the controller's clock happens to
+//!   sit in the plant's period, 0-10 ms (0.97-9.6 ms in the runs here). Bound: 1 ms for each
+//!   example's `state` run, 3x the worst measured figure and not 10x, because a
+//!   controller that ignored the key (a timer tick in a random phase) must fail: it passes
+//!   one example with a chance of about 1 in 10 and all three with about 1 in 1000 (a build
+//!   that parsed `state` as `timer` measured 1.33 ms for Van der Pol).
 //! - Crane and car (trials exploration over `~/reset_state`): no worse than the offline KNR
 //!   `mse_settled` (mean of 10 runs) of `knr sim` with the same config over the same tracking
 //!   time, `max(sim.tf_s, 50 s)`: the car's whole path (130.7 s), 50 s of the crane. Online
@@ -122,11 +134,12 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         }
     }
     let mut failures = Vec::new();
+    let mut ages = std::collections::BTreeMap::new();
     for (stem, summary, c) in done {
         let s = summary_of(&summary);
         let settled = f(&s, "tracking_mse_settled");
         let bound = match c.example {
-            "van_der_pol" => 5e-5,
+            "van_der_pol" => 5e-6,
             e => offline[e].0,
         };
         eprintln!(
@@ -147,6 +160,15 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         assert!(s["identifications"]["accepted"].as_u64().unwrap() >= 1);
         if settled.is_nan() || settled > bound {
             failures.push(format!("{stem}: {settled:.3e} > {bound:.3e}"));
+        }
+        ages.insert((c.example, c.trigger), f(&s["state_age_us"], "p50"));
+    }
+    for example in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        let (timer, state) = (ages[&(example, "timer")], ages[&(example, "state")]);
+        if state > 1000.0 {
+            failures.push(format!(
+                "{example}: state age p50 {state} us with trigger: state ({timer} us with timer)"
+            ));
         }
     }
     assert!(failures.is_empty(), "{failures:?}");
