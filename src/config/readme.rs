@@ -1,6 +1,6 @@
 //! The README's parameter reference is generated from the table; this test fails when it is
 //! stale. Test-only (it reads and, on request, rewrites README.md), so it sits apart from the
-//! pure table code (`tests/core_purity.rs` lists it as test-only).
+//! pure table code (`tests/cli/core_purity.rs` lists it as test-only).
 
 use super::table::reference_markdown;
 

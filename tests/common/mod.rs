@@ -301,3 +301,53 @@ pub fn tokio_rt() -> tokio::runtime::Runtime {
         .build()
         .unwrap()
 }
+
+/// The tests' one waiting loop: call `f` every `every` until it gives a value or `limit` has
+/// passed (it is called at least once). Deadlines are generous bounds on how long an event may
+/// take on a loaded machine, never figures a test asserts.
+pub fn poll<T>(limit: Duration, every: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if t0.elapsed() >= limit {
+            return None;
+        }
+        std::thread::sleep(every);
+    }
+}
+
+/// [`poll`] in async code: the runtime's timer sleeps between the calls.
+pub async fn poll_async<T>(
+    limit: Duration,
+    every: Duration,
+    mut f: impl FnMut() -> Option<T>,
+) -> Option<T> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if t0.elapsed() >= limit {
+            return None;
+        }
+        tokio::time::sleep(every).await;
+    }
+}
+
+/// Every message `sub` delivers within `wait`.
+pub async fn take_for<M: serde::de::DeserializeOwned + 'static>(
+    sub: &ros2_client::Subscription<M>,
+    wait: Duration,
+) -> Vec<M> {
+    let mut v = Vec::new();
+    poll_async(wait, Duration::from_millis(5), || {
+        while let Ok(Some((m, _))) = sub.take() {
+            v.push(m);
+        }
+        None::<()>
+    })
+    .await;
+    v
+}

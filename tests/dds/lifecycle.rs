@@ -2,8 +2,7 @@
 //! `--autostart false` publishes no commands until configured and activated, publishes the safe
 //! command once on deactivate, and ends on shutdown. Runs inside the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use knr::ros::lifecycle::{self as lc};
 use knr::ros::msgs::{self, Float64MultiArray};
 use ros2_client::qos::History;
@@ -11,19 +10,13 @@ use ros2_client::{Name, QosProfile};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+/// The commands `sub` delivers within `wait`.
 async fn drain(
     sub: &ros2_client::Subscription<Float64MultiArray>,
     wait: Duration,
 ) -> Vec<Vec<f64>> {
-    let t0 = Instant::now();
-    let mut v = Vec::new();
-    while t0.elapsed() < wait {
-        while let Ok(Some((m, _))) = sub.take() {
-            v.push(m.data);
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    v
+    let msgs = take_for(sub, wait).await;
+    msgs.into_iter().map(|m| m.data).collect()
 }
 
 #[test]

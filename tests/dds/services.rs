@@ -2,28 +2,28 @@
 //! (std_srvs/Trigger) from a separate process against a running controller + plant. Runs
 //! inside the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use knr::ros::msgs::{self, ControllerStatus, SetBoolRequest, TriggerRequest, TriggerResponse};
 use ros2_client::{Name, QosProfile};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-/// The newest status within `wait`.
+/// The newest status after `wait` (waiting up to 10 s more for a first one).
 async fn latest(
     sub: &ros2_client::Subscription<ControllerStatus>,
     wait: Duration,
 ) -> ControllerStatus {
     let t0 = Instant::now();
     let mut last = None;
-    while t0.elapsed() < wait || last.is_none() {
+    let limit = wait + Duration::from_secs(10);
+    poll_async(limit, Duration::from_millis(20), || {
         while let Ok(Some((s, _))) = sub.take() {
             last = Some(s);
         }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-        assert!(t0.elapsed() < wait + Duration::from_secs(10), "no status");
-    }
-    last.unwrap()
+        (t0.elapsed() >= wait && last.is_some()).then_some(())
+    })
+    .await;
+    last.expect("no status")
 }
 
 #[test]

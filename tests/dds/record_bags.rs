@@ -4,8 +4,7 @@
 //! `knr identify` against the model the controller ended with, and a warm start from it;
 //! `knr plot` for each example. All DDS runs inside the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;

@@ -2,8 +2,7 @@
 //! plant process in its own namespace: a controller is a value, not a process. Runs inside the
 //! private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use knr::ros::controller::{ControllerNode, ControllerOptions};
 use std::process::Command;
 use std::time::Duration;

@@ -2,8 +2,7 @@
 //! `/rosout`, `/diagnostics`, `status`, and the latched `model` as a late joiner. Runs inside
 //! the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::time::Duration;
 
 /// What `tests/peers/listen_knr.py ARGS` saw on `domain` (its JSON line).
@@ -202,5 +201,5 @@ fn a_configured_reference_ignores_the_topic_with_a_warning() {
         "no warning in the log:\n{}",
         tail(&log)
     );
-    assert_eq!(common::summary(&summary)["rejected_messages"], 0);
+    assert_eq!(crate::common::summary(&summary)["rejected_messages"], 0);
 }

@@ -2,8 +2,7 @@
 //! recovery when it returns) and bad state messages (NaN, wrong length, empty). A ros2-client
 //! peer in the test process watches the topics. Runs inside the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use knr::ros::msgs::{ControllerStatus, Float64MultiArray, KoopmanModelMsg};
 use knr::ros::{msgs, topic_name};
 use ros2_client::qos::{Durability, History};
@@ -46,17 +45,8 @@ fn best_effort() -> QosProfile {
     QosProfile::subscription_default()
 }
 
-/// Poll `f` every millisecond until it returns Some or `limit` passes.
-fn until<T>(limit: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
-    let t0 = Instant::now();
-    while t0.elapsed() < limit {
-        if let Some(v) = f() {
-            return Some(v);
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    None
-}
+/// How often the fault tests poll (their events are timed to the millisecond).
+const EVERY: Duration = Duration::from_millis(1);
 
 #[test]
 fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
@@ -91,7 +81,7 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
     );
 
     // wait for tracking
-    let tracking = until(Duration::from_secs(25), || {
+    let tracking = poll(Duration::from_secs(25), EVERY, || {
         while let Ok(Some((s, _))) = status.take() {
             if s.phase == 1 {
                 return Some(());
@@ -110,7 +100,9 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
         msgs::types::koopman_model(),
         QosProfile::publisher_default().durability(Durability::TransientLocal),
     );
-    let m = until(Duration::from_secs(5), || model.take().ok().flatten());
+    let m = poll(Duration::from_secs(5), EVERY, || {
+        model.take().ok().flatten()
+    });
     let (m, _) = m.expect("latched model received by a late subscriber");
     assert!(m.version >= 1);
     assert_eq!(m.a.len(), m.basis.len() * m.basis.len());
@@ -131,7 +123,7 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
     plant.kill();
     let mut last_state = last_state.expect("states were flowing");
     while let Ok(Some(_)) = commands.take() {}
-    let safe = until(Duration::from_secs(3), || {
+    let safe = poll(Duration::from_secs(3), EVERY, || {
         if let Ok(Some((_, info))) = states.take() {
             last_state = Instant::now();
             last_state_src = info.source_timestamp().map(|t| t.to_nanos());
@@ -171,7 +163,7 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
 
     // the plant comes back: tracking resumes
     let plant2 = Node::plant(domain, &cfg_path, 60.0, &dir.path().join("plant2.log"));
-    let resumed = until(Duration::from_secs(10), || {
+    let resumed = poll(Duration::from_secs(10), EVERY, || {
         while let Ok(Some((s, _))) = status.take() {
             if s.phase == 1 {
                 return Some(s);
@@ -183,7 +175,7 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
     assert_eq!(s.state_timeouts, 1);
     assert!(ctl.wait(Duration::from_secs(60)));
     plant2.terminate();
-    let sum = common::summary(&summary);
+    let sum = crate::common::summary(&summary);
     eprintln!(
         "after recovery: summary state_timeouts {}, tracking_mse_settled {}",
         sum["state_timeouts"], sum["tracking_mse_settled"]
@@ -272,7 +264,7 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
         tail(&dir.path().join("ctl.log"))
     );
     plant.terminate();
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     let rejected = s["rejected_messages"].as_u64().unwrap();
     let settled = f(&s, "tracking_mse_settled");
     let (sent_after, rejected_after) = (sent - sent_before, rejected - rejected_before);

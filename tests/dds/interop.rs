@@ -3,8 +3,7 @@
 //! volatile, depth 10) on both its endpoints, and publishes references the way `ros2 topic pub`
 //! does. Runs inside the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::time::Duration;
 
 fn plant_log(path: &std::path::Path) -> Vec<(f64, Vec<f64>)> {
@@ -68,7 +67,7 @@ fn cyclone_plant_with_rclpy_qos_is_tracked() {
         "controller failed:\n{}",
         tail(&dir.path().join("ctl.log"))
     );
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     let settled = f(&s, "tracking_mse_settled");
     eprintln!(
         "cyclone plant: tracking_mse_settled {settled:.3e}, tracking_mse {:.3e}, state_age_us {}, identifications {}",
@@ -172,6 +171,6 @@ fn reference_from_cyclone_like_ros2_topic_pub_is_followed() {
         (m2 + 0.5).abs() < 0.01 && s2 < 0.02,
         "x1 {m2} +- {s2}, wanted -0.5"
     );
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     assert_eq!(s["rejected_messages"], 0);
 }

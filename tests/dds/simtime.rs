@@ -3,8 +3,7 @@
 //! controller's ticks. Runs inside the private network namespace. Wall time is not asserted;
 //! `--speed 10` is checked as a ratio (simulated seconds per wall second, at least 2).
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -55,7 +54,7 @@ fn plant_clock_at_speed_10_gives_the_real_time_tracking() {
     );
     let wall = t0.elapsed().as_secs_f64();
     plant.terminate();
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     let settled = f(&s, "tracking_mse_settled");
     let ticks = s["ticks"].as_u64().unwrap();
     let speed = 45.0 / wall;
@@ -139,7 +138,7 @@ time.sleep(1.0)
         "{}",
         tail(&dir.path().join("ctl.log"))
     );
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     let ticks = s["ticks"].as_u64().unwrap();
     eprintln!("ticks on Cyclone's /clock over 5 s of ROS time: {ticks}");
     // 100 Hz on ROS time for 5 s; the clock is best effort (a few samples may be lost)
@@ -199,7 +198,7 @@ fn lockstep_run(
     let t: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&trace).unwrap()).unwrap();
     let rows = t["rows"].as_array().unwrap().clone();
-    (common::summary(&summary), rows)
+    (crate::common::summary(&summary), rows)
 }
 
 #[test]

@@ -23,8 +23,7 @@
 //!   either (the first model is fitted from the same kind of trials), so the window is long
 //!   enough for refits to matter.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::time::Duration;
 
 struct Case {

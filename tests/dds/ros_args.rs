@@ -2,8 +2,7 @@
 //! reader on the DDS topic name), `-p` and `--params-file` reach the node, and a bad argument is
 //! a one-line error naming it. Runs inside the private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use std::process::Command;
 use std::time::Duration;
 
@@ -112,7 +111,7 @@ fn params_reach_the_node_in_ros2_precedence() {
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     assert_eq!(s["details"]["rate_hz"], 50.0);
     // -p beats every file
     let st = Command::new(KNR)
@@ -132,7 +131,7 @@ fn params_reach_the_node_in_ros2_precedence() {
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
-    let s = common::summary(&summary);
+    let s = crate::common::summary(&summary);
     assert_eq!(s["details"]["rate_hz"], 25.0);
     let ticks = s["ticks"].as_u64().unwrap();
     assert!((40..=60).contains(&ticks), "{ticks} ticks in 2 s at 25 Hz");

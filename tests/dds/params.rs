@@ -2,8 +2,7 @@
 //! test) against a running `knr controller`: list, get, describe, set, refuse. Runs inside the
 //! private network namespace.
 
-mod common;
-use common::*;
+use crate::common::*;
 use ros2_client::parameters::raw;
 use ros2_client::rcl_interfaces as rcl;
 use ros2_client::ServiceTypeName;

@@ -1,0 +1,28 @@
+//! The DDS integration tests, one binary (one link) for all. Each runs real processes or
+//! ros2-client participants, and refuses to run outside the private network namespace of
+//! `launch_scripts/isolated.sh` (`common::require_isolation`). Run them one at a time
+//! (`RUST_TEST_THREADS=1`): the real-time tests must not load each other on two cores.
+//!
+//! Run one part with
+//! `RUST_TEST_THREADS=1 ./launch_scripts/isolated.sh cargo test --release --offline --test dds e2e::`.
+//!
+//! - `e2e`: each example end to end, timer and state trigger, against the offline figures;
+//! - `faults`: a stopped plant, bad states, a flood; `fleet`: several controllers per process;
+//! - `interop`: Cyclone DDS peers with rclpy's QoS; `record_bags`: recordings read by `mcap`
+//!   and `rosbags`; `ros_args`, `lifecycle`, `observers`, `params`, `services`, `simtime`: the
+//!   ROS 2 behaviours of the nodes.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod e2e;
+mod faults;
+mod fleet;
+mod interop;
+mod lifecycle;
+mod observers;
+mod params;
+mod record_bags;
+mod ros_args;
+mod services;
+mod simtime;
