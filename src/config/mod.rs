@@ -21,6 +21,7 @@ mod readme;
 pub mod table;
 mod validate;
 
+#[cfg(feature = "ros")]
 pub(crate) use layers::leaves;
 pub use layers::{node_matches, Layer};
 pub use table::{reference_markdown, ParamDef, PARAMS};
