@@ -258,3 +258,130 @@ fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
         lo
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(name: &str) -> Config {
+        let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+    }
+
+    fn pairing(cfg: &Config) -> DataPairing {
+        let (n, m) = (cfg.plant.n(), cfg.plant.m());
+        DataPairing::new(n, m, cfg.controller.dt(), 4096, &vec![0.0; m])
+    }
+
+    #[test]
+    fn free_steps_stay_in_the_box_hold_and_end_after_explore_s() {
+        let cfg = config("van_der_pol"); // explore 20 s, u in [-5, 5], holds 0.1-0.5 s
+        let k = &cfg.koopman;
+        let mut ex = Explorer::new(&cfg);
+        let mut p = pairing(&cfg);
+        ex.resume(&cfg, 1.0, &mut p);
+        assert!(p.is_recording());
+        let (x, safe) = ([0.0, 0.0], [0.0]);
+        let seen = Seen {
+            x: &x,
+            t: 1.0,
+            after_reset: false,
+        };
+        let mut u = [0.0];
+        let (mut changes, mut last, mut since) = (0, f64::NAN, 1.0);
+        let mut done_at = None;
+        for i in 0..2500 {
+            let now = 1.0 + i as f64 * 0.01;
+            let (msg, done) = ex.tick(&cfg, now, seen, &mut p, &safe, &mut u);
+            assert_eq!(msg, "exploring: random input steps");
+            assert!(
+                u[0] >= k.explore_u_min[0] && u[0] < k.explore_u_max[0],
+                "{u:?}"
+            );
+            if u[0] != last {
+                if changes > 1 {
+                    // each step is held for the hold time, to the tick
+                    let held = now - since;
+                    assert!(held >= k.explore_hold_min_s - 1e-9, "held {held}");
+                    assert!(held <= k.explore_hold_max_s + 0.01 + 1e-9, "held {held}");
+                }
+                changes += 1;
+                since = now;
+                last = u[0];
+            }
+            if done && done_at.is_none() {
+                done_at = Some(now);
+            }
+        }
+        // explore_s from the first fresh state, to the tick
+        let end = done_at.expect("exploration ends");
+        assert!((end - (1.0 + k.explore_s)).abs() < 0.011, "{end}");
+        assert!(changes > 40, "{changes} steps in 25 s");
+    }
+
+    #[test]
+    fn trials_reset_run_and_end_with_the_initial_state() {
+        let cfg = config("overhead_crane"); // 10 trials of 2 s from the trial box
+        let k = &cfg.koopman;
+        let mut ex = Explorer::new(&cfg);
+        let mut p = pairing(&cfg);
+        let (x, safe) = ([0.0; 4], [0.0]);
+        let mut u = [0.0];
+        let mut now = 0.0;
+        let mut requests = Vec::new();
+        let tick = |ex: &mut Explorer, p: &mut DataPairing, u: &mut [f64], now, after_reset| {
+            let seen = Seen {
+                x: &x,
+                t: now,
+                after_reset,
+            };
+            ex.tick(&cfg, now, seen, p, &safe, u)
+        };
+        loop {
+            let (msg, done) = tick(&mut ex, &mut p, &mut u, now, false);
+            assert_eq!(msg, "exploring: resetting the plant for a trial");
+            assert!(!p.is_recording(), "resets are not data");
+            let x0 = ex.take_reset_request().expect("a reset request");
+            requests.push(x0);
+            assert!(!done);
+            // an unanswered request is asked again after the timeout
+            now += RESET_TIMEOUT_S + 0.01;
+            let (msg, _) = tick(&mut ex, &mut p, &mut u, now, false);
+            assert_eq!(msg, "exploring: waiting for the plant's reset_state");
+            let (_, _) = tick(&mut ex, &mut p, &mut u, now, false);
+            assert!(ex.take_reset_request().is_some(), "asked again");
+            ex.reset_done(true);
+            // a state from before the reply does not start the trial
+            let (msg, _) = tick(&mut ex, &mut p, &mut u, now, false);
+            assert_eq!(msg, "exploring: trial starting");
+            assert_eq!(u, safe);
+            let (msg, done) = tick(&mut ex, &mut p, &mut u, now, true);
+            if done {
+                assert_eq!(msg, "exploring: trial starting");
+                break;
+            }
+            assert!(p.is_recording());
+            let start = now;
+            while now < start + k.trial_s {
+                now += 0.01;
+                let (msg, _) = tick(&mut ex, &mut p, &mut u, now, true);
+                assert_eq!(msg, "exploring: trial running");
+            }
+            assert!(ex.trial().unwrap() <= k.trials);
+        }
+        // trials + 1 resets, each asked twice here; the last one to the initial state
+        assert_eq!(ex.resets, 2 * (k.trials as u64 + 1));
+        assert_eq!(requests.len(), k.trials + 1);
+        for r in &requests[..k.trials] {
+            for i in 0..4 {
+                assert!(
+                    r[i] >= k.trial_x_min[i] && r[i] <= k.trial_x_max[i],
+                    "{r:?}"
+                );
+            }
+        }
+        assert_eq!(requests[k.trials], cfg.plant.initial_state);
+        assert_eq!(ex.trial(), Some(k.trials));
+    }
+}

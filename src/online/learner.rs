@@ -420,3 +420,113 @@ impl Learner {
         self.model = Some(model);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{Plant, Rk4};
+
+    fn config() -> Config {
+        let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+    }
+
+    /// 30 s of the true plant under a slow square wave, every 10 ms.
+    fn window(cfg: &Config) -> RollingBuffer {
+        let plant = cfg.plant.build();
+        let mut b = RollingBuffer::new(2, 1, 4000);
+        let (mut x, mut rk) = (vec![0.5, 0.0], Rk4::new(2));
+        for k in 0..3000 {
+            let u = [if (k / 37) % 2 == 0 { 2.0 } else { -2.0 }];
+            b.push(k as f64 * 0.01, &x, &u, k == 0);
+            rk.advance(plant.as_ref() as &dyn Plant, &mut x, &u, 0.01, 4);
+        }
+        b
+    }
+
+    #[test]
+    fn jobs_follow_the_schedule_and_hold_out_the_newest_data() {
+        let cfg = config(); // refit every 1 s, validation 2 s
+        let buf = window(&cfg);
+        let mut c = Counters::default();
+        let mut l = Learner::new();
+        assert!(
+            l.take_job(&cfg, 0.0, &buf, false, &mut c).is_none(),
+            "not scheduled"
+        );
+        l.schedule(5.0);
+        assert!(
+            l.take_job(&cfg, 4.9, &buf, false, &mut c).is_none(),
+            "not due"
+        );
+        let first = l.take_job(&cfg, 5.0, &buf, false, &mut c).expect("due");
+        assert!(matches!(first.data, FitData::Window { split: None, .. }));
+        assert!(
+            l.take_job(&cfg, 9.0, &buf, false, &mut c).is_none(),
+            "one job out"
+        );
+        let out = run_fit_job(first);
+        assert_eq!(out.verdict, Verdict::Accepted);
+        let mut buf2 = buf.clone();
+        let (model, _) = l
+            .finish(&cfg, 5.5, out, &mut buf2, &mut c)
+            .expect("accepted");
+        l.install(model);
+        // the first model's data became the anchor and left the window
+        assert!(buf2.is_empty());
+        assert_eq!(c.fits_attempted, 1);
+        assert_eq!(c.fits_accepted, 1);
+        // the next job is due one refit period after the first was handed out
+        assert!(l.take_job(&cfg, 5.9, &buf, true, &mut c).is_none());
+        let next = l
+            .take_job(&cfg, 6.0, &buf, true, &mut c)
+            .expect("refit due");
+        match &next.data {
+            FitData::Window { split, anchor, .. } => {
+                let newest = 2999.0 * 0.01;
+                assert_eq!(*split, Some(newest - cfg.koopman.validation_s));
+                assert!(anchor.is_some());
+            }
+            FitData::Prepared { .. } => panic!("a window job"),
+        }
+        assert!(next.current.is_some());
+    }
+
+    #[test]
+    fn stale_and_frozen_outcomes_never_replace_the_model() {
+        let cfg = config();
+        let buf = window(&cfg);
+        let mut c = Counters::default();
+        let mut l = Learner::new();
+        l.schedule(0.0);
+        let job = l.take_job(&cfg, 0.0, &buf, false, &mut c).unwrap();
+        let out = run_fit_job(job);
+        // a model reset while the job ran: its outcome is stale, and not counted
+        l.reset();
+        let mut b = buf.clone();
+        let err = l.finish(&cfg, 1.0, out, &mut b, &mut c).unwrap_err();
+        assert!(err.contains("stale"), "{err}");
+        assert_eq!((c.fits_accepted, c.fits_rejected), (0, 0));
+        assert!(l.model.is_none());
+        // frozen while the job ran: discarded, counted, and retried later (no model yet)
+        l.schedule(2.0);
+        let job = l.take_job(&cfg, 2.0, &buf, false, &mut c).unwrap();
+        l.frozen = true;
+        let out = run_fit_job(job);
+        assert_eq!(out.verdict, Verdict::Accepted);
+        let err = l.finish(&cfg, 2.5, out, &mut b, &mut c).unwrap_err();
+        assert!(err.contains("frozen"), "{err}");
+        assert_eq!(c.fits_rejected, 1);
+        assert!(l.model.is_none());
+        assert!(
+            l.take_job(&cfg, 10.0, &buf, false, &mut c).is_none(),
+            "frozen: no jobs"
+        );
+        l.frozen = false;
+        assert!(
+            l.take_job(&cfg, 3.5, &buf, false, &mut c).is_some(),
+            "retried"
+        );
+    }
+}

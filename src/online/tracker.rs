@@ -249,3 +249,116 @@ impl Tracker {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::koopman::{fit, Dataset, FitSettings};
+    use crate::plant::Rk4;
+
+    fn config(edits: &str) -> Config {
+        let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        text.push_str(edits);
+        Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+    }
+
+    /// A tracker with a model of the true plant (random steps, 20 s).
+    fn tracker(cfg: &Config) -> (Tracker, KoopmanModel) {
+        let plant = cfg.plant.build();
+        let (mut x, mut rk) = (vec![0.3, -0.2], Rk4::new(2));
+        let mut data = Dataset::new(2, 1);
+        data.begin_segment(&x);
+        for k in 0..2000 {
+            let u = [((k * 7919) % 11) as f64 - 5.0];
+            rk.advance(plant.as_ref(), &mut x, &u, 0.01, 4);
+            data.push(&u, &x);
+        }
+        let c = &cfg.controller;
+        let basis = Basis::new(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs).unwrap();
+        let ridge = FitSettings { ridge: 1e-8 };
+        let model = fit(
+            &basis,
+            &data,
+            0.01,
+            &cfg.plant.states,
+            &cfg.plant.inputs,
+            &ridge,
+        )
+        .unwrap();
+        let pred = KoopmanPredictor::new(&model, &c.outputs, c.horizon_s, cfg.koopman.variant);
+        let states: Vec<&str> = cfg.plant.states.iter().map(String::as_str).collect();
+        let srcs: Vec<&str> = c.outputs.iter().map(String::as_str).collect();
+        let outputs = Program::compile(&srcs, &states, &states).unwrap();
+        let mut t = Tracker::new(cfg, outputs);
+        assert!(
+            t.install(cfg, &model, pred.unwrap()),
+            "the first controller"
+        );
+        (t, model)
+    }
+
+    #[test]
+    fn without_a_reference_it_holds_the_output_then_follows_the_topic() {
+        // no controller.reference: the setpoint comes from the topic
+        let cfg = config("");
+        let mut cfg = cfg;
+        cfg.controller.reference = None;
+        let (mut t, model) = tracker(&cfg);
+        let x = [0.7, 0.1];
+        t.begin(&cfg, 3.0, &x);
+        let mut r = [0.0];
+        t.reference_now(true, 4.0, &mut r);
+        assert_eq!(r, [0.7], "held where tracking began");
+        let (mut u_new, mut stats) = ([0.0], TrackingStats::default());
+        let input = TrackInput {
+            x: &x,
+            x_t: 4.0,
+            fresh: true,
+            u: &[0.0],
+        };
+        let (_, msg) = t.step(&cfg, Some(&model), 4.0, input, &mut u_new, &mut stats);
+        assert!(msg.starts_with("tracking: no reference received"), "{msg}");
+        assert_eq!((stats.count, stats.sum), (1, 0.0), "on the held output");
+        t.set_setpoint(&cfg, &[-0.25]);
+        t.reference_now(true, 4.0, &mut r);
+        assert_eq!(r, [-0.25]);
+        let (_, msg) = t.step(&cfg, Some(&model), 4.01, input, &mut u_new, &mut stats);
+        assert_eq!(msg, "tracking");
+        assert!((stats.sum - 0.95f64.powi(2)).abs() < 1e-12, "{}", stats.sum);
+    }
+
+    #[test]
+    fn a_configured_reference_is_evaluated_at_the_track_time_and_settles() {
+        let cfg = config(""); // VdP: r(t) = 0.5 sin(t) or the config's expression
+        let (mut t, model) = tracker(&cfg);
+        let x = [0.0, 0.0];
+        t.begin(&cfg, 10.0, &x);
+        let mut r = [0.0];
+        t.reference_now(true, 11.0, &mut r);
+        let mut want = [0.0];
+        Reference::from_exprs(cfg.controller.reference.as_ref().unwrap())
+            .unwrap()
+            .eval(1.0, &mut want);
+        assert_eq!(r, want, "r at 1 s of tracking");
+        t.reference_now(false, 11.0, &mut r);
+        assert!(r[0].is_nan(), "no reference outside the track phase");
+        // the tracking error counts after settle_s only in the settled sums
+        let (mut u_new, mut stats) = ([0.0], TrackingStats::default());
+        for (k, at) in [10.5, 10.0 + cfg.controller.settle_s + 0.5]
+            .into_iter()
+            .enumerate()
+        {
+            let input = TrackInput {
+                x: &x,
+                x_t: at,
+                fresh: true,
+                u: &[0.0],
+            };
+            let (out, _) = t.step(&cfg, Some(&model), at, input, &mut u_new, &mut stats);
+            assert!(out.prediction.iter().all(|v| v.is_finite()));
+            assert_eq!(stats.count, k as u64 + 1);
+        }
+        assert_eq!(stats.count_settled, 1);
+    }
+}
