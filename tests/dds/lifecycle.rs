@@ -143,17 +143,10 @@ fn lifecycle_transitions_change_what_is_published() {
         assert!(call(&change, by("shutdown")).await.success);
     });
     // finalized: the node stops by itself
-    let t0 = Instant::now();
-    let status = loop {
-        if let Some(s) = ctl.child.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(5),
-            "still running after shutdown"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = poll(Duration::from_secs(5), Duration::from_millis(20), || {
+        ctl.child.try_wait().unwrap()
+    })
+    .expect("still running after shutdown");
     assert!(status.success());
     assert!(summary.exists());
     plant.terminate();
@@ -207,17 +200,10 @@ fn sigint_and_sigterm_publish_the_safe_command_last() {
             .status()
             .unwrap();
         assert!(st.success());
-        let t0 = Instant::now();
-        let status = loop {
-            if let Some(s) = ctl.child.try_wait().unwrap() {
-                break s;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(10),
-                "SIG{signal}: still running"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        };
+        let status = poll(Duration::from_secs(10), Duration::from_millis(20), || {
+            ctl.child.try_wait().unwrap()
+        })
+        .unwrap_or_else(|| panic!("SIG{signal}: still running"));
         let after = rt.block_on(drain(&commands, Duration::from_millis(500)));
         eprintln!(
             "SIG{signal}: exit {status}, {} commands after the signal, the last {:?}",
