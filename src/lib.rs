@@ -31,8 +31,9 @@
 //! ## Layout
 //! Three layers, each building on the ones before (ARCHITECTURE.md draws them):
 //!
-//! 1. **The numeric core** ([`expr`], [`plant`], [`koopman`], [`newton`], [`reference`], [`sim`],
-//!    [`config`], [`linalg`], [`online`], [`stats`], [`identify`]) does no I/O beyond reading
+//! 1. **The numeric core** ([`core`], in `src/core/`: [`expr`], [`plant`], [`koopman`],
+//!    [`newton`], [`reference`], [`sim`], [`config`], [`linalg`], [`online`], [`stats`],
+//!    [`identify`], re-exported here so that their paths stay short) does no I/O beyond reading
 //!    the config file, reads no clock (time is always an argument) and knows nothing of ROS,
 //!    files or async runtimes. It builds with `--no-default-features`, which links none of the
 //!    I/O crates: the compiler, not a convention, keeps it pure.
@@ -46,17 +47,10 @@
 #![allow(clippy::needless_range_loop)]
 
 // 1. the numeric core
-pub mod config;
-pub mod expr;
-pub mod identify;
-pub mod koopman;
-pub mod linalg;
-pub mod newton;
-pub mod online;
-pub mod plant;
-pub mod reference;
-pub mod sim;
-pub mod stats;
+pub mod core;
+pub use self::core::{
+    config, expr, identify, koopman, linalg, newton, online, plant, reference, sim, stats,
+};
 
 // 2. data at the boundary
 pub mod report;

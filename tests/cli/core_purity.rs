@@ -1,6 +1,6 @@
 //! The numeric core must stay pure: no ROS / async runtime, no clocks, no printing, no file or
-//! network I/O. Only `config/layers.rs` (`Config::load`) may read its file, and only via
-//! `std::fs::read_to_string`.
+//! network I/O. Every file under `src/core/` is scanned. Only `config/layers.rs` (`Config::load`)
+//! may read its file, and only via `std::fs::read_to_string`.
 //!
 //! The first line of defence is the compiler: `cargo check --lib --no-default-features` (CI runs
 //! it) builds the core without ros2-client, tokio, mcap or plotters. This scan is the second: it
@@ -8,26 +8,12 @@
 
 use std::path::{Path, PathBuf};
 
-/// The core modules, as `src/lib.rs` lists them under `// 1. the numeric core` (up to the
-/// next `// 2.` section), so the two lists cannot disagree. Each is `src/<name>.rs` or
-/// `src/<name>/`.
-fn core_modules(root: &Path) -> Vec<String> {
-    let lib = std::fs::read_to_string(root.join("src/lib.rs")).expect("src/lib.rs");
-    let start = lib
-        .find("// 1. the numeric core")
-        .expect("src/lib.rs marks its core modules with `// 1. the numeric core`");
-    let section = &lib[start..];
-    let end = section.find("// 2.").unwrap_or(section.len());
-    section[..end]
-        .lines()
-        .filter_map(|l| l.trim().strip_prefix("pub mod "))
-        .map(|l| l.trim_end_matches(';').to_string())
-        .collect()
-}
-
 /// Files of core modules compiled only for tests (`#[cfg(test)] mod ...;`), not scanned: the
 /// README check reads and regenerates README.md.
 const TEST_ONLY: &[&str] = &["config/readme.rs"];
+
+/// Where the core lives: every `.rs` file below it is scanned.
+const CORE_DIR: &str = "src/core";
 
 /// Substrings no (non-comment) line of the core may contain.
 const FORBIDDEN: &[&str] = &[
@@ -92,60 +78,49 @@ fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// All `.rs` files of one core module; panics if the module exists in neither form.
-fn module_files(src: &Path, name: &str) -> Vec<PathBuf> {
-    let mut files = Vec::new();
-    let file = src.join(format!("{name}.rs"));
-    let dir = src.join(name);
-    if file.is_file() {
-        files.push(file.clone());
-    }
-    if dir.is_dir() {
-        rs_files(&dir, &mut files);
-    }
-    assert!(
-        !files.is_empty(),
-        "core module {name}: neither {} nor {}/ exists (or it holds no .rs files)",
-        file.display(),
-        dir.display()
-    );
-    files.sort();
-    files
-}
-
 #[test]
 fn core_modules_are_pure() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let src = root.join("src");
+    let core = root.join(CORE_DIR);
+    let mut files = Vec::new();
+    rs_files(&core, &mut files);
+    files.sort();
+    // the layer is all there: every module src/lib.rs re-exports from it
+    let lib = std::fs::read_to_string(root.join("src/lib.rs")).expect("src/lib.rs");
+    for m in [
+        "config", "expr", "koopman", "newton", "online", "plant", "sim", "identify",
+    ] {
+        let found = files
+            .iter()
+            .any(|f| f.starts_with(core.join(m)) || *f == core.join(format!("{m}.rs")));
+        assert!(found, "core module {m} is not under {CORE_DIR}");
+        assert!(lib.contains(m), "src/lib.rs does not re-export {m}");
+    }
     let mut violations = Vec::new();
     let mut scanned = 0;
-    let core = core_modules(root);
-    assert!(core.len() >= 10, "core modules of src/lib.rs: {core:?}");
-    for name in &core {
-        for path in module_files(&src, name) {
-            if TEST_ONLY.iter().any(|t| path == src.join(t)) {
-                continue;
-            }
-            let is_config = path == src.join("config/layers.rs");
-            let text = std::fs::read_to_string(&path)
-                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            scanned += 1;
-            for (i, line) in text.lines().enumerate() {
-                let bad = offences(line, is_config);
-                if !bad.is_empty() {
-                    let rel = path.strip_prefix(root).unwrap_or(&path);
-                    violations.push(format!(
-                        "{}:{}: {} in `{}`",
-                        rel.display(),
-                        i + 1,
-                        bad.join(", "),
-                        line.trim()
-                    ));
-                }
+    for path in &files {
+        if TEST_ONLY.iter().any(|t| *path == core.join(t)) {
+            continue;
+        }
+        let is_config = *path == core.join("config/layers.rs");
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        scanned += 1;
+        for (i, line) in text.lines().enumerate() {
+            let bad = offences(line, is_config);
+            if !bad.is_empty() {
+                let rel = path.strip_prefix(root).unwrap_or(path);
+                violations.push(format!(
+                    "{}:{}: {} in `{}`",
+                    rel.display(),
+                    i + 1,
+                    bad.join(", "),
+                    line.trim()
+                ));
             }
         }
     }
-    assert!(scanned >= core.len());
+    assert!(scanned >= 20, "only {scanned} files under {CORE_DIR}");
     assert!(
         violations.is_empty(),
         "the pure core uses I/O, clocks, printing or ROS:\n{}",

@@ -265,8 +265,7 @@ mod tests {
 
     fn config(name: &str) -> Config {
         let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap();
-        Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+        Config::load(std::path::Path::new(&path)).unwrap()
     }
 
     fn pairing(cfg: &Config) -> DataPairing {

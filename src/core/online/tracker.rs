@@ -256,11 +256,9 @@ mod tests {
     use crate::koopman::{fit, Dataset, FitSettings};
     use crate::plant::Rk4;
 
-    fn config(edits: &str) -> Config {
+    fn config() -> Config {
         let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
-        let mut text = std::fs::read_to_string(&path).unwrap();
-        text.push_str(edits);
-        Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+        Config::load(std::path::Path::new(&path)).unwrap()
     }
 
     /// A tracker with a model of the true plant (random steps, 20 s).
@@ -301,7 +299,7 @@ mod tests {
     #[test]
     fn without_a_reference_it_holds_the_output_then_follows_the_topic() {
         // no controller.reference: the setpoint comes from the topic
-        let cfg = config("");
+        let cfg = config();
         let mut cfg = cfg;
         cfg.controller.reference = None;
         let (mut t, model) = tracker(&cfg);
@@ -330,7 +328,7 @@ mod tests {
 
     #[test]
     fn a_configured_reference_is_evaluated_at_the_track_time_and_settles() {
-        let cfg = config(""); // VdP: r(t) = 0.5 sin(t) or the config's expression
+        let cfg = config(); // VdP: r(t) = 0.5 sin(t) or the config's expression
         let (mut t, model) = tracker(&cfg);
         let x = [0.0, 0.0];
         t.begin(&cfg, 10.0, &x);

@@ -428,8 +428,7 @@ mod tests {
 
     fn config() -> Config {
         let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap();
-        Config::from_str(&text, std::path::Path::new(&path)).unwrap()
+        Config::load(std::path::Path::new(&path)).unwrap()
     }
 
     /// 30 s of the true plant under a slow square wave, every 10 ms.
