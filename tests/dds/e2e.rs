@@ -16,14 +16,16 @@
 //!   controller that ignored the key (a timer tick in a random phase) must fail: it passes
 //!   one example with a chance of about 1 in 10 and all three with about 1 in 1000 (a build
 //!   that parsed `state` as `timer` measured 1.33 ms for Van der Pol).
-//! - Crane and car (trials exploration over `~/reset_state`): no worse than the worst of the
+//! - Crane and car (trials exploration over `~/reset_state`): within 2x of the worst of the
 //!   10 offline KNR runs (`mse_settled_max`) of `knr sim` with the same config over the same
 //!   tracking time, `max(sim.tf_s, 50 s)`: the car's whole path (130.7 s), 50 s of the crane.
-//!   One online run is one draw of the same data protocol, so it is compared with the spread
-//!   of the offline draws, not their mean: the crane's offline runs span 9.1e-7 to 2.1e-5, its
-//!   online runs measured 6.0e-7 to 2.1e-6 on an idle machine and 5.0e-6 under CI load (above
-//!   the offline mean, 4.3e-6, that was the bound before). The regression this guards, refits
-//!   on the window alone, measured 0.34 (crane) and 4.4e-4 (car) in process.
+//!   One online run is one draw of the same data protocol (its timing changes which data the
+//!   trials collect), so it is compared with the spread of the offline draws, not their mean;
+//!   a new draw exceeds the largest of 10 with probability 1/11, hence the factor 2 beyond it.
+//!   The crane's offline runs span 9.1e-7 to 2.1e-5; its online runs on 2026-12-15 measured
+//!   6.0e-7 to 2.1e-6, 5.0e-6 once under load, and 2.3e-5 once (timer mode, CI run). The
+//!   regression this guards, refits on the window alone, measured 0.34 (crane) and 4.4e-4 (car)
+//!   in process: 8000x and 11x above these bounds.
 
 use crate::common::*;
 use std::time::Duration;
@@ -141,7 +143,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         let settled = f(&s, "tracking_mse_settled");
         let bound = match c.example {
             "van_der_pol" => 5e-6,
-            e => offline[e].2,
+            e => 2.0 * offline[e].2,
         };
         eprintln!(
             "{stem}: tracking_mse_settled {settled:.3e} (bound {bound:.3e}); tracking_mse {:.3e}; \
