@@ -34,4 +34,8 @@ float64 model_condition_number
 float64 model_spectral_radius
 float64 tick_compute_us
 
+# change detection of the online learner (knr::online::monitor)
+uint32 changes_detected     # plant changes detected since start
+float64 change_statistic    # the monitor's CUSUM statistic (a change is flagged at its threshold)
+
 string message              # human-readable reason for the phase / status

@@ -141,6 +141,10 @@ pub struct ControllerStatus {
     pub model_spectral_radius: f64,
     /// Compute time of the tick (us).
     pub tick_compute_us: f64,
+    /// Plant changes the online learner's monitor detected since start.
+    pub changes_detected: u32,
+    /// The monitor's CUSUM statistic (a change is flagged when it reaches the threshold).
+    pub change_statistic: f64,
     /// Reason for the phase / status.
     pub message: String,
 }

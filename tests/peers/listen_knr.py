@@ -92,6 +92,8 @@ class ControllerStatus(IdlStruct, typename="knr_msgs.msg.dds_.ControllerStatus_"
     model_condition_number: float64 = 0.0
     model_spectral_radius: float64 = 0.0
     tick_compute_us: float64 = 0.0
+    changes_detected: uint32 = 0
+    change_statistic: float64 = 0.0
     message: str = ""
 
 
