@@ -5,6 +5,7 @@ use super::args::{self, NodeArgs, RecordArgs};
 use super::node::{runtime, shutdown_signal};
 use anyhow::{bail, Result};
 use clap::Args;
+use knr::ros::changes::{PlantChange, Schedule};
 use knr::ros::plant::{PlantNode, PlantOptions};
 
 /// The plant's `--record` records less than the controller's, and says so.
@@ -27,6 +28,11 @@ pub struct PlantArgs {
     /// With --clock: wait for the command after each state (reproducible runs).
     #[arg(long)]
     lockstep: bool,
+    /// Change a plant parameter at AT_S seconds of the plant's time (simulated seconds with
+    /// --clock), as `ros2 param set` would: `40:plant.input_gain=[0.4]`,
+    /// `30:plant.params.mu=3`. Repeatable; every change is checked at start.
+    #[arg(long = "change", value_name = "AT_S:KEY=VALUE")]
+    pub changes: Vec<String>,
     #[command(flatten)]
     record: RecordArgs,
 }
@@ -40,6 +46,7 @@ pub fn run(a: PlantArgs) -> Result<()> {
         bail!("--speed must be positive, got {}", a.speed);
     }
     let setup = a.node.setup("plant")?;
+    let changes = changes(&setup.cfg, &a.changes)?;
     let opts = PlantOptions {
         namespace: setup.namespace,
         node_name: setup.node_name,
@@ -50,10 +57,22 @@ pub fn run(a: PlantArgs) -> Result<()> {
         lockstep: a.lockstep,
         record: a.record.record,
         record_split,
+        changes,
     };
     let rt = runtime()?;
     let ctx = knr::ros::context()?;
     let node = PlantNode::new(&ctx, &setup.cfg, opts)?;
     rt.block_on(node.run(shutdown_signal()));
     Ok(())
+}
+
+/// The `--change` arguments, parsed and checked against the plant's parameters.
+pub fn changes(cfg: &knr::config::Config, args: &[String]) -> Result<Vec<PlantChange>> {
+    let changes = args
+        .iter()
+        .map(|a| PlantChange::parse(a))
+        .collect::<Result<Vec<_>, String>>()
+        .map_err(anyhow::Error::msg)?;
+    Schedule::new(cfg, changes.clone()).map_err(anyhow::Error::msg)?;
+    Ok(changes)
 }

@@ -430,6 +430,57 @@ impl Plant for OdePlant {
     }
 }
 
+/// A plant whose inputs pass through gains first: `x' = f(x, g .* u)` (`plant.input_gain`). A
+/// worn actuator or a slipping wheel is a plant whose input acts less than it did; the wrapper
+/// makes that one setting for every model, built-in or `ode`, instead of one parameter per
+/// plant. `fu` is the inner one scaled column by column (chain rule); nothing allocates.
+pub struct InputGain {
+    inner: std::sync::Arc<dyn Plant>,
+    gain: Vec<f64>,
+}
+
+impl InputGain {
+    /// `inner` with one gain per input (`gain.len()` must equal its input count).
+    pub fn new(inner: std::sync::Arc<dyn Plant>, gain: Vec<f64>) -> Self {
+        assert_eq!(gain.len(), inner.n_inputs(), "one gain per input");
+        Self { inner, gain }
+    }
+
+    /// The gains.
+    pub fn gain(&self) -> &[f64] {
+        &self.gain
+    }
+}
+
+impl Plant for InputGain {
+    fn state_names(&self) -> &[String] {
+        self.inner.state_names()
+    }
+    fn input_names(&self) -> &[String] {
+        self.inner.input_names()
+    }
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        with_scratch::<16, _>(u.len(), |ug| {
+            for ((g, u), v) in self.gain.iter().zip(u).zip(ug.iter_mut()) {
+                *v = g * u;
+            }
+            self.inner.f(x, ug, dx);
+        });
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        let m = u.len();
+        with_scratch::<16, _>(m, |ug| {
+            for ((g, u), v) in self.gain.iter().zip(u).zip(ug.iter_mut()) {
+                *v = g * u;
+            }
+            self.inner.jacobians(x, ug, fx, fu);
+        });
+        for (i, d) in fu.iter_mut().enumerate() {
+            *d *= self.gain[i % m];
+        }
+    }
+}
+
 /// Preallocated scratch for classical fixed-step RK4 on a state of fixed dimension.
 #[derive(Clone, Debug)]
 pub struct Rk4 {
@@ -595,6 +646,25 @@ mod tests {
     }
 
     /// RK4 on y' = A y (a rotation with decay): halving h shrinks the global error by ~16.
+    #[test]
+    fn input_gain_scales_the_input_and_its_jacobian() {
+        let inner: std::sync::Arc<dyn Plant> = std::sync::Arc::new(OverheadCrane::default());
+        let g = InputGain::new(inner.clone(), vec![0.4]);
+        let (x, u) = ([0.1, -0.2, 0.3, 0.05], [2.5]);
+        let (mut a, mut b) = ([0.0; 4], [0.0; 4]);
+        g.f(&x, &u, &mut a);
+        inner.f(&x, &[0.4 * 2.5], &mut b);
+        assert_eq!(a, b, "f(x, g u)");
+        // gain 0.4 is not the plant: the input term differs
+        inner.f(&x, &u, &mut b);
+        assert!((a[1] - b[1]).abs() > 1e-3);
+        check_jacobians(&g, 7);
+        let (mut fx, mut fu, mut fx0, mut fu0) = ([0.0; 16], [0.0; 4], [0.0; 16], [0.0; 4]);
+        g.jacobians(&x, &u, &mut fx, &mut fu);
+        inner.jacobians(&x, &[1.0], &mut fx0, &mut fu0);
+        assert!((fu[1] - 0.4 * fu0[1]).abs() < 1e-12, "{fu:?} vs {fu0:?}");
+    }
+
     #[test]
     fn rk4_is_fourth_order() {
         let a = [[-0.3, 2.0], [-2.0, -0.3]];

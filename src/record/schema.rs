@@ -66,6 +66,32 @@ const DIAGNOSTIC_ARRAY: &str =
 std_msgs/Header header # for timestamp\n\
 DiagnosticStatus[] status # an array of components being reported on\n";
 
+/// `rcl_interfaces/msg/ParameterValue`.
+const PARAMETER_VALUE: &str = "# Used to determine which of the next *_value fields are set.\n\
+uint8 type\n\
+bool bool_value\n\
+int64 integer_value\n\
+float64 double_value\n\
+string string_value\n\
+byte[] byte_array_value\n\
+bool[] bool_array_value\n\
+int64[] integer_array_value\n\
+float64[] double_array_value\n\
+string[] string_array_value\n";
+
+/// `rcl_interfaces/msg/Parameter`.
+const PARAMETER: &str = "# This is the message to communicate a parameter's name and value.\n\
+string name\n\
+ParameterValue value\n";
+
+/// `rcl_interfaces/msg/ParameterEvent`.
+const PARAMETER_EVENT: &str = "# This message contains a parameter event.\n\
+builtin_interfaces/Time stamp\n\
+string node\n\
+Parameter[] new_parameters\n\
+Parameter[] changed_parameters\n\
+Parameter[] deleted_parameters\n";
+
 /// `knr_msgs/msg/ControllerStatus`: the file in `msg/`.
 const CONTROLLER_STATUS: &str = include_str!("../../msg/msg/ControllerStatus.msg");
 /// `knr_msgs/msg/KoopmanModel`: the file in `msg/`.
@@ -82,15 +108,18 @@ pub enum MsgType {
     KoopmanModel,
     /// `diagnostic_msgs/msg/DiagnosticArray`.
     DiagnosticArray,
+    /// `rcl_interfaces/msg/ParameterEvent` (the plant's `/parameter_events`).
+    ParameterEvent,
 }
 
 impl MsgType {
     /// Every type, in a fixed order.
-    pub const ALL: [MsgType; 4] = [
+    pub const ALL: [MsgType; 5] = [
         MsgType::Float64MultiArray,
         MsgType::ControllerStatus,
         MsgType::KoopmanModel,
         MsgType::DiagnosticArray,
+        MsgType::ParameterEvent,
     ];
 
     /// The ROS 2 type name, `pkg/msg/Type` (the MCAP schema name).
@@ -100,6 +129,7 @@ impl MsgType {
             MsgType::ControllerStatus => "knr_msgs/msg/ControllerStatus",
             MsgType::KoopmanModel => "knr_msgs/msg/KoopmanModel",
             MsgType::DiagnosticArray => "diagnostic_msgs/msg/DiagnosticArray",
+            MsgType::ParameterEvent => "rcl_interfaces/msg/ParameterEvent",
         }
     }
 
@@ -139,6 +169,14 @@ impl MsgType {
                     ("builtin_interfaces/Time", TIME),
                     ("diagnostic_msgs/DiagnosticStatus", DIAGNOSTIC_STATUS),
                     ("diagnostic_msgs/KeyValue", KEY_VALUE),
+                ],
+            ),
+            MsgType::ParameterEvent => (
+                PARAMETER_EVENT,
+                &[
+                    ("builtin_interfaces/Time", TIME),
+                    ("rcl_interfaces/Parameter", PARAMETER),
+                    ("rcl_interfaces/ParameterValue", PARAMETER_VALUE),
                 ],
             ),
         };

@@ -219,7 +219,10 @@ impl Recorder {
         let large = opts
             .channels
             .iter()
-            .map(|c| matches!(c.msg, MsgType::DiagnosticArray | MsgType::KoopmanModel))
+            .map(|c| matches!(
+                    c.msg,
+                    MsgType::DiagnosticArray | MsgType::KoopmanModel | MsgType::ParameterEvent
+                ))
             .collect();
         let dropped = Arc::new(AtomicU64::new(0));
         let d2 = dropped.clone();

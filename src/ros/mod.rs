@@ -6,6 +6,7 @@
 //! `pkg::msg::dds_::Type_`, so rclpy nodes and `ros2 topic` tools see ours.
 
 pub mod args;
+pub mod changes;
 pub(crate) mod clock;
 pub mod controller;
 pub mod convert;
@@ -31,6 +32,9 @@ pub enum RosError {
     /// The core refused the setup.
     #[error(transparent)]
     Online(#[from] crate::online::OnlineError),
+    /// The node's options are refused (e.g. a bad `--change`), with the reason.
+    #[error("{0}")]
+    Setup(String),
     /// The recording could not start.
     #[error("--record")]
     Record(#[from] crate::record::RecordError),

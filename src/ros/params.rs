@@ -15,7 +15,7 @@
 //! `set_parameters`, one for all of them for `set_parameters_atomically`, none for a refused
 //! set. The declared parameters are announced once (`new_parameters`) when the node starts.
 
-use crate::config::table::{descriptor, is_runtime, NumRange};
+use crate::config::table::{descriptor, is_plant_runtime, is_runtime, NumRange};
 use crate::config::{set_path, Config, ConfigError};
 use ros2_client::parameters::raw;
 use serde_yaml_ng::{Mapping, Value};
@@ -97,8 +97,46 @@ fn from_value(v: &raw::ParameterValue, declared: u8) -> Result<Value, String> {
         (T::STRING_ARRAY, T::STRING_ARRAY) => {
             Value::Sequence(v.string_array.iter().cloned().map(Value::String).collect())
         }
-        _ => return Err(format!("wrong type: declared {declared}, got {got}")),
+        _ => {
+            return Err(format!(
+                "wrong type: expected {}, got {}",
+                type_name(declared),
+                type_name(got)
+            ))
+        }
     })
+}
+
+/// A ROS parameter type's name, as `ros2 param` says it.
+fn type_name(t: u8) -> &'static str {
+    use raw::ParameterType as T;
+    match t {
+        T::BOOL => "a bool",
+        T::INTEGER => "an integer",
+        T::DOUBLE => "a double",
+        T::STRING => "a string",
+        T::BYTE_ARRAY => "a byte array",
+        T::BOOL_ARRAY => "a bool array",
+        T::INTEGER_ARRAY => "an integer array",
+        T::DOUBLE_ARRAY => "a double array",
+        T::STRING_ARRAY => "a string array",
+        _ => "no value",
+    }
+}
+
+/// A parameter value for a log line (`3`, `[0.4]`).
+pub fn show(v: &raw::ParameterValue) -> String {
+    use raw::ParameterType as T;
+    match v.ptype {
+        T::BOOL => v.boolean_value.to_string(),
+        T::INTEGER => v.int_value.to_string(),
+        T::DOUBLE => v.double_value.to_string(),
+        T::STRING => v.string_value.clone(),
+        T::DOUBLE_ARRAY => format!("{:?}", v.double_array),
+        T::INTEGER_ARRAY => format!("{:?}", v.int_array),
+        T::STRING_ARRAY => format!("{:?}", v.string_array),
+        _ => "(unset)".into(),
+    }
 }
 
 /// Each leaf of the parameter mapping, as (dotted name, value).
@@ -106,10 +144,19 @@ fn leaves(m: &Mapping, prefix: &str, out: &mut Vec<(String, Value)>) {
     crate::config::leaves(m, prefix, &mut |k, v| out.push((k, v.clone())));
 }
 
+/// Which node a parameter store belongs to: it decides which runtime parameters may change.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NodeRole {
+    /// The controller: the table's runtime parameters outside `plant.*`.
+    Controller,
+    /// The plant node: its model's parameters and `plant.input_gain` (a plant that changes).
+    Plant,
+}
+
 /// The parameter store of one node.
 pub struct Params {
-    /// The table's runtime-settable parameters may change (the controller), or none (the plant).
-    runtime: bool,
+    /// Whose runtime parameters may change.
+    role: NodeRole,
     /// `plant.model`, for the descriptions of `plant.params.*`.
     model: &'static str,
     source: std::path::PathBuf,
@@ -120,21 +167,21 @@ pub struct Params {
 impl Params {
     /// From the node's validated config.
     pub fn new(cfg: &Config) -> Self {
-        Self::with_runtime(cfg, true)
+        Self::with_role(cfg, NodeRole::Controller)
     }
 
-    /// The plant node's store: every parameter read-only (nothing of the plant changes while
-    /// it runs).
-    pub fn read_only(cfg: &Config) -> Self {
-        Self::with_runtime(cfg, false)
+    /// The plant node's store: `plant.params.*` and `plant.input_gain` may change, the rest
+    /// is read-only.
+    pub fn plant(cfg: &Config) -> Self {
+        Self::with_role(cfg, NodeRole::Plant)
     }
 
-    fn with_runtime(cfg: &Config, runtime: bool) -> Self {
+    fn with_role(cfg: &Config, role: NodeRole) -> Self {
         let params = cfg.to_params();
         let mut list = Vec::new();
         leaves(&params, "", &mut list);
         Params {
-            runtime,
+            role,
             model: cfg.plant.model.name(),
             source: cfg.source.clone(),
             params,
@@ -158,7 +205,10 @@ impl Params {
 
     /// Whether a name may change now.
     fn settable(&self, name: &str) -> bool {
-        self.runtime && is_runtime(name)
+        match self.role {
+            NodeRole::Controller => is_runtime(name),
+            NodeRole::Plant => is_plant_runtime(name),
+        }
     }
 
     /// Descriptor of a name: description, unit, range and read-only from the parameter table.
@@ -318,8 +368,14 @@ impl ParamServices {
     }
 
     /// Publish a `ParameterEvent` (stamped `stamp_ns`, ns of the node's clock) with these
-    /// new and changed parameters at their current values.
-    fn publish_event(&self, params: &Params, new: &[String], changed: &[String], stamp_ns: i64) {
+    /// new and changed parameters at their current values; the event (to record).
+    pub fn publish_event(
+        &self,
+        params: &Params,
+        new: &[String],
+        changed: &[String],
+        stamp_ns: i64,
+    ) -> raw::ParameterEvent {
         let list = |names: &[String]| {
             names
                 .iter()
@@ -336,20 +392,32 @@ impl ParamServices {
             changed_parameters: list(changed),
             deleted_parameters: Vec::new(),
         };
-        if let Err(e) = self.events.publish(event) {
+        if let Err(e) = self.events.publish(event.clone()) {
             tracing::warn!(node = %self.node_fqn, error = ?e, "parameter event not published");
         }
+        event
     }
 
-    /// Announce every declared parameter (`new_parameters`), once when the node starts.
-    pub fn announce(&self, params: &Params, stamp_ns: i64) {
-        self.publish_event(params, &params.names(), &[], stamp_ns);
+    /// Announce every declared parameter (`new_parameters`), once when the node starts; the
+    /// event.
+    pub fn announce(&self, params: &Params, stamp_ns: i64) -> raw::ParameterEvent {
+        self.publish_event(params, &params.names(), &[], stamp_ns)
     }
 
     /// Answer every pending request without blocking (for a node that polls, like the plant).
     /// Sets go through `params`; a successful one returns the new config and is published on
     /// `/parameter_events`, stamped `stamp_ns` (ns of the node's clock).
     pub fn poll(&self, params: &mut Params, stamp_ns: i64) -> Option<Config> {
+        self.poll_with(params, stamp_ns, |_| {})
+    }
+
+    /// [`Self::poll`], handing each published parameter event to `on_event` (to record it).
+    pub fn poll_with(
+        &self,
+        params: &mut Params,
+        stamp_ns: i64,
+        mut on_event: impl FnMut(&raw::ParameterEvent),
+    ) -> Option<Config> {
         let mut changed = None;
         while let Ok(Some((id, req))) = self.list.receive_request() {
             let names = params
@@ -413,7 +481,7 @@ impl ParamServices {
                     let one = std::slice::from_ref(p);
                     let r = result(params.set(one), &mut changed);
                     if r.successful {
-                        self.publish_event(params, &[], &names(one), stamp_ns);
+                        on_event(&self.publish_event(params, &[], &names(one), stamp_ns));
                     }
                     r
                 })
@@ -425,7 +493,7 @@ impl ParamServices {
         while let Ok(Some((id, req))) = self.set_atomic.receive_request() {
             let r = result(params.set(&req.parameter), &mut changed);
             if r.successful {
-                self.publish_event(params, &[], &names(&req.parameter), stamp_ns);
+                on_event(&self.publish_event(params, &[], &names(&req.parameter), stamp_ns));
             }
             let _ = self
                 .set_atomic
@@ -497,6 +565,31 @@ mod tests {
                 );
             }
         }
+        // the controller does not change the plant; the plant node changes nothing else
+        let e = p.set(&[double("plant.params.mu", 3.0)]).unwrap_err();
+        assert!(e.contains("read-only"), "{e}");
+        let mut pl = Params::plant(&cfg());
+        let c = pl.set(&[double("plant.params.mu", 3.0)]).unwrap();
+        assert_eq!(c.plant.model, crate::config::PlantModel::VanDerPol { mu: 3.0 });
+        assert!(!pl.describe("plant.input_gain").read_only);
+        assert!(pl.describe("controller.alpha").read_only);
+        let gain = |v: Vec<f64>| raw::Parameter {
+            name: "plant.input_gain".into(),
+            value: to_value(&Value::Sequence(v.into_iter().map(Value::from).collect())),
+        };
+        assert_eq!(pl.set(&[gain(vec![0.4])]).unwrap().plant.input_gain, [0.4]);
+        for (bad, why) in [
+            (gain(vec![0.4, 1.0]), "needs 1 value"),
+            (gain(vec![f64::NAN]), "finite"),
+            (double("plant.params.mu", -1.0), "positive"),
+            (double("plant.params.nope", 1.0), "not a parameter"),
+            (double("controller.alpha", 1.0), "read-only"),
+        ] {
+            let e = pl.set(&[bad]).unwrap_err();
+            assert!(e.contains(why), "{e}");
+        }
+        assert_eq!(pl.get("plant.params.mu").double_value, 3.0);
+        assert_eq!(pl.get("plant.input_gain").double_array, [0.4]);
         // the dump is a params file we load
         let text = p.dump("/knr/controller");
         let back = Config::from_str(&text, Path::new("dump.yaml")).unwrap();

@@ -9,9 +9,19 @@
 //! The event loop is a short `select!` over the ticker, commands and reset requests, each
 //! handled by one method of [`PlantLoop`], whose parts are the simulation, the sensor noise,
 //! the outputs, the node's clock (simulated time with `clock`) and the lockstep wait.
+//!
+//! A plant that changes: the model's parameters and `plant.input_gain` are runtime
+//! parameters of this node (`ros2 param set`) and can be scheduled (`--change`,
+//! [`super::changes`]). Either way the config validates the new values, the plant is rebuilt
+//! and swapped into the simulation between steps (on wall time after integrating up to the
+//! instant of the change with the old one), one line is logged, and the parameter event is
+//! published and recorded. Beside the noisy `state` the plant publishes its noise-free
+//! `true_state` at the same instant: ground truth for evaluation, never for control.
 
 use super::clock::{clock_msg, NodeClock, Sent};
 use super::msgs::{self, *};
+use super::changes::{PlantChange, Schedule};
+use super::params::{ParamServices, Params};
 use super::qos;
 use super::RosError;
 use crate::config::Config;
@@ -53,6 +63,8 @@ pub struct PlantOptions {
     pub record: Option<std::path::PathBuf>,
     /// Split the recording into several files.
     pub record_split: crate::record::writer::Split,
+    /// Scheduled parameter changes (`--change`), validated when the node is created.
+    pub changes: Vec<super::changes::PlantChange>,
 }
 
 impl Default for PlantOptions {
@@ -67,6 +79,7 @@ impl Default for PlantOptions {
             lockstep: false,
             record: None,
             record_split: Default::default(),
+            changes: Vec::new(),
         }
     }
 }
@@ -82,6 +95,8 @@ pub struct PlantRun {
     pub rejected_commands: u64,
     /// Resets served.
     pub resets: u64,
+    /// Parameter changes applied (runtime sets and scheduled ones).
+    pub parameter_changes: u64,
     /// Final state.
     pub state: Vec<f64>,
 }
@@ -95,22 +110,29 @@ pub struct PlantNode {
     command_sub: Subscription<Float64MultiArray>,
     reset_server: Server<ResetStateRequest, ResetStateResponse>,
     param_srv: super::params::ParamServices,
+    schedule: Schedule,
     out: PlantOutputs,
 }
 
 /// What the plant sends: its state, `/clock` (with `clock`), and the recording.
 struct PlantOutputs {
     state_pub: Publisher<Float64MultiArray>,
+    /// The noise-free state, at the instant of each `state`.
+    true_pub: Publisher<Float64MultiArray>,
     clock_pub: Option<Publisher<Clock>>,
     /// `--record`: `state` (published) and `command` (received).
     recorder: Option<Recorder>,
     /// The state message, refilled each time.
     msg: Float64MultiArray,
+    /// The true state message, refilled each time.
+    true_msg: Float64MultiArray,
 }
 
-/// Channel ids of a plant's recording.
+/// Channel ids of a plant's recording (the order of [`start_recording`]'s list).
 const REC_STATE: ChannelId = ChannelId(0);
 const REC_COMMAND: ChannelId = ChannelId(1);
+const REC_TRUE_STATE: ChannelId = ChannelId(2);
+const REC_PARAM_EVENTS: ChannelId = ChannelId(3);
 
 impl PlantNode {
     /// Create the node and its endpoints.
@@ -121,6 +143,9 @@ impl PlantNode {
         let sq = qos::state_publisher(&cfg.qos.state);
         let t = node.create_topic(&names.name("state")?, arr.clone(), &sq)?;
         let state_pub = node.create_publisher(&t, Some(sq.clone()))?;
+        let t = node.create_topic(&names.name("true_state")?, arr.clone(), &sq)?;
+        let true_pub = node.create_publisher(&t, Some(sq.clone()))?;
+        let schedule = Schedule::new(cfg, opts.changes.clone()).map_err(RosError::Setup)?;
         let cq = qos::command_subscription(&cfg.qos.command);
         let t = node.create_topic(&names.name("command")?, arr, &cq)?;
         let command_sub = node.create_subscription(&t, Some(cq))?;
@@ -144,18 +169,22 @@ impl PlantNode {
             Some(path) => Some(start_recording(path, cfg, &opts, &node, &names, &sq)?),
             None => None,
         };
+        let array = || Float64MultiArray {
+            layout: Default::default(),
+            data: vec![0.0; cfg.plant.n()],
+        };
         let out = PlantOutputs {
             state_pub,
+            true_pub,
             clock_pub,
             recorder,
-            msg: Float64MultiArray {
-                layout: Default::default(),
-                data: vec![0.0; cfg.plant.n()],
-            },
+            msg: array(),
+            true_msg: array(),
         };
         Ok(Self {
             out,
             param_srv,
+            schedule,
             node,
             plant: cfg.plant.build(),
             cfg: cfg.clone(),
@@ -175,14 +204,20 @@ impl PlantNode {
             command_sub,
             reset_server,
             param_srv,
+            schedule,
             out,
         } = self;
-        let mut params = super::params::Params::read_only(&cfg);
         let name = node.fully_qualified_name();
         let start = Instant::now();
         let mut pl = PlantLoop::new(name.clone(), plant, &cfg, &opts, out, start);
+        let mut par = PlantParams {
+            store: super::params::Params::plant(&cfg),
+            srv: param_srv,
+            schedule,
+        };
         // with --clock the plant's time starts at 0
-        param_srv.announce(&params, pl.clock.stamp_ns());
+        let announced = par.srv.announce(&par.store, pl.clock.stamp_ns());
+        pl.record_event(&announced);
         let speed = pl.speed;
         let rt = cfg.controller.rt_priority;
         let period = Duration::from_secs_f64(pl.period_s);
@@ -209,9 +244,9 @@ impl PlantNode {
                 // with --clock the duration is simulated time (checked at each step)
                 _ = &mut end_sleep, if !opts.clock => break,
                 Some(deadline) = ticker.tick() => {
-                    // parameter requests (all read-only on the plant), answered between ticks
-                    let _ = param_srv.poll(&mut params, pl.clock.stamp_ns());
-                    if pl.on_tick(deadline) == Flow::Stop {
+                    // parameter requests and due changes, applied between steps
+                    pl.on_param_requests(&mut par);
+                    if pl.on_tick(deadline, &mut par) == Flow::Stop {
                         break;
                     }
                 }
@@ -253,6 +288,16 @@ fn start_recording(
             // as knr controller offers it
             qos: qos::describe(&qos::command_publisher(&Default::default())),
         },
+        ChannelSpec {
+            topic: names.resolve("true_state"),
+            msg: MsgType::Float64MultiArray,
+            qos: qos::describe(state_qos),
+        },
+        ChannelSpec {
+            topic: "/parameter_events".into(),
+            msg: MsgType::ParameterEvent,
+            qos: qos::describe(&qos::parameter_events()),
+        },
     ];
     super::start_recording(
         path,
@@ -270,9 +315,18 @@ enum Flow {
     Stop,
 }
 
+/// The plant node's parameters: the store, its services and the scheduled changes.
+struct PlantParams {
+    store: Params,
+    srv: ParamServices,
+    schedule: Schedule,
+}
+
 /// A running plant: everything its event handlers change.
 struct PlantLoop {
     name: String,
+    /// Steady time zero of the plant's time on wall time (`--change` times count from here).
+    start: Instant,
     /// The simulation (state, held input, integrator).
     sim: Sim,
     /// Sensor noise on the published state.
@@ -326,6 +380,7 @@ impl PlantLoop {
             .collect();
         Self {
             name,
+            start,
             sim: Sim {
                 plant,
                 rk: Rk4::new(n),
@@ -363,11 +418,13 @@ impl PlantLoop {
     /// A tick: with `clock`, one exact period of simulated time (`/clock` first, then the
     /// state), or in lockstep nothing until the last state's command is in; on wall time, the
     /// state at the tick's own deadline.
-    fn on_tick(&mut self, deadline: Instant) -> Flow {
+    fn on_tick(&mut self, deadline: Instant, par: &mut PlantParams) -> Flow {
         if self.out.clock_pub.is_none() {
             // the state at the tick's own time: samples on an exact grid, as from a sensor
             // with its own clock, whatever the wake-up latency
-            self.sim.advance_to(deadline.min(Instant::now()));
+            let at = deadline.min(Instant::now());
+            self.apply_due(par, (at - self.start).as_secs_f64());
+            self.sim.advance_to(at);
             self.publish_state();
             return Flow::Continue;
         }
@@ -379,6 +436,8 @@ impl PlantLoop {
         if self.sim_duration.is_some_and(|d| t_sim >= d - 1e-9) {
             return Flow::Stop;
         }
+        // a change due now acts on the step from now on
+        self.apply_due(par, t_sim);
         if self.counts.published > 0 {
             let period_s = self.period_s;
             self.sim.step_period(period_s);
@@ -390,6 +449,81 @@ impl PlantLoop {
         Flow::Continue
     }
 
+    /// Parameter requests, answered between steps; an accepted set changes the plant now.
+    fn on_param_requests(&mut self, par: &mut PlantParams) {
+        let stamp = self.clock.stamp_ns();
+        let mut events = Vec::new();
+        let new = par
+            .srv
+            .poll_with(&mut par.store, stamp, |e| events.push(e.clone()));
+        for e in &events {
+            self.record_event(e);
+        }
+        if let Some(cfg) = new {
+            let at = (self.out.clock_pub.is_none()).then(Instant::now);
+            self.swap_plant(&cfg, at, &events, "ros2 param set");
+        }
+    }
+
+    /// The scheduled changes due at `t` (s of the plant's time): each through the parameter
+    /// store, as a runtime set, published and recorded.
+    fn apply_due(&mut self, par: &mut PlantParams, t: f64) {
+        while let Some(c) = par.schedule.due(t) {
+            self.apply_change(par, &c);
+        }
+    }
+
+    fn apply_change(&mut self, par: &mut PlantParams, c: &PlantChange) {
+        match par.store.set(&[c.parameter()]) {
+            Ok(cfg) => {
+                let stamp = self.clock.stamp_ns();
+                let event = par
+                    .srv
+                    .publish_event(&par.store, &[], &[c.key.clone()], stamp);
+                self.record_event(&event);
+                // on wall time the old plant runs up to the change's own instant
+                let at = (self.out.clock_pub.is_none())
+                    .then(|| self.start + Duration::from_secs_f64(c.at_s));
+                self.swap_plant(&cfg, at, std::slice::from_ref(&event), "--change");
+            }
+            Err(e) => warn!(node = %self.name, change = %c.text, error = %e, "scheduled change refused"),
+        }
+    }
+
+    /// Rebuild the plant from `cfg` and use it from now on (on wall time after integrating
+    /// up to `at` with the old one); one log line naming the changed parameters.
+    fn swap_plant(
+        &mut self,
+        cfg: &Config,
+        at: Option<Instant>,
+        events: &[ros2_client::parameters::raw::ParameterEvent],
+        source: &str,
+    ) {
+        if let Some(at) = at {
+            self.sim.advance_to(at);
+        }
+        self.sim.plant = cfg.plant.build();
+        self.counts.parameter_changes += 1;
+        let changed: Vec<String> = events
+            .iter()
+            .flat_map(|e| &e.changed_parameters)
+            .map(|p| format!("{}={}", p.name, super::params::show(&p.value)))
+            .collect();
+        let t = match self.out.clock_pub {
+            Some(_) => self.t_sim(),
+            None => (at.unwrap_or_else(Instant::now) - self.start).as_secs_f64(),
+        };
+        info!(node = %self.name, t, source, changed = %changed.join(", "), "plant changed");
+    }
+
+    /// Record a parameter event on `/parameter_events`.
+    fn record_event(&mut self, e: &ros2_client::parameters::raw::ParameterEvent) {
+        if let Some(r) = self.out.recorder.as_mut() {
+            let (now, publish) = self.clock.record_times(Sent::Now);
+            r.record(REC_PARAM_EVENTS, now, publish, e);
+        }
+    }
+
     /// Lockstep: no step until the command for the last state is here; say the last state
     /// again now and then: every 100 ms until a controller has answered once (discovery),
     /// then only after 2 s (the state is reliable; a repeat whose original command is merely
@@ -399,7 +533,7 @@ impl PlantLoop {
         let repeat = if self.counts.commands == 0 { 100 } else { 2000 };
         if since.elapsed() > Duration::from_millis(repeat) {
             self.publish_clock();
-            self.publish_state();
+            self.publish_state_only();
             self.awaiting = Some(Instant::now());
         }
     }
@@ -411,8 +545,23 @@ impl PlantLoop {
         }
     }
 
-    /// Publish (and record) the state with sensor noise.
+    /// Publish (and record) the state with sensor noise, then the true state of the same
+    /// instant (not on lockstep repeats: those only recover a lost command).
     fn publish_state(&mut self) {
+        self.publish_state_only();
+        let out = &mut self.out;
+        out.true_msg.data.copy_from_slice(&self.sim.x);
+        if let Some(r) = out.recorder.as_mut() {
+            let (now, publish) = self.clock.record_times(Sent::Now);
+            r.record(REC_TRUE_STATE, now, publish, &out.true_msg);
+        }
+        if let Err(e) = out.true_pub.publish(out.true_msg.clone()) {
+            warn!(node = %self.name, error = ?e, "true_state publish failed");
+        }
+    }
+
+    /// Publish (and record) the state with sensor noise.
+    fn publish_state_only(&mut self) {
         let out = &mut self.out;
         for (i, v) in out.msg.data.iter_mut().enumerate() {
             let noise = self.noise.dists[i].map(|d| d.sample(&mut self.noise.rng));

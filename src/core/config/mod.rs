@@ -28,7 +28,7 @@ pub use table::{reference_markdown, ParamDef, PARAMS};
 
 use crate::koopman::HorizonVariant;
 use crate::newton::Derivative;
-use crate::plant::{BuiltinPlant, DiffDrive, OdePlant, OverheadCrane, Plant, VanDerPol};
+use crate::plant::{BuiltinPlant, DiffDrive, InputGain, OdePlant, OverheadCrane, Plant, VanDerPol};
 use serde::{Deserialize, Serialize};
 use serde_yaml_ng::{Mapping, Value};
 use std::fmt;
@@ -113,11 +113,24 @@ pub struct PlantConfig {
     pub noise_std: Vec<f64>,
     /// Seed of the measurement noise.
     pub noise_seed: u64,
+    /// One factor per input: the plant integrates `x' = f(x, input_gain .* u)`.
+    pub input_gain: Vec<f64>,
 }
 
 impl PlantConfig {
-    /// Instantiate the plant.
+    /// Instantiate the plant; with an `input_gain` other than all ones, inside an
+    /// [`InputGain`] (all ones: the bare model, so `knr sim` is bit-identical to a run without
+    /// the setting).
     pub fn build(&self) -> Arc<dyn Plant> {
+        let plant = self.build_model();
+        if self.input_gain.iter().all(|&g| g == 1.0) {
+            plant
+        } else {
+            Arc::new(InputGain::new(plant, self.input_gain.clone()))
+        }
+    }
+
+    fn build_model(&self) -> Arc<dyn Plant> {
         match &self.model {
             PlantModel::VanDerPol { mu } => Arc::new(VanDerPol::new(*mu)),
             PlantModel::OverheadCrane { big_m, m, l, g } => {

@@ -34,7 +34,8 @@ pub struct ParamDef {
     pub unit: &'static str,
     /// Which values are accepted (beyond the kind).
     pub range: Range,
-    /// May change while the controller runs (`ros2 param set`).
+    /// May change while the node runs (`ros2 param set`): the `plant.*` ones on the plant
+    /// node ([`is_plant_runtime`]), the others on the controller.
     pub runtime: bool,
     /// What it does, one line.
     pub doc: &'static str,
@@ -120,7 +121,7 @@ pub static PARAMS: &[ParamDef] = &[
     // ---- plant
     def("plant.model", Kind::Text, Fallback::Text("van_der_pol"), "", Range::Any, false,
         "the plant: a built-in (`van_der_pol`, `overhead_crane`, `diff_drive`) or `ode`"),
-    def("plant.params", Kind::PlantParams, Fallback::Model, "", Range::Positive, false,
+    def("plant.params", Kind::PlantParams, Fallback::Model, "", Range::Positive, true,
         "parameters of the built-in plant (see the table of built-in plants)"),
     def("plant.states", Kind::Texts, Fallback::Model, "", Range::NonEmpty, false,
         "state names (`ode` only; the built-ins have fixed names)"),
@@ -138,6 +139,8 @@ pub static PARAMS: &[ParamDef] = &[
         Range::Any, false, "std of the Gaussian measurement noise on the published state"),
     def("plant.noise_seed", Kind::Int, Fallback::Int(1), "", Range::NonNegative, false,
         "seed of the measurement noise"),
+    def("plant.input_gain", Kind::Floats(Dim::Inputs), Fallback::Fill(1.0), "", Range::Any, true,
+        "factor per input: the plant integrates `x' = f(x, input_gain .* u)` (a weaker actuator)"),
     // ---- controller
     def("controller.rate_hz", Kind::Float, Fallback::Float(100.0), "Hz", Range::Positive, false,
         "tick rate; `dt = 1/rate_hz` is the Euler step and the data sampling step"),
@@ -322,7 +325,13 @@ pub fn concrete_keys() -> Vec<String> {
 
 /// Whether the parameter may change while the controller runs.
 pub fn is_runtime(key: &str) -> bool {
-    find(key).is_some_and(|d| d.runtime)
+    !key.starts_with("plant.") && find(key).is_some_and(|d| d.runtime)
+}
+
+/// Whether the parameter may change while the plant node runs (its model's parameters and
+/// `plant.input_gain`: a plant that changes, `knr plant --change`).
+pub fn is_plant_runtime(key: &str) -> bool {
+    key.starts_with("plant.") && find(key).is_some_and(|d| d.runtime)
 }
 
 /// A numeric range as ROS parameter descriptors carry it.
