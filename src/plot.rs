@@ -94,6 +94,8 @@ const SHADES: [RGBColor; 5] = [
 ];
 /// Colour of vertical marks.
 const MARK: RGBColor = GREY_600;
+/// Colours of further sets of vertical marks ([`MarkSet`]), after [`MARK`].
+const MARK_SETS: [RGBColor; 4] = [MARK, RED, BLACK, PURPLE_500];
 const FONT: &str = "sans-serif";
 const WIDTH: u32 = 1200;
 
@@ -324,13 +326,23 @@ fn draw_shades<'a, 'b: 'a>(
     Ok(!labelled.is_empty())
 }
 
-/// Dashed grey vertical lines at the marks inside the time range, with one legend entry
-/// `mark_label` (none if empty); whether it was made.
+/// A set of vertical marks of one kind (e.g. model swaps, change detections), one colour and
+/// one legend entry per set.
+pub struct MarkSet<'a> {
+    /// Legend label (empty: no legend entry).
+    pub label: &'a str,
+    /// Times (s).
+    pub times: &'a [f64],
+}
+
+/// Dashed vertical lines at the marks inside the time range, in `color`, with one legend
+/// entry `mark_label` (none if empty); whether it was made.
 fn draw_marks<'a, 'b: 'a>(
     chart: &mut Chart<'a, 'b>,
     marks: &[f64],
     ((t0, t1), (y0, y1)): Area,
     mark_label: &str,
+    color: RGBColor,
 ) -> Result<bool, String> {
     let mut mark_labelled = false;
     for &m in marks {
@@ -340,13 +352,13 @@ fn draw_marks<'a, 'b: 'a>(
                     vec![(m, y0), (m, y1)],
                     6,
                     4,
-                    MARK.stroke_width(2),
+                    color.stroke_width(2),
                 ))
                 .map_err(|e| e.to_string())?;
             if !mark_label.is_empty() && !mark_labelled {
                 mark_labelled = true;
                 anno.label(mark_label).legend(move |(x, y)| {
-                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 6, 4, MARK.stroke_width(2))
+                    DashedPathElement::new(vec![(x, y), (x + 24, y)], 6, 4, color.stroke_width(2))
                 });
             }
         }
@@ -360,8 +372,7 @@ fn render_panels(
     title: &str,
     panels: &[PanelSpec],
     shades: &[Shade],
-    marks: &[f64],
-    mark_label: &str,
+    mark_sets: &[MarkSet],
 ) -> Result<(), PlotError> {
     ensure_font().map_err(|e| draw_err(path, e))?;
     if panels.is_empty() {
@@ -380,7 +391,7 @@ fn render_panels(
             shades
                 .iter()
                 .flat_map(|s| [s.t0, s.t1])
-                .chain(marks.iter().copied()),
+                .chain(mark_sets.iter().flat_map(|m| m.times.iter().copied())),
         )
     });
     let (t0, t1) = axis_range(t_bounds, 0.0);
@@ -423,8 +434,12 @@ fn render_panels(
         let area = ((t0, t1), (y0, y1));
         let labelled =
             draw_shades(&mut chart, shades, area, &shade_color).map_err(|e| draw_err(path, e))?;
-        let mark_labelled =
-            draw_marks(&mut chart, marks, area, mark_label).map_err(|e| draw_err(path, e))?;
+        let mut mark_labelled = false;
+        for (i, set) in mark_sets.iter().enumerate() {
+            let color = MARK_SETS[i % MARK_SETS.len()];
+            mark_labelled |= draw_marks(&mut chart, set.times, area, set.label, color)
+                .map_err(|e| draw_err(path, e))?;
+        }
         for l in &panel.lines {
             let pts = l.t.iter().copied().zip(l.v.iter().copied());
             draw_line(&mut chart, pts, &l.label, l.color, l.dashed)
@@ -454,7 +469,11 @@ pub fn panels_figure(
     marks: &[f64],
 ) -> Result<(), PlotError> {
     let specs = panel_specs(panels);
-    render_panels(path, title, &specs, shades, marks, "")
+    let set = MarkSet {
+        label: "",
+        times: marks,
+    };
+    render_panels(path, title, &specs, shades, &[set])
 }
 
 /// [`panels_figure`] with a legend entry `mark_label` for the vertical marks.
@@ -467,7 +486,24 @@ pub fn panels_figure_marked(
     mark_label: &str,
 ) -> Result<(), PlotError> {
     let specs = panel_specs(panels);
-    render_panels(path, title, &specs, shades, marks, mark_label)
+    let set = MarkSet {
+        label: mark_label,
+        times: marks,
+    };
+    render_panels(path, title, &specs, shades, &[set])
+}
+
+/// [`panels_figure`] with several sets of vertical marks, each in its own colour (the first
+/// grey, then red, black, purple) with its own legend entry.
+pub fn panels_figure_mark_sets(
+    path: &Path,
+    title: &str,
+    panels: &[Panel],
+    shades: &[Shade],
+    mark_sets: &[MarkSet],
+) -> Result<(), PlotError> {
+    let specs = panel_specs(panels);
+    render_panels(path, title, &specs, shades, mark_sets)
 }
 
 /// Component `c` of a row-major signal with `dim` components per sample, one value per sample
@@ -580,7 +616,7 @@ pub fn tracking_figure(
             lines: bottom,
         },
     ];
-    render_panels(path, title, &panels, &[], &[], "")
+    render_panels(path, title, &panels, &[], &[])
 }
 
 /// Label, points, dashed, colour.

@@ -3,7 +3,13 @@
 //! it) and `knr controller --progress`, waits for the controller, ends the plant with SIGTERM
 //! ([`super::children`]), and draws DIR/tracking.png from the recording (or, with
 //! `--no-record`, from the controller's per-tick trace).
+//!
+//! Any scenario is one command: the config (a shipped example or `--config FILE`) and the
+//! `--ros-args` go to both nodes, the `--change`s to the plant; all are checked before a node
+//! starts. The plant records too (DIR/plant.mcap), so the figure marks the instants its
+//! changes took effect, on the same (system) clock as the controller's recording.
 
+use super::args::NodeArgs;
 use super::children::{Child, Signal};
 use super::controller::TraceFile;
 use anyhow::{bail, Context, Result};
@@ -16,9 +22,20 @@ use std::time::Duration;
 
 #[derive(Args)]
 pub struct DemoArgs {
-    /// van_der_pol, overhead_crane or diff_drive.
-    #[arg(default_value = "van_der_pol")]
-    example: String,
+    /// van_der_pol (default), overhead_crane or diff_drive.
+    #[arg(conflicts_with = "config")]
+    example: Option<String>,
+    /// The config (params file) of both nodes, instead of a shipped example; with
+    /// `--ros-args` (after every other option) given to both nodes.
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// A scheduled plant change, as `knr plant --change` (repeatable).
+    #[arg(
+        long = "change",
+        value_name = "AT_S:KEY=VALUE",
+        allow_hyphen_values = true
+    )]
+    changes: Vec<String>,
     /// Seconds the controller runs.
     #[arg(long, default_value_t = 60.0)]
     duration: f64,
@@ -49,6 +66,7 @@ struct DemoFiles {
     summary: PathBuf,
     trace: PathBuf,
     bag: PathBuf,
+    plant_bag: PathBuf,
     png: PathBuf,
 }
 
@@ -59,16 +77,23 @@ impl DemoFiles {
             summary: out.join("summary.json"),
             trace: out.join("trace.json"),
             bag: out.join("run.mcap"),
+            plant_bag: out.join("plant.mcap"),
             png: out.join("tracking.png"),
         }
     }
 }
 
-pub fn run(a: DemoArgs) -> Result<()> {
-    let Some((_, text)) = DEMO_EXAMPLES.iter().find(|(n, _)| *n == a.example) else {
+/// The config text of the run: the shipped example's or the `--config` file's, and its name.
+fn config_text(a: &DemoArgs) -> Result<(String, String)> {
+    if let Some(path) = &a.node.config {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        return Ok((path.display().to_string(), text));
+    }
+    let example = a.example.as_deref().unwrap_or("van_der_pol");
+    let Some((_, text)) = DEMO_EXAMPLES.iter().find(|(n, _)| *n == example) else {
         bail!(
-            "unknown example {} (known: {})",
-            a.example,
+            "unknown example {example} (known: {})",
             DEMO_EXAMPLES
                 .iter()
                 .map(|(n, _)| *n)
@@ -76,6 +101,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
                 .join(", ")
         );
     };
+    Ok((example.to_string(), text.to_string()))
+}
+
+/// What both nodes are started with.
+struct Scenario<'a> {
+    dur: f64,
+    record: bool,
+    changes: &'a [String],
+    ros_args: &'a [String],
+}
+
+pub fn run(a: DemoArgs) -> Result<()> {
+    let (name, text) = config_text(&a)?;
     let dur = a.duration;
     if !(dur.is_finite() && dur > 0.0) {
         bail!("--duration must be positive, got {dur}");
@@ -86,23 +124,36 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let files = DemoFiles::in_dir(out);
     std::fs::write(&files.config, text)
         .with_context(|| format!("writing {}", files.config.display()))?;
-    // the config must load before the nodes are started with it
-    knr::config::Config::load(&files.config)?;
+    // the config, the ros args and the changes must be good before a node starts
+    let node = NodeArgs {
+        config: Some(files.config.clone()),
+        ros_args: a.node.ros_args.clone(),
+    };
+    node.setup("controller")?;
+    super::plant::changes(&node.setup("plant")?.cfg, &a.changes)?;
     let _ = std::fs::remove_file(&files.summary);
     println!(
-        "knr demo {}: plant + controller over DDS for {dur} s (outputs in {})",
-        a.example,
+        "knr demo {name}: plant + controller over DDS for {dur} s (outputs in {})",
         out.display()
     );
-    run_nodes(&files, dur, record)?;
-    let title = format!("knr demo {} over DDS", a.example);
+    let scenario = Scenario {
+        dur,
+        record,
+        changes: &a.changes,
+        ros_args: &a.node.ros_args,
+    };
+    run_nodes(&files, &scenario)?;
+    print_mse(&files.summary)?;
+    let title = format!("knr demo {name} over DDS");
     if record {
         let b = knr::record::Bag::open(&files.bag)?;
-        knr::record::figure::figure(&b, &files.png, &title)?;
+        let extra = plant_changes(&files.plant_bag, !a.changes.is_empty());
+        knr::record::figure::figure_with(&b, &files.png, &title, &extra)?;
         println!(
-            "wrote {}, {}, {}",
+            "wrote {}, {}, {}, {}",
             files.summary.display(),
             files.bag.display(),
+            files.plant_bag.display(),
             files.png.display()
         );
     } else {
@@ -112,14 +163,60 @@ pub fn run(a: DemoArgs) -> Result<()> {
     Ok(())
 }
 
+/// The measured and the true tracking MSE of the summary, side by side.
+fn print_mse(summary: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(summary)
+        .with_context(|| format!("reading {}", summary.display()))?;
+    let s: serde_json::Value = serde_json::from_str(&text)?;
+    let f = |k: &str| match s[k].as_f64() {
+        Some(v) => format!("{v:.3e}"),
+        None => "null".into(),
+    };
+    println!(
+        "tracking MSE: measured {} (settled {}), true {} (settled {})",
+        f("tracking_mse"),
+        f("tracking_mse_settled"),
+        f("true_tracking_mse"),
+        f("true_tracking_mse_settled")
+    );
+    Ok(())
+}
+
+/// The instants the plant's changes took effect, from its recording (when there were any).
+fn plant_changes(plant_bag: &Path, any: bool) -> Vec<knr::record::figure::ExtraMarks> {
+    if !any {
+        return Vec::new();
+    }
+    match knr::record::Bag::open(plant_bag) {
+        Ok(b) => vec![knr::record::figure::ExtraMarks {
+            label: "plant change".into(),
+            log_times_ns: knr::record::figure::change_times(&b),
+        }],
+        Err(e) => {
+            eprintln!("knr demo: no plant changes marked: {e}");
+            Vec::new()
+        }
+    }
+}
+
 /// The plant in the background, the controller to the end, then the plant stopped.
-fn run_nodes(files: &DemoFiles, dur: f64, record: bool) -> Result<()> {
+fn run_nodes(files: &DemoFiles, sc: &Scenario) -> Result<()> {
     let exe = std::env::current_exe()?;
+    let dur = sc.dur;
     let mut plant = Command::new(&exe);
     plant
         .args(["plant", "--config"])
         .arg(&files.config)
         .args(["--duration", &format!("{}", dur + 5.0)]);
+    for c in sc.changes {
+        plant.arg(format!("--change={c}"));
+    }
+    if sc.record {
+        plant.arg("--record").arg(&files.plant_bag);
+    }
+    if !sc.ros_args.is_empty() {
+        plant.arg("--ros-args").args(sc.ros_args);
+    }
     let plant = Child::spawn("knr plant", &mut plant)?;
     let mut controller = Command::new(&exe);
     controller
@@ -128,10 +225,13 @@ fn run_nodes(files: &DemoFiles, dur: f64, record: bool) -> Result<()> {
         .args(["--duration", &format!("{dur}")])
         .arg("--summary")
         .arg(&files.summary);
-    if record {
+    if sc.record {
         controller.arg("--record").arg(&files.bag);
     } else {
         controller.arg("--trace").arg(&files.trace);
+    }
+    if !sc.ros_args.is_empty() {
+        controller.arg("--ros-args").args(sc.ros_args);
     }
     let status = Child::spawn("knr controller", &mut controller).and_then(Child::wait);
     // the plant's own failure is reported, not fatal: the controller's run is what counts

@@ -77,6 +77,7 @@ impl Command {
         match self {
             Command::Controller(a) => Some(&a.node.ros_args),
             Command::Plant(a) => Some(&a.node.ros_args),
+            Command::Demo(a) => Some(&a.node.ros_args),
             _ => None,
         }
     }

@@ -31,7 +31,11 @@ pub struct PlantArgs {
     /// Change a plant parameter at AT_S seconds of the plant's time (simulated seconds with
     /// --clock), as `ros2 param set` would: `40:plant.input_gain=[0.4]`,
     /// `30:plant.params.mu=3`. Repeatable; every change is checked at start.
-    #[arg(long = "change", value_name = "AT_S:KEY=VALUE")]
+    #[arg(
+        long = "change",
+        value_name = "AT_S:KEY=VALUE",
+        allow_hyphen_values = true
+    )]
     pub changes: Vec<String>,
     #[command(flatten)]
     record: RecordArgs,

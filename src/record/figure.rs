@@ -1,14 +1,19 @@
 //! `knr plot`: the tracking figure of a recorded run.
 //!
-//! From knr's `status` channel: outputs y = h(x) against the reference r(t) (top), commands
-//! (bottom), explore and safe phases shaded, and a dashed grey line at every model the
-//! controller accepted (the `model` channel). A bag without `status` (e.g. `knr plant
-//! --record`) gives states and inputs from the `state` and `command` channels instead. Names
-//! and units come from the bag's `knr` metadata record when it has one.
+//! From knr's `status` channel: outputs y = h(x) against the reference r(t) (top), with the
+//! true output h(x_true) when the bag has the plant's `true_state`, and the commands (bottom);
+//! explore and safe phases shaded; dashed lines at every model swap (grey, increments of
+//! `status.model_version`), every detected change (red, increments of
+//! `status.changes_detected`) and any further marks the caller gives (e.g. the plant's
+//! scheduled changes, [`change_times`]). A bag without `status` (e.g. `knr plant --record`)
+//! gives states (and true states) and inputs from the `state` and `command` channels instead,
+//! with its own parameter changes marked. Names and units come from the bag's `knr` metadata
+//! record when it has one.
 
 use super::{Bag, RecordError};
+use crate::plot::MarkSet;
 use crate::plot::{Panel, PlotError, Series, Shade};
-use crate::wire::{ControllerStatus, Float64MultiArray};
+use crate::wire::{ControllerStatus, Float64MultiArray, ParameterEvent};
 use std::path::Path;
 
 /// What the figure shows.
@@ -18,8 +23,12 @@ pub struct FigureReport {
     pub status_samples: usize,
     /// State samples drawn when there is no status channel.
     pub state_samples: usize,
-    /// Accepted models marked.
+    /// Model swaps (accepted models) marked.
     pub models: usize,
+    /// Detected changes marked.
+    pub detections: usize,
+    /// True-state samples drawn.
+    pub true_samples: usize,
     /// Seconds covered.
     pub duration_s: f64,
 }
@@ -125,19 +134,50 @@ impl Clock {
     }
 }
 
+/// Vertical marks the caller adds to a bag's figure, at log times of the bag's clock (ns).
+#[derive(Clone, Debug)]
+pub struct ExtraMarks {
+    /// Legend label.
+    pub label: String,
+    /// Log times (ns; the same clock as the bag's log times, e.g. the system clock of a
+    /// recording on the same host).
+    pub log_times_ns: Vec<u64>,
+}
+
+/// Log times (ns) of the parameter changes in `bag` (`/parameter_events` with changed
+/// parameters: the plant's runtime sets and `--change`s); empty without that channel.
+pub fn change_times(bag: &Bag) -> Vec<u64> {
+    let Ok(ch) = bag.find("rcl_interfaces/msg/ParameterEvent", "parameter_events") else {
+        return Vec::new();
+    };
+    bag.on(ch)
+        .iter()
+        .filter(|m| {
+            bag.decode::<ParameterEvent>(m)
+                .is_ok_and(|e| !e.changed_parameters.is_empty())
+        })
+        .map(|m| m.log_time)
+        .collect()
+}
+
 /// Draw the figure of `bag` into `path` (PNG).
 pub fn figure(bag: &Bag, path: &Path, title: &str) -> Result<FigureReport, FigureError> {
+    figure_with(bag, path, title, &[])
+}
+
+/// [`figure`] with further marks.
+pub fn figure_with(
+    bag: &Bag,
+    path: &Path,
+    title: &str,
+    extra: &[ExtraMarks],
+) -> Result<FigureReport, FigureError> {
     let clock = Clock::of(bag);
     let names = Names::of(bag);
-    let model_times: Vec<f64> = bag
-        .find("knr_msgs/msg/KoopmanModel", "model")
-        .ok()
-        .map(|ch| bag.on(ch).iter().map(|m| clock.secs(m.log_time)).collect())
-        .unwrap_or_default();
-    let marks = Marks {
+    let mut marks = Marks {
         path,
         title,
-        model_times: &model_times,
+        sets: Vec::new(),
     };
     if let Ok(ch) = bag.find("knr_msgs/msg/ControllerStatus", "status") {
         let mut t = Vec::new();
@@ -149,31 +189,98 @@ pub fn figure(bag: &Bag, path: &Path, title: &str) -> Result<FigureReport, Figur
             }
         }
         if !rows.is_empty() {
-            return status_figure(&marks, &names, &t, &rows);
+            marks.push("model swap", increments(&t, &rows, |r| r.model_version));
+            marks.push(
+                "change detected",
+                increments(&t, &rows, |r| r.changes_detected),
+            );
+            marks.extend(extra, &clock);
+            return status_figure(bag, &clock, &marks, &names, &t, &rows);
         }
     }
+    let model_times: Vec<f64> = bag
+        .find("knr_msgs/msg/KoopmanModel", "model")
+        .ok()
+        .map(|ch| bag.on(ch).iter().map(|m| clock.secs(m.log_time)).collect())
+        .unwrap_or_default();
+    marks.push("model accepted", model_times);
+    let changes = change_times(bag).iter().map(|&ns| clock.secs(ns)).collect();
+    marks.push("parameter change", changes);
+    marks.extend(extra, &clock);
     plant_figure(bag, &clock, &marks, &names)
 }
 
-/// Where the figure goes and the model lines it carries.
+/// The times of the rows where `count` went up.
+fn increments(
+    t: &[f64],
+    rows: &[ControllerStatus],
+    count: fn(&ControllerStatus) -> u32,
+) -> Vec<f64> {
+    rows.windows(2)
+        .zip(&t[1..])
+        .filter(|(w, _)| count(&w[1]) > count(&w[0]))
+        .map(|(_, &t)| t)
+        .collect()
+}
+
+/// Where the figure goes and the sets of vertical marks it carries.
 struct Marks<'a> {
     path: &'a Path,
     title: &'a str,
-    model_times: &'a [f64],
+    /// (legend label, times in s); the first is the model line.
+    sets: Vec<(String, Vec<f64>)>,
 }
 
 impl Marks<'_> {
-    fn draw(&self, panels: &[Panel], shades: &[Shade]) -> Result<(), PlotError> {
-        let (path, title) = (self.path, self.title);
-        crate::plot::panels_figure_marked(
-            path,
-            title,
-            panels,
-            shades,
-            self.model_times,
-            "model accepted",
-        )
+    fn push(&mut self, label: &str, times: Vec<f64>) {
+        self.sets.push((label.to_string(), times));
     }
+
+    fn extend(&mut self, extra: &[ExtraMarks], clock: &Clock) {
+        for e in extra {
+            let times = e.log_times_ns.iter().map(|&ns| clock.secs(ns)).collect();
+            self.sets.push((e.label.clone(), times));
+        }
+    }
+
+    /// Marks of the set `i` (0: models).
+    fn count(&self, i: usize) -> usize {
+        self.sets.get(i).map_or(0, |s| s.1.len())
+    }
+
+    fn draw(&self, panels: &[Panel], shades: &[Shade]) -> Result<(), PlotError> {
+        let sets: Vec<MarkSet> = self
+            .sets
+            .iter()
+            .map(|(label, times)| MarkSet { label, times })
+            .collect();
+        crate::plot::panels_figure_mark_sets(self.path, self.title, panels, shades, &sets)
+    }
+}
+
+/// The outputs h(x) of the `true_state` channel, one row per message, with the outputs and
+/// states of the bag's metadata (none without them or without the channel).
+fn true_outputs(bag: &Bag, clock: &Clock, names: &Names) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let (t, xs) = arrays(bag, clock, "true_state");
+    let states: Vec<&str> = names.states.iter().map(String::as_str).collect();
+    let srcs: Vec<&str> = names.outputs.iter().map(String::as_str).collect();
+    let Ok(h) = crate::expr::Program::compile(&srcs, &states, &[]) else {
+        return (Vec::new(), Vec::new());
+    };
+    if t.is_empty() || srcs.is_empty() {
+        return (Vec::new(), Vec::new());
+    }
+    let ys = xs
+        .iter()
+        .map(|x| {
+            let mut y = vec![f64::NAN; srcs.len()];
+            if x.len() == states.len() {
+                h.eval(x, &mut y);
+            }
+            y
+        })
+        .collect();
+    (t, ys)
 }
 
 /// The explore and safe phases of the status rows as shaded spans; each reaches the start of
@@ -207,11 +314,14 @@ fn phase_shades(t: &[f64], rows: &[ControllerStatus]) -> Vec<Shade> {
 
 /// A controller's bag: outputs against the reference, and the commands, from `status`.
 fn status_figure(
+    bag: &Bag,
+    clock: &Clock,
     marks: &Marks,
     names: &Names,
     t: &[f64],
     rows: &[ControllerStatus],
 ) -> Result<FigureReport, FigureError> {
+    let (tt, ys_true) = true_outputs(bag, clock, names);
     let k = rows.iter().map(|r| r.output.len()).max().unwrap_or(0);
     let mm = rows.iter().map(|r| r.command.len()).max().unwrap_or(0);
     let y_names = labels(&names.outputs, &names.output_units, k, "y");
@@ -235,6 +345,17 @@ fn status_figure(
             v: col(&|r| &r.setpoint, i),
             dashed: true,
         });
+        if !ys_true.is_empty() {
+            out_series.push(Series {
+                label: format!("y true: {name}"),
+                t: &tt,
+                v: ys_true
+                    .iter()
+                    .map(|y| y.get(i).copied().unwrap_or(f64::NAN))
+                    .collect(),
+                dashed: false,
+            });
+        }
     }
     let in_series: Vec<Series> = u_names
         .iter()
@@ -262,7 +383,9 @@ fn status_figure(
     Ok(FigureReport {
         status_samples: rows.len(),
         state_samples: 0,
-        models: marks.model_times.len(),
+        models: marks.count(0),
+        detections: marks.count(1),
+        true_samples: ys_true.len(),
         duration_s: t.last().copied().unwrap_or(0.0) - t[0],
     })
 }
@@ -307,6 +430,7 @@ fn plant_figure(
     names: &Names,
 ) -> Result<FigureReport, FigureError> {
     let (ts, xs) = arrays(bag, clock, "state");
+    let (tt, xt) = arrays(bag, clock, "true_state");
     let (tu, us) = arrays(bag, clock, "command");
     if ts.is_empty() && tu.is_empty() {
         return Err(FigureError::Empty(bag.path.clone()));
@@ -317,10 +441,13 @@ fn plant_figure(
     let u_names = labels(&names.inputs, &names.input_units, mm, "u");
     let x_axis = format!("state: {}", axis(&x_names, "x"));
     let u_axis = format!("command: {}", axis(&u_names, "u"));
+    let mut x_series = component_series(&x_names, &ts, &xs);
+    let true_names: Vec<String> = x_names.iter().map(|n| format!("{n} true")).collect();
+    x_series.extend(component_series(&true_names, &tt, &xt));
     let panels = [
         Panel {
             y_label: &x_axis,
-            series: component_series(&x_names, &ts, &xs),
+            series: x_series,
         },
         Panel {
             y_label: &u_axis,
@@ -332,7 +459,9 @@ fn plant_figure(
     Ok(FigureReport {
         status_samples: 0,
         state_samples: xs.len(),
-        models: marks.model_times.len(),
+        models: marks.count(0),
+        detections: 0,
+        true_samples: xt.len(),
         duration_s: end,
     })
 }

@@ -219,10 +219,12 @@ impl Recorder {
         let large = opts
             .channels
             .iter()
-            .map(|c| matches!(
+            .map(|c| {
+                matches!(
                     c.msg,
                     MsgType::DiagnosticArray | MsgType::KoopmanModel | MsgType::ParameterEvent
-                ))
+                )
+            })
             .collect();
         let dropped = Arc::new(AtomicU64::new(0));
         let d2 = dropped.clone();

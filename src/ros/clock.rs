@@ -49,6 +49,8 @@ pub(crate) struct NodeClock {
     latency: Latency,
     /// Simulated time: states waiting for their clock.
     sim_state: SimState,
+    /// Simulated time: true states (`true_state`) waiting for their clock, by the same rules.
+    sim_true: SimState,
 }
 
 /// Smoothed state transport latency (same host clock for writer and reader).
@@ -80,6 +82,7 @@ impl NodeClock {
             ros_now: None,
             latency: Latency::default(),
             sim_state: SimState::default(),
+            sim_true: SimState::default(),
         }
     }
 
@@ -178,32 +181,67 @@ impl NodeClock {
     /// Simulated time: offer a received state. Returns false for a repeat of the state already
     /// taken at the current clock (the plant saying it again), which is dropped.
     pub fn offer_sim_state(&mut self, x: Vec<f64>) -> bool {
-        let s = &mut self.sim_state;
-        let repeat = self.ros_now.is_some()
-            && self.ros_now == s.last_clock
-            && s.last_x.as_deref() == Some(x.as_slice());
-        if !repeat {
-            s.pending = Some(x);
-        }
-        !repeat
+        self.sim_state.offer(self.ros_now, x)
     }
 
     /// Simulated time: the pending state and its clock time, once the clock has moved past
     /// the last state taken. Hand the state back with [`Self::sim_state_used`].
     pub fn take_sim_state(&mut self) -> Option<(f64, Vec<f64>)> {
-        let ts = self.ros_now?;
-        let s = &mut self.sim_state;
-        if s.last_clock.is_some_and(|t0| ts <= t0) {
-            return None;
-        }
-        let x = s.pending.take()?;
-        s.last_clock = Some(ts);
-        Some((ts, x))
+        self.sim_state.take(self.ros_now)
     }
 
     /// Simulated time: keep the state just taken, to know a repeat of it.
     pub fn sim_state_used(&mut self, x: Vec<f64>) {
         self.sim_state.last_x = Some(x);
+    }
+
+    /// Simulated time: a true state, offered and taken as a state is (it is published at
+    /// the same instant); [`Self::take_sim_true`] gives it with its clock time.
+    pub fn offer_sim_true(&mut self, x: Vec<f64>) -> bool {
+        self.sim_true.offer(self.ros_now, x)
+    }
+
+    /// Simulated time: the pending true state and its clock time (see [`Self::offer_sim_true`]).
+    pub fn take_sim_true(&mut self) -> Option<(f64, Vec<f64>)> {
+        let taken = self.sim_true.take(self.ros_now);
+        if let Some((_, x)) = &taken {
+            self.sim_true.last_x = Some(x.clone());
+        }
+        taken
+    }
+
+    /// Wall time: the sample time of a true state received at `now`, as of a state (receive
+    /// time less the state's transport latency estimate; the estimate is not updated).
+    pub fn wall_true_time(&self, now: Instant) -> f64 {
+        match self.ros_now {
+            Some(ts) => ts,
+            None => self.steady_s(now) - self.latency.estimate_s,
+        }
+    }
+}
+
+impl SimState {
+    /// Offer a received state at ROS time `ros_now`; false for a repeat of the last one taken
+    /// at the same clock (dropped).
+    fn offer(&mut self, ros_now: Option<f64>, x: Vec<f64>) -> bool {
+        let repeat = ros_now.is_some()
+            && ros_now == self.last_clock
+            && self.last_x.as_deref() == Some(x.as_slice());
+        if !repeat {
+            self.pending = Some(x);
+        }
+        !repeat
+    }
+
+    /// The pending state and its clock time, once the clock has moved past the last taken.
+    fn take(&mut self, ros_now: Option<f64>) -> Option<(f64, Vec<f64>)> {
+        let ts = ros_now?;
+        if self.last_clock.is_some_and(|t0| ts <= t0) {
+            return None;
+        }
+        let x = self.pending.take()?;
+        self.last_clock = Some(ts);
+        Some((ts, x))
     }
 }
 

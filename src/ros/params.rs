@@ -570,7 +570,10 @@ mod tests {
         assert!(e.contains("read-only"), "{e}");
         let mut pl = Params::plant(&cfg());
         let c = pl.set(&[double("plant.params.mu", 3.0)]).unwrap();
-        assert_eq!(c.plant.model, crate::config::PlantModel::VanDerPol { mu: 3.0 });
+        assert_eq!(
+            c.plant.model,
+            crate::config::PlantModel::VanDerPol { mu: 3.0 }
+        );
         assert!(!pl.describe("plant.input_gain").read_only);
         assert!(pl.describe("controller.alpha").read_only);
         let gain = |v: Vec<f64>| raw::Parameter {

@@ -18,9 +18,9 @@
 //! published and recorded. Beside the noisy `state` the plant publishes its noise-free
 //! `true_state` at the same instant: ground truth for evaluation, never for control.
 
+use super::changes::{PlantChange, Schedule};
 use super::clock::{clock_msg, NodeClock, Sent};
 use super::msgs::{self, *};
-use super::changes::{PlantChange, Schedule};
 use super::params::{ParamServices, Params};
 use super::qos;
 use super::RosError;
@@ -477,16 +477,18 @@ impl PlantLoop {
         match par.store.set(&[c.parameter()]) {
             Ok(cfg) => {
                 let stamp = self.clock.stamp_ns();
-                let event = par
-                    .srv
-                    .publish_event(&par.store, &[], &[c.key.clone()], stamp);
+                let event =
+                    par.srv
+                        .publish_event(&par.store, &[], std::slice::from_ref(&c.key), stamp);
                 self.record_event(&event);
                 // on wall time the old plant runs up to the change's own instant
                 let at = (self.out.clock_pub.is_none())
                     .then(|| self.start + Duration::from_secs_f64(c.at_s));
                 self.swap_plant(&cfg, at, std::slice::from_ref(&event), "--change");
             }
-            Err(e) => warn!(node = %self.name, change = %c.text, error = %e, "scheduled change refused"),
+            Err(e) => {
+                warn!(node = %self.name, change = %c.text, error = %e, "scheduled change refused")
+            }
         }
     }
 

@@ -32,6 +32,12 @@ pub struct Summary {
     pub tracking_mse: Option<f64>,
     /// MSE of the track phase after its first `settle_s`.
     pub tracking_mse_settled: Option<f64>,
+    /// The same of the plant's noise-free `true_state` (null without one).
+    #[serde(default)]
+    pub true_tracking_mse: Option<f64>,
+    /// The same after `settle_s` (null without a `true_state`).
+    #[serde(default)]
+    pub true_tracking_mse_settled: Option<f64>,
     /// Age of the state used by each tick (us).
     pub state_age_us: P50P99,
     /// Seconds of exploration before the first model (null if it never ended).
@@ -110,6 +116,8 @@ impl Summary {
             tick_compute_us: loop_stats.tick_compute.summary(),
             tracking_mse: tracking.mse(),
             tracking_mse_settled: tracking.mse_settled(),
+            true_tracking_mse: None,
+            true_tracking_mse_settled: None,
             state_age_us: P50P99 {
                 p50: loop_stats.state_age.quantile_us(0.5),
                 p99: loop_stats.state_age.quantile_us(0.99),

@@ -229,3 +229,53 @@ pub struct Clock {
 }
 
 pub mod convert;
+
+/// `rcl_interfaces/msg/ParameterValue` (for reading recorded parameter events; the nodes
+/// publish ros2-client's own type, which has the same fields in the same order).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParameterValue {
+    /// `rcl_interfaces/msg/ParameterType` of the value.
+    pub r#type: u8,
+    /// Bool.
+    pub bool_value: bool,
+    /// Integer.
+    pub integer_value: i64,
+    /// Double.
+    pub double_value: f64,
+    /// String.
+    pub string_value: String,
+    /// Bytes.
+    pub byte_array_value: Vec<u8>,
+    /// Bools.
+    pub bool_array_value: Vec<bool>,
+    /// Integers.
+    pub integer_array_value: Vec<i64>,
+    /// Doubles.
+    pub double_array_value: Vec<f64>,
+    /// Strings.
+    pub string_array_value: Vec<String>,
+}
+
+/// `rcl_interfaces/msg/Parameter`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Parameter {
+    /// Full name.
+    pub name: String,
+    /// Value.
+    pub value: ParameterValue,
+}
+
+/// `rcl_interfaces/msg/ParameterEvent`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParameterEvent {
+    /// When it happened.
+    pub stamp: Time,
+    /// Fully qualified node name.
+    pub node: String,
+    /// Declared.
+    pub new_parameters: Vec<Parameter>,
+    /// Changed.
+    pub changed_parameters: Vec<Parameter>,
+    /// Deleted.
+    pub deleted_parameters: Vec<Parameter>,
+}

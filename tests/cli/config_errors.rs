@@ -49,6 +49,17 @@ const CASES: &[(&str, &str, &[&str])] = &[
         "plant.initial_state[1]",
         &["finite"],
     ),
+    (
+        "input_gain_wrong_length.yaml",
+        "plant.input_gain",
+        &["needs 1 value,", "has 2"],
+    ),
+    ("input_gain_nan.yaml", "plant.input_gain[0]", &["finite"]),
+    (
+        "input_gain_not_numbers.yaml",
+        "plant.input_gain[0]",
+        &["invalid type", "f64"],
+    ),
     // expressions
     (
         "basis_unknown_variable.yaml",

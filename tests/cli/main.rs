@@ -4,6 +4,7 @@
 //!
 //! Run one part with `cargo test --release --offline --test cli config_errors::`.
 
+mod changes;
 mod config_errors;
 mod config_layers;
 mod core_purity;

@@ -10,7 +10,8 @@
 //! - `faults`: a stopped plant, bad states, a flood; `fleet`: several controllers per process;
 //! - `interop`: Cyclone DDS peers with rclpy's QoS; `record_bags`: recordings read by `mcap`
 //!   and `rosbags`; `ros_args`, `lifecycle`, `observers`, `params`, `services`, `simtime`: the
-//!   ROS 2 behaviours of the nodes.
+//!   ROS 2 behaviours of the nodes; `plant_changes`: `--change`, plant parameters set at
+//!   runtime, and the ground truth `true_state`.
 
 #[path = "../common/mod.rs"]
 mod common;
@@ -22,6 +23,7 @@ mod interop;
 mod lifecycle;
 mod observers;
 mod params;
+mod plant_changes;
 mod record_bags;
 mod ros_args;
 mod services;

@@ -143,7 +143,7 @@ fn parameters_get_set_refuse_over_the_service_wire() {
 }
 
 #[test]
-fn plant_parameters_are_listed_and_read_only() {
+fn plant_parameters_are_listed_and_structural_ones_read_only() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
     let domain = 94;
@@ -163,10 +163,14 @@ fn plant_parameters_are_listed_and_read_only() {
         .values;
         assert_eq!(v[0].double_value, 100.0);
         assert_eq!(v[1].double_value, 1.0);
+        // the model's parameters change at runtime (issue 11); the rate does not
         let r = call(
             &set,
             rcl::SetParametersRequest {
-                parameter: vec![double("plant.params.mu", 2.0)],
+                parameter: vec![
+                    double("plant.rate_hz", 50.0),
+                    double("plant.params.mu", 2.0),
+                ],
             },
         )
         .await
@@ -176,6 +180,7 @@ fn plant_parameters_are_listed_and_read_only() {
             "{}",
             r[0].reason
         );
+        assert!(r[1].successful, "{}", r[1].reason);
     });
     plant.terminate();
 }

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-fn check_bag(bag: &Path, truncated: bool) -> Value {
+pub(crate) fn check_bag(bag: &Path, truncated: bool) -> Value {
     let mut c = Command::new("python3");
     c.arg(root().join("tests/peers/check_bag.py")).arg(bag);
     if truncated {

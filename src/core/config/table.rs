@@ -556,7 +556,11 @@ pub fn reference_markdown() -> String {
             default_text(d.default),
             d.unit,
             range_text(d.range),
-            if d.runtime { "yes" } else { "" },
+            match (d.runtime, d.key.starts_with("plant.")) {
+                (true, true) => "plant node",
+                (true, false) => "yes",
+                _ => "",
+            },
             d.doc
         );
     }

@@ -271,6 +271,8 @@ pub struct OnlineController {
     pub counters: Counters,
     /// Tracking error.
     pub tracking: TrackingStats,
+    /// Tracking error of the plant's noise-free state (`true_state`; evaluation only).
+    pub true_tracking: TrackingStats,
 }
 
 impl OnlineController {
@@ -308,6 +310,7 @@ impl OnlineController {
             report: TickReport::new(m, k),
             counters: Counters::default(),
             tracking: TrackingStats::default(),
+            true_tracking: TrackingStats::default(),
         };
         if let Some(model) = model {
             me.warm_start(model)?;
@@ -396,6 +399,22 @@ impl OnlineController {
             self.phases.now != Phase::Track && self.cfg.koopman.explore_mode == ExploreMode::Trials;
         self.pairing
             .on_state(now, data, self.cfg.koopman.window_s, keep_all);
+        Ok(())
+    }
+
+    /// The plant's noise-free state sampled at `now` (`true_state`), for evaluation only: it
+    /// never reaches the data, the model or the law. While tracking, `h(x_true)` against the
+    /// reference at `now` goes into [`Self::true_tracking`] (the settle rule of `tracking`).
+    /// Checked as [`Self::on_state`].
+    pub fn on_true_state(&mut self, now: f64, data: &[f64]) -> Result<(), InputError> {
+        if let Err(e) = check("true_state", data, self.state.x.len()) {
+            self.counters.rejected_messages += 1;
+            return Err(e);
+        }
+        if self.phases.now == Phase::Track && self.tracker.ready() {
+            self.tracker
+                .score(&self.cfg, data, now, &mut self.true_tracking);
+        }
         Ok(())
     }
 
@@ -541,6 +560,7 @@ impl OnlineController {
     fn begin_track(&mut self, now: f64) {
         self.learner.schedule(now + self.cfg.koopman.refit_period_s);
         self.tracking = TrackingStats::default();
+        self.true_tracking = TrackingStats::default();
         self.tracker.begin(&self.cfg, now, &self.state.x);
     }
 

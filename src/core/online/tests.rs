@@ -19,7 +19,18 @@ fn run(
     cfg: &Config,
     seconds: f64,
     delay_s: f64,
+    corrupt: impl FnMut(usize, &mut Vec<f64>),
+) -> OnlineController {
+    run_with(cfg, seconds, delay_s, corrupt, false)
+}
+
+/// [`run`]; with `true_state` the uncorrupted state also goes to `on_true_state`.
+fn run_with(
+    cfg: &Config,
+    seconds: f64,
+    delay_s: f64,
     mut corrupt: impl FnMut(usize, &mut Vec<f64>),
+    true_state: bool,
 ) -> OnlineController {
     let plant = cfg.plant.build();
     let dt = cfg.controller.dt();
@@ -33,6 +44,9 @@ fn run(
         let mut msg = x.clone();
         corrupt(k, &mut msg);
         let _ = oc.on_state(t, &msg);
+        if true_state {
+            oc.on_true_state(t, &x).unwrap();
+        }
         let tick_t = t + delay_s;
         let rep = oc.tick(tick_t);
         let u_new = rep.u.clone();
@@ -378,4 +392,49 @@ fn freeze_and_reset_model() {
     assert!(oc.model().is_none());
     assert_eq!(oc.buffer_len(), 0);
     assert_eq!(oc.model_version(), v);
+}
+
+#[test]
+fn true_state_scores_the_noise_free_output_and_never_controls() {
+    let cfg = config("van_der_pol", "");
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut noise = |_: usize, msg: &mut Vec<f64>| {
+        for v in msg.iter_mut() {
+            *v += rng.random_range(-0.02..0.02);
+        }
+    };
+    let with = run_with(&cfg, 40.0, 0.0, &mut noise, true);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let without = run_with(
+        &cfg,
+        40.0,
+        0.0,
+        |_, msg: &mut Vec<f64>| {
+            for v in msg.iter_mut() {
+                *v += rng.random_range(-0.02..0.02);
+            }
+        },
+        false,
+    );
+    // evaluation only: the run is the same command for command
+    assert_eq!(with.command(), without.command());
+    assert_eq!(with.tracking.sum_settled, without.tracking.sum_settled);
+    assert!(without.true_tracking.mse().is_none());
+    let (measured, truth) = (
+        with.tracking.mse_settled().unwrap(),
+        with.true_tracking.mse_settled().unwrap(),
+    );
+    eprintln!("noisy vdp: measured settled {measured:.3e}, true {truth:.3e}");
+    // uniform noise of half-width 0.02 has variance 1.3e-4 per state; the output is x1
+    assert!(measured > 5e-5, "{measured:e}");
+    assert!(truth < measured / 3.0, "{truth:e} vs {measured:e}");
+    assert_eq!(
+        with.true_tracking.count_settled,
+        with.tracking.count_settled
+    );
+    let mut oc = with;
+    let before = oc.counters.rejected_messages;
+    assert!(oc.on_true_state(50.0, &[1.0]).is_err());
+    assert!(oc.on_true_state(50.0, &[f64::NAN, 0.0]).is_err());
+    assert_eq!(oc.counters.rejected_messages, before + 2);
 }

@@ -225,7 +225,7 @@ impl Tracker {
     }
 
     /// The tracking error of the state `x` sampled at `x_t`, against `r` at the sample's time.
-    fn score(&mut self, cfg: &Config, x: &[f64], x_t: f64, stats: &mut TrackingStats) {
+    pub(super) fn score(&mut self, cfg: &Config, x: &[f64], x_t: f64, stats: &mut TrackingStats) {
         let nr = self.nr.as_mut().expect("track phase has a controller");
         self.outputs.eval(x, &mut self.y);
         let ts = x_t - self.start;

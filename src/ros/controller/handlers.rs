@@ -8,7 +8,7 @@
 
 use super::outputs::{self, Outputs};
 use super::services::{self, ModelRequest};
-use super::{ControllerOptions, ControllerRun, TraceRow, REC_REFERENCE, REC_STATE};
+use super::{ControllerOptions, ControllerRun, TraceRow, REC_REFERENCE, REC_STATE, REC_TRUE_STATE};
 use crate::config::{Config, Trigger};
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::ros::clock::{NodeClock, Sent};
@@ -235,6 +235,7 @@ impl ControllerLoop {
         }
         if self.active() {
             self.take_sim_state();
+            self.take_sim_true();
         }
         if self.cfg.controller.trigger == Trigger::Timer && self.active() {
             let period_s = self.timing.period_s;
@@ -351,6 +352,52 @@ impl ControllerLoop {
                 }
             }
             Err(e) => self.warn.warn(&self.name, &e.to_string()),
+        }
+    }
+
+    /// A `true_state` message (the plant's noise-free state): recorded, and scored against
+    /// the reference at its sample time (evaluation only; never used for control).
+    pub(super) fn on_true_state<E: std::fmt::Display>(
+        &mut self,
+        r: Result<(Float64MultiArray, MessageInfo), E>,
+    ) {
+        match r {
+            Ok(_) if !self.active() => {}
+            Ok((msg, _)) if self.cfg.use_sim_time => {
+                if self.clock.offer_sim_true(msg.data) {
+                    self.take_sim_true();
+                }
+            }
+            Ok((msg, info)) => {
+                let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                self.out
+                    .record(&self.clock, REC_TRUE_STATE, Sent::Source(source_ns), &msg);
+                let t = self.clock.wall_true_time(Instant::now());
+                if let Err(e) = self.core.on_true_state(t, &msg.data) {
+                    self.warn.warn(&self.name, &e.to_string());
+                }
+            }
+            Err(e) => {
+                self.core.count_rejected();
+                let what = format!("true_state: undecodable message: {e}");
+                self.warn.warn(&self.name, &what);
+            }
+        }
+    }
+
+    /// Simulated time: score the waiting true state once its clock is here.
+    fn take_sim_true(&mut self) {
+        let Some((ts, x)) = self.clock.take_sim_true() else {
+            return;
+        };
+        let msg = Float64MultiArray {
+            layout: Default::default(),
+            data: x,
+        };
+        self.out
+            .record(&self.clock, REC_TRUE_STATE, Sent::Source(None), &msg);
+        if let Err(e) = self.core.on_true_state(ts, &msg.data) {
+            self.warn.warn(&self.name, &e.to_string());
         }
     }
 
@@ -567,6 +614,8 @@ impl ControllerLoop {
             core.model_version(),
         );
         summary.details.published = self.out.published.clone();
+        summary.true_tracking_mse = core.true_tracking.mse();
+        summary.true_tracking_mse_settled = core.true_tracking.mse_settled();
         if let Some(stats) = self.out.finish_recording() {
             match &stats.error {
                 Some(e) => {
@@ -579,7 +628,8 @@ impl ControllerLoop {
             }
             summary.details.recording = Some(stats);
         }
-        info!(node = %self.name, ticks = summary.ticks, mse_settled = ?summary.tracking_mse_settled, "controller stopped");
+        info!(node = %self.name, ticks = summary.ticks, mse_settled = ?summary.tracking_mse_settled,
+            true_mse_settled = ?summary.true_tracking_mse_settled, "controller stopped");
         ControllerRun {
             summary,
             trace: self.log.trace,

@@ -130,6 +130,8 @@ pub struct ControllerNode {
 /// The subscriptions.
 struct Inputs {
     state: Subscription<Float64MultiArray>,
+    /// The plant's noise-free state (evaluation only; no publisher is fine).
+    true_state: Subscription<Float64MultiArray>,
     reference: Subscription<Float64MultiArray>,
     /// `/clock`, with `use_sim_time`.
     clock: Option<Subscription<Clock>>,
@@ -157,7 +159,9 @@ impl Inputs {
         let arr = msgs::types::float64_multi_array();
         let state_qos = qos::state_subscription(&cfg.qos.state);
         let t = node.create_topic(&names.name("state")?, arr.clone(), &state_qos)?;
-        let state = node.create_subscription(&t, Some(state_qos))?;
+        let state = node.create_subscription(&t, Some(state_qos.clone()))?;
+        let t = node.create_topic(&names.name("true_state")?, arr.clone(), &state_qos)?;
+        let true_state = node.create_subscription(&t, Some(state_qos))?;
         let ref_qos = qos::reference_subscription(&cfg.qos.reference);
         let t = node.create_topic(&names.name("reference")?, arr, &ref_qos)?;
         let reference = node.create_subscription(&t, Some(ref_qos))?;
@@ -172,6 +176,7 @@ impl Inputs {
         };
         Ok(Self {
             state,
+            true_state,
             reference,
             clock,
         })
@@ -305,6 +310,7 @@ async fn serve(
     let end = *end;
     let clock = futures::stream::iter(inputs.clock.iter()).flat_map(|s| s.async_stream());
     let states = inputs.state.async_stream();
+    let true_states = inputs.true_state.async_stream();
     let refs = inputs.reference.async_stream();
     let lc_changes = srv.lifecycle.changes();
     let lc_queries = srv.lifecycle.queries();
@@ -315,6 +321,7 @@ async fn serve(
     futures::pin_mut!(
         clock,
         states,
+        true_states,
         refs,
         lc_changes,
         lc_queries,
@@ -352,6 +359,10 @@ async fn serve(
             }
             Some(r) = refs.next() => {
                 ctl.on_reference(r);
+                Flow::Continue
+            }
+            Some(r) = true_states.next() => {
+                ctl.on_true_state(r);
                 Flow::Continue
             }
             Some(out) = fit_results.recv() => {
@@ -429,3 +440,4 @@ const REC_COMMAND: ChannelId = ChannelId(2);
 const REC_STATUS: ChannelId = ChannelId(3);
 const REC_MODEL: ChannelId = ChannelId(4);
 const REC_DIAGNOSTICS: ChannelId = ChannelId(5);
+const REC_TRUE_STATE: ChannelId = ChannelId(6);

@@ -136,6 +136,11 @@ impl Outputs {
                 MsgType::DiagnosticArray,
                 &offered.diagnostics,
             ),
+            spec(
+                "true_state",
+                MsgType::Float64MultiArray,
+                &qos::state_publisher(&none),
+            ),
         ];
         self.recorder = Some(super::super::start_recording(
             path,

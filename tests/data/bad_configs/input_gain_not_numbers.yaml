@@ -1,0 +1,4 @@
+/**:
+  ros__parameters:
+    plant:
+      input_gain: ["weak"]
