@@ -95,7 +95,7 @@ const SHADES: [RGBColor; 5] = [
 /// Colour of vertical marks.
 const MARK: RGBColor = GREY_600;
 /// Colours of further sets of vertical marks ([`MarkSet`]), after [`MARK`].
-const MARK_SETS: [RGBColor; 4] = [MARK, RED, BLACK, PURPLE_500];
+const MARK_SETS: [RGBColor; 4] = [MARK, RED, PURPLE_500, ORANGE_500];
 const FONT: &str = "sans-serif";
 const WIDTH: u32 = 1200;
 
@@ -494,7 +494,7 @@ pub fn panels_figure_marked(
 }
 
 /// [`panels_figure`] with several sets of vertical marks, each in its own colour (the first
-/// grey, then red, black, purple) with its own legend entry.
+/// grey, then red, purple, orange) with its own legend entry.
 pub fn panels_figure_mark_sets(
     path: &Path,
     title: &str,

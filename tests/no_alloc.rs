@@ -75,6 +75,22 @@ fn eval_and_jacobian_do_not_allocate() {
 }
 
 #[test]
+fn a_plant_with_an_input_gain_does_not_allocate() {
+    use knr::plant::{InputGain, OverheadCrane, Plant, Rk4};
+    let p = InputGain::new(std::sync::Arc::new(OverheadCrane::default()), vec![0.4]);
+    let (mut x, mut rk) = (vec![0.1, 0.0, 0.2, 0.0], Rk4::new(4));
+    let (mut fx, mut fu) = ([0.0; 16], [0.0; 4]);
+    let before = allocs();
+    for k in 0..1000 {
+        let u = [(k % 7) as f64 - 3.0];
+        rk.advance(&p, &mut x, &u, 0.01, 4);
+        p.jacobians(&x, &u, &mut fx, &mut fu);
+    }
+    assert_eq!(allocs() - before, 0, "the input gain allocated");
+    assert!(x.iter().chain(&fu).all(|v| v.is_finite()));
+}
+
+#[test]
 fn controller_ticks_do_not_allocate() {
     use knr::config::Config;
     use knr::plant::Rk4;
@@ -124,6 +140,7 @@ fn online_controller_ticks_do_not_allocate() {
         let t = k as f64 * dt;
         let before = allocs();
         oc.on_state(t, x).unwrap();
+        oc.on_true_state(t, x).unwrap();
         let r = oc.tick(t + 0.002);
         u[0] = r.u[0];
         let n = allocs() - before;

@@ -15,6 +15,10 @@ pub struct PlotArgs {
     /// Figure title (default: the file name).
     #[arg(long)]
     title: Option<String>,
+    /// Also mark the parameter changes recorded in this bag (a `knr plant --record` file of
+    /// the same run, e.g. `knr demo`'s plant.mcap; same host, same clock).
+    #[arg(long, value_name = "PLANT.mcap")]
+    changes_from: Option<PathBuf>,
 }
 
 pub fn run(a: PlotArgs) -> Result<()> {
@@ -32,13 +36,22 @@ pub fn run(a: PlotArgs) -> Result<()> {
             .unwrap_or_default();
         format!("knr: {name}")
     });
-    let r = knr::record::figure::figure(&b, &a.output, &title)?;
+    let extra = match &a.changes_from {
+        Some(p) => vec![knr::record::figure::ExtraMarks {
+            label: "plant change".into(),
+            log_times_ns: knr::record::figure::change_times(&knr::record::Bag::open(p)?),
+        }],
+        None => Vec::new(),
+    };
+    let r = knr::record::figure::figure_with(&b, &a.output, &title, &extra)?;
     println!(
-        "wrote {} ({} status samples, {} state samples, {} models, {:.1} s)",
+        "wrote {} ({} status samples, {} state samples, {} true states, {} models, {} detections, {:.1} s)",
         a.output.display(),
         r.status_samples,
         r.state_samples,
+        r.true_samples,
         r.models,
+        r.detections,
         r.duration_s
     );
     Ok(())

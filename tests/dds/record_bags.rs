@@ -49,13 +49,14 @@ fn knr(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-const TYPES: [(&str, &str); 6] = [
+const TYPES: [(&str, &str); 7] = [
     ("/knr/state", "std_msgs/msg/Float64MultiArray"),
     ("/knr/reference", "std_msgs/msg/Float64MultiArray"),
     ("/knr/command", "std_msgs/msg/Float64MultiArray"),
     ("/knr/status", "knr_msgs/msg/ControllerStatus"),
     ("/knr/model", "knr_msgs/msg/KoopmanModel"),
     ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+    ("/knr/true_state", "std_msgs/msg/Float64MultiArray"),
 ];
 
 /// The recording holds every channel with its type, every message decodes, and the counts are
@@ -68,7 +69,7 @@ fn check_demo_bag(dir: &Path, example: &str) {
     for (topic, ty) in TYPES {
         assert_eq!(rb[topic]["type"], ty, "{example}: {topic}");
     }
-    assert_eq!(rb.as_object().unwrap().len(), 6, "{example}: {rb}");
+    assert_eq!(rb.as_object().unwrap().len(), 7, "{example}: {rb}");
     let pubd = &s["details"]["published"];
     for (topic, key) in [
         ("/knr/command", "command"),
