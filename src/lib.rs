@@ -49,7 +49,7 @@
 // 1. the numeric core
 pub mod core;
 pub use self::core::{
-    config, expr, identify, koopman, linalg, newton, online, plant, reference, sim, stats,
+    config, expr, identify, koopman, linalg, newton, online, plant, reference, scenario, sim, stats,
 };
 
 // 2. data at the boundary

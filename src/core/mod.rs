@@ -14,7 +14,7 @@
 //! - [`sim`]: the paper's protocol offline; [`config`]: the parameter table and params files;
 //! - [`online`]: the online controller (explorer, pairing, learner, tracker);
 //! - [`identify`]: identification from a decoded recording; [`stats`]: timing histograms;
-//!   [`linalg`]: small in-place solvers.
+//!   [`linalg`]: small in-place solvers; [`scenario`]: the score of a run whose plant changes.
 
 pub mod config;
 pub mod expr;
@@ -25,5 +25,6 @@ pub mod newton;
 pub mod online;
 pub mod plant;
 pub mod reference;
+pub mod scenario;
 pub mod sim;
 pub mod stats;

@@ -1,0 +1,203 @@
+//! Scoring a run in which the plant changes: how well it tracked before, how soon the change
+//! was detected, how soon tracking came back, and how well it tracked after.
+//!
+//! Why one function: the same four figures are asked of `knr demo --change`, of the DDS
+//! scenario tests and of the in-process tests, and they must mean the same thing everywhere.
+//! The definitions (issue 11):
+//! - **before**: the MSE over the settled samples before the change, `[settled_from, change)`;
+//! - **detection**: the first detection at or after the change, in seconds after it;
+//! - **recovery**: the rolling MSE (over the last `rolling_s` seconds, each window ending at a
+//!   sample) stays within `recover_factor` x *before* from this many seconds after the change
+//!   to the end of the run. Every window that ends after the change counts, so a controller
+//!   that never leaves the band has recovered at 0 s, one that is still outside at the end has
+//!   not recovered (`None`);
+//! - **after**: the MSE from `after_s` seconds after the change to the end.
+//!
+//! Samples are squared tracking errors (summed over the outputs) on one clock in seconds,
+//! in time order.
+
+/// One squared tracking error at time `t` (s).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ErrorSample {
+    /// Time (s).
+    pub t: f64,
+    /// Squared error, summed over the outputs.
+    pub sq: f64,
+}
+
+/// The windows of the score.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScoreWindows {
+    /// When the plant changed (s).
+    pub change_t: f64,
+    /// Start of the settled samples before the change (s): tracking start plus its settling
+    /// time.
+    pub settled_from: f64,
+    /// Length of the rolling window (s); 1 in the issue.
+    pub rolling_s: f64,
+    /// The band of recovery, a multiple of the level before; 2 in the issue.
+    pub recover_factor: f64,
+    /// The settled MSE after the change starts this long after it (s); 5 in the issue.
+    pub after_s: f64,
+}
+
+impl ScoreWindows {
+    /// The issue's windows: rolling 1 s, band 2x, settled from 5 s after the change.
+    pub fn new(change_t: f64, settled_from: f64) -> Self {
+        Self {
+            change_t,
+            settled_from,
+            rolling_s: 1.0,
+            recover_factor: 2.0,
+            after_s: 5.0,
+        }
+    }
+}
+
+/// The score of a run (see the module docs); `None` where there is nothing to measure.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Score {
+    /// Settled MSE before the change.
+    pub mse_before: Option<f64>,
+    /// Seconds from the change to the first detection at or after it.
+    pub detected_after_s: Option<f64>,
+    /// Detections before the change (false alarms).
+    pub detections_before: usize,
+    /// Seconds from the change until the rolling MSE stays within the band.
+    pub recovered_after_s: Option<f64>,
+    /// The largest rolling MSE after the change.
+    pub peak_rolling_mse: Option<f64>,
+    /// MSE from `after_s` after the change to the end.
+    pub mse_after: Option<f64>,
+}
+
+fn mean_sq(samples: &[ErrorSample], from: f64, to: f64) -> Option<f64> {
+    let (sum, n) = samples
+        .iter()
+        .filter(|s| s.t >= from && s.t < to)
+        .fold((0.0, 0usize), |(a, n), s| (a + s.sq, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Score `samples` (time-ordered) against the change in `w`, with the detection times
+/// `detections` (s, any order).
+pub fn score(samples: &[ErrorSample], detections: &[f64], w: &ScoreWindows) -> Score {
+    let mse_before = mean_sq(samples, w.settled_from, w.change_t);
+    let detected_after_s = detections
+        .iter()
+        .filter(|&&d| d >= w.change_t)
+        .map(|&d| d - w.change_t)
+        .reduce(f64::min);
+    let detections_before = detections
+        .iter()
+        .filter(|&&d| d >= w.settled_from && d < w.change_t)
+        .count();
+    let mse_after = mean_sq(samples, w.change_t + w.after_s, f64::INFINITY);
+    let (recovered_after_s, peak_rolling_mse) = match mse_before {
+        Some(level) => recovery(samples, w, level * w.recover_factor),
+        None => (None, None),
+    };
+    Score {
+        mse_before,
+        detected_after_s,
+        detections_before,
+        recovered_after_s,
+        peak_rolling_mse,
+        mse_after,
+    }
+}
+
+/// Seconds after the change from which the rolling MSE stays at most `band`, and the peak.
+fn recovery(samples: &[ErrorSample], w: &ScoreWindows, band: f64) -> (Option<f64>, Option<f64>) {
+    let (mut lo, mut sum) = (0usize, 0.0);
+    let mut peak: Option<f64> = None;
+    // the end time of the last window outside the band, and whether any window ended after it
+    let mut last_out: Option<f64> = None;
+    let mut any_after_last_out = false;
+    for (hi, s) in samples.iter().enumerate() {
+        sum += s.sq;
+        while samples[lo].t <= s.t - w.rolling_s {
+            sum -= samples[lo].sq;
+            lo += 1;
+        }
+        if s.t < w.change_t {
+            continue;
+        }
+        let rolling = sum / (hi + 1 - lo) as f64;
+        peak = Some(peak.map_or(rolling, |p: f64| p.max(rolling)));
+        if rolling > band {
+            last_out = Some(s.t);
+            any_after_last_out = false;
+        } else {
+            any_after_last_out = true;
+        }
+    }
+    let recovered = match last_out {
+        None if peak.is_some() => Some(0.0),
+        None => None,
+        Some(t) if any_after_last_out => Some(t - w.change_t),
+        Some(_) => None,
+    };
+    (recovered, peak)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn series(dt: f64, until: f64, sq: impl Fn(f64) -> f64) -> Vec<ErrorSample> {
+        let n = (until / dt).round() as usize;
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * dt;
+                ErrorSample { t, sq: sq(t) }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_step_of_error_that_decays_is_scored_by_the_definitions() {
+        // 1e-6 before t = 10; 1e-3 in [10, 12); 1e-6 after
+        let s = series(0.01, 30.0, |t| {
+            if (10.0..12.0).contains(&t) {
+                1e-3
+            } else {
+                1e-6
+            }
+        });
+        let w = ScoreWindows::new(10.0, 2.0);
+        let sc = score(&s, &[1.0, 10.3], &w);
+        assert!((sc.mse_before.unwrap() - 1e-6).abs() < 1e-12);
+        assert!((sc.detected_after_s.unwrap() - 0.3).abs() < 1e-9);
+        assert_eq!(sc.detections_before, 0, "1.0 is before the settled window");
+        // the 1 s window (t - 1, t] leaves the band at once; even one 1e-3 sample in it is
+        // above 2e-6, so it re-enters once the last one (t = 11.99) has left: the last
+        // window outside ends at 12.98 (12.99 on rounding)
+        let r = sc.recovered_after_s.unwrap();
+        assert!((r - 2.98).abs() < 0.011, "{r}");
+        assert!((sc.peak_rolling_mse.unwrap() - 1e-3).abs() < 1e-9);
+        assert!((sc.mse_after.unwrap() - 1e-6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn never_leaving_the_band_is_recovery_at_zero_and_never_coming_back_is_none() {
+        let flat = series(0.01, 20.0, |_| 1e-6);
+        let w = ScoreWindows::new(10.0, 2.0);
+        assert_eq!(score(&flat, &[], &w).recovered_after_s, Some(0.0));
+        assert_eq!(score(&flat, &[], &w).detected_after_s, None);
+        let worse = series(0.01, 20.0, |t| if t >= 10.0 { 1e-4 } else { 1e-6 });
+        let sc = score(&worse, &[3.0, 5.0], &w);
+        assert_eq!(sc.recovered_after_s, None);
+        assert_eq!(sc.detections_before, 2);
+        assert!((sc.mse_after.unwrap() - 1e-4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nothing_before_the_change_gives_no_level_and_no_recovery() {
+        let s = series(0.01, 20.0, |_| 1e-6);
+        let sc = score(&s, &[], &ScoreWindows::new(1.0, 2.0));
+        assert_eq!(sc.mse_before, None);
+        assert_eq!(sc.recovered_after_s, None);
+        assert!(sc.mse_after.is_some());
+    }
+}
