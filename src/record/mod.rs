@@ -13,11 +13,13 @@
 //!   killed.
 //! - [`identify`]: fits a Koopman model from the `state` and `command` channels of a bag.
 //! - [`figure`]: the tracking figure of a recorded run.
+//! - [`scenario`]: the series a run whose plant changes is scored on.
 
 #[cfg(feature = "plot")]
 pub mod figure;
 pub mod identify;
 pub mod reader;
+pub mod scenario;
 pub mod schema;
 pub mod writer;
 
