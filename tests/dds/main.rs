@@ -8,6 +8,7 @@
 //!
 //! - `e2e`: each example end to end, timer and state trigger, against the offline figures;
 //! - `faults`: a stopped plant, bad states, a flood; `fleet`: several controllers per process;
+//! - `scenarios`: plants that change mid-run (`knr demo --change`), scored on the true output;
 //! - `interop`: Cyclone DDS peers with rclpy's QoS; `record_bags`: recordings read by `mcap`
 //!   and `rosbags`; `ros_args`, `lifecycle`, `observers`, `params`, `services`, `simtime`: the
 //!   ROS 2 behaviours of the nodes.
@@ -24,5 +25,6 @@ mod observers;
 mod params;
 mod record_bags;
 mod ros_args;
+mod scenarios;
 mod services;
 mod simtime;

@@ -1,0 +1,389 @@
+//! Plants that change mid-run, over DDS: `knr demo EXAMPLE --change AT:KEY=VALUE` runs the
+//! plant (which applies the change at its time) and the controller as two processes, and
+//! writes DIR/scenario.json, the score of `knr::scenario` on the true output (`true_state`).
+//!
+//! CI runs one scenario, the one of the issue (Van der Pol, input gain 1 -> 0.4 at 40 s), with
+//! the shipped config; the table of every scenario against frozen learning and the batch
+//! refit is `scenario_table` (ignored: about 12 minutes), the no-false-alarm runs are
+//! `unchanged_plants_raise_no_alarm` (ignored: about 7 minutes), and the seed spread is
+//! `seed_spread` (ignored: about 20 minutes). Their commands are in the README ("When the
+//! plant changes").
+
+use crate::common::*;
+use knr::ros::msgs::{self, SetBoolRequest, TriggerResponse};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// A change of the plant and when it happens (the plant's seconds since it started).
+#[derive(Clone, Copy, Debug)]
+pub struct Scenario {
+    pub name: &'static str,
+    pub example: &'static str,
+    pub at_s: f64,
+    pub change: &'static str,
+    /// Seconds the controller runs.
+    pub duration: f64,
+}
+
+/// The issue's four scenarios. The change comes about 20 s into tracking and the run goes on
+/// 30 s after it (Van der Pol explores for 20 s; the trials of the crane and the car take
+/// about 25 s with discovery).
+pub const SCENARIOS: [Scenario; 4] = [
+    Scenario {
+        name: "van_der_pol input gain 1 -> 0.4",
+        example: "van_der_pol",
+        at_s: 40.0,
+        change: "plant.input_gain=[0.4]",
+        duration: 70.0,
+    },
+    Scenario {
+        name: "van_der_pol mu 1 -> 3",
+        example: "van_der_pol",
+        at_s: 40.0,
+        change: "plant.params.mu=3.0",
+        duration: 70.0,
+    },
+    Scenario {
+        name: "overhead_crane payload m x2",
+        example: "overhead_crane",
+        at_s: 50.0,
+        change: "plant.params.m=2.0",
+        duration: 80.0,
+    },
+    Scenario {
+        name: "diff_drive wheel radius x0.85",
+        example: "diff_drive",
+        at_s: 50.0,
+        change: "plant.params.rho=0.085",
+        duration: 80.0,
+    },
+];
+
+/// How the controller learns in a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Learning {
+    /// The shipped config: the recursive learner with the change monitor.
+    Adaptive,
+    /// `~/freeze_learning` 5 s before the change: the model from before it stays.
+    Frozen,
+    /// The batch refit over the window (the learner before issue 11).
+    Window,
+}
+
+impl Learning {
+    fn label(self) -> &'static str {
+        match self {
+            Learning::Adaptive => "recursive + monitor",
+            Learning::Frozen => "frozen",
+            Learning::Window => "window refit",
+        }
+    }
+}
+
+/// Start `knr demo` for `sc` on `domain` into `out`; `extra` goes after the demo's own args.
+fn start(sc: &Scenario, learning: Learning, domain: u16, out: &Path, extra: &[&str]) -> Node {
+    let mut cmd = Command::new(KNR);
+    cmd.args(["demo", sc.example, "--duration", &sc.duration.to_string()])
+        .arg("--out")
+        .arg(out)
+        .args(["--change", &format!("{}:{}", sc.at_s, sc.change)])
+        .args(extra);
+    if learning == Learning::Window {
+        cmd.args(["--ros-args", "-p", "koopman.learner:=batch"]);
+    }
+    std::fs::create_dir_all(out).unwrap();
+    Node::spawn("knr demo", domain, &mut cmd, &out.join("demo.log"))
+}
+
+/// Freeze learning on `domain` about `at_s` seconds after `t0` (the demo's start).
+fn freeze_at(domain: u16, t0: Instant, at_s: f64) {
+    let rt = tokio_rt();
+    let (_ctx, mut node) = peer_node(domain, "scenario_freeze");
+    let freeze = client::<SetBoolRequest, TriggerResponse>(
+        &mut node,
+        "/knr/controller/freeze_learning",
+        msgs::types::set_bool(),
+    );
+    let wait = Duration::from_secs_f64(at_s).saturating_sub(t0.elapsed());
+    std::thread::sleep(wait);
+    let r = rt.block_on(call(&freeze, SetBoolRequest { data: true }));
+    assert!(r.success, "freeze_learning: {}", r.message);
+}
+
+/// Run the scenarios in `runs` at once (each on its own domain); their scenario.json.
+pub fn run_batch(
+    runs: &[(Scenario, Learning)],
+    first_domain: u16,
+    dir: &Path,
+) -> Vec<serde_json::Value> {
+    let t0 = Instant::now();
+    let nodes: Vec<(Node, std::path::PathBuf)> = runs
+        .iter()
+        .enumerate()
+        .map(|(i, (sc, learning))| {
+            let out = dir.join(format!("{}_{i}", sc.example));
+            let node = start(sc, *learning, first_domain + i as u16, &out, &[]);
+            (node, out)
+        })
+        .collect();
+    let freezers: Vec<_> = runs
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, l))| *l == Learning::Frozen)
+        .map(|(i, (sc, _))| {
+            let (domain, at) = (first_domain + i as u16, sc.at_s - 5.0);
+            std::thread::spawn(move || freeze_at(domain, t0, at))
+        })
+        .collect();
+    for f in freezers {
+        f.join().expect("freeze call");
+    }
+    nodes
+        .into_iter()
+        .zip(runs)
+        .map(|((node, out), (sc, _))| {
+            let ok = node.wait(Duration::from_secs_f64(sc.duration + 90.0));
+            assert!(
+                ok,
+                "{}: demo failed:\n{}",
+                sc.name,
+                tail(&out.join("demo.log"))
+            );
+            let text = std::fs::read_to_string(out.join("scenario.json")).unwrap();
+            serde_json::from_str(&text).unwrap()
+        })
+        .collect()
+}
+
+fn num(v: &serde_json::Value, key: &str) -> Option<f64> {
+    v["score"][key].as_f64()
+}
+
+/// One table row (markdown) of a scenario's score.
+fn row(sc: &Scenario, learning: Learning, v: &serde_json::Value) -> String {
+    let e = |k: &str| num(v, k).map_or("-".into(), |x| format!("{x:.2e}"));
+    let s = |k: &str| num(v, k).map_or("never".into(), |x| format!("{x:.2}"));
+    format!(
+        "| {} | {} | {} | {} | {} | {} | {} |",
+        sc.name,
+        learning.label(),
+        e("mse_before"),
+        s("detected_after_s"),
+        s("recovered_after_s"),
+        e("mse_after"),
+        v["commands_outside"],
+    )
+}
+
+/// The issue's scenario: detected, tracked again, and the plant kept inside its input box.
+///
+/// Bounds: the issue's targets, detection within 0.5 s and recovery within 3 s of the change,
+/// the settled MSE from 5 s after the change within 2x of the level before it, no command
+/// outside the box and no detection before the change. Measured on this machine (README,
+/// "When the plant changes"): see the table there; the learner before issue 11 measured
+/// recovery never and 50x the level after (the issue's table), so each bound separates them.
+#[test]
+fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let sc = SCENARIOS[0];
+    let v = &run_batch(&[(sc, Learning::Adaptive)], 110, dir.path())[0];
+    eprintln!("{}\n{v}", row(&sc, Learning::Adaptive, v));
+    let get = |k: &str| num(v, k).unwrap_or_else(|| panic!("no {k} in {v}"));
+    assert_eq!(v["commands_outside"], 0, "{v}");
+    assert_eq!(v["score"]["detections_before"], 0, "{v}");
+    assert!(get("detected_after_s") <= 0.5, "{v}");
+    assert!(get("recovered_after_s") <= 3.0, "{v}");
+    assert!(get("mse_after") <= 2.0 * get("mse_before"), "{v}");
+}
+
+/// The scenario table of the README: every scenario with the recursive learner, frozen
+/// learning and the window refit (three runs at once, one scenario per batch).
+#[test]
+#[ignore = "about 12 minutes; run for the README's scenario table"]
+fn scenario_table() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let mut rows = Vec::new();
+    for (i, sc) in SCENARIOS.iter().enumerate() {
+        let runs: Vec<_> = [Learning::Adaptive, Learning::Frozen, Learning::Window]
+            .into_iter()
+            .map(|l| (*sc, l))
+            .collect();
+        let out = run_batch(&runs, 120 + 3 * i as u16, &dir.path().join(format!("s{i}")));
+        for ((sc, l), v) in runs.iter().zip(&out) {
+            rows.push(row(sc, *l, v));
+        }
+    }
+    println!("| scenario | learning | settled MSE before | detected after (s) | recovered after (s) | settled MSE from 5 s after | commands outside the box |");
+    println!("|---|---|---|---|---|---|---|");
+    for r in rows {
+        println!("{r}");
+    }
+}
+
+/// Seconds the controller runs for `track_s` of tracking after exploring (`knr controller
+/// --track-duration` ends it; this is the cap).
+fn cap(track_s: f64) -> f64 {
+    track_s + 90.0
+}
+
+/// Start a plant + controller pair of `example` on `domain` that tracks for `track_s`, with
+/// `--ros-args` overrides `params` (to both nodes); returns them and the summary path.
+fn pair(
+    example: &str,
+    domain: u16,
+    track_s: f64,
+    params: &[String],
+    dir: &Path,
+) -> (Node, Node, std::path::PathBuf) {
+    let cfg = write(
+        dir,
+        &format!("{example}_{domain}.yaml"),
+        &config_text(example),
+    );
+    let stem = format!("{example}_{domain}");
+    let ros: Vec<&str> = std::iter::once("--ros-args")
+        .chain(params.iter().flat_map(|p| ["-p", p.as_str()]))
+        .collect();
+    let ros = if params.is_empty() { vec![] } else { ros };
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        Command::new(KNR)
+            .args(["plant", "--config"])
+            .arg(&cfg)
+            .args(["--duration", &(cap(track_s) + 5.0).to_string()])
+            .args(&ros),
+        &dir.join(format!("{stem}.plant.log")),
+    );
+    let summary = dir.join(format!("{stem}.summary.json"));
+    let mut extra = vec!["--track-duration".to_string(), track_s.to_string()];
+    extra.extend(ros.iter().map(|s| s.to_string()));
+    let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        cap(track_s),
+        &summary,
+        &extra,
+        &dir.join(format!("{stem}.controller.log")),
+    );
+    (plant, ctl, summary)
+}
+
+/// Wait for the pairs; their summaries.
+fn finish(pairs: Vec<(Node, Node, std::path::PathBuf)>, track_s: &[f64]) -> Vec<serde_json::Value> {
+    pairs
+        .into_iter()
+        .zip(track_s)
+        .map(|((plant, ctl, summary_path), &t)| {
+            let ok = ctl.wait(Duration::from_secs_f64(cap(t) + 60.0));
+            plant.terminate();
+            assert!(ok, "controller failed ({})", summary_path.display());
+            summary(&summary_path)
+        })
+        .collect()
+}
+
+const EXAMPLES: [&str; 3] = ["van_der_pol", "overhead_crane", "diff_drive"];
+
+/// No false alarm: 120 s of tracking each shipped example with an unchanged plant gives no
+/// detection; prints the settled MSE beside the dds e2e table's figures.
+#[test]
+#[ignore = "about 4 minutes; run for the README's no-false-alarm figures"]
+fn unchanged_plants_raise_no_alarm() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let pairs: Vec<_> = EXAMPLES
+        .iter()
+        .enumerate()
+        .map(|(i, e)| pair(e, 140 + i as u16, 120.0, &[], dir.path()))
+        .collect();
+    let out = finish(pairs, &[120.0; 3]);
+    let mut failures = Vec::new();
+    for (e, s) in EXAMPLES.iter().zip(&out) {
+        println!(
+            "| {e} | {} | {:.3e} | {} |",
+            s["details"]["track_s"],
+            f(s, "tracking_mse_settled"),
+            s["changes_detected"]
+        );
+        if s["changes_detected"] != 0 {
+            failures.push(format!("{e}: {} detections", s["changes_detected"]));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}
+
+/// Online beats offline: 8 seeds of each example (exploration `koopman.seed`, one pair per
+/// example at once), each online settled MSE against the offline KNR mean of `knr sim` over
+/// the same tracking window. Prints the spread.
+#[test]
+#[ignore = "about 25 minutes; run for the README's seed spread"]
+fn seed_spread() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let windows = [
+        ("van_der_pol", 20.0),
+        ("overhead_crane", 50.0),
+        ("diff_drive", 130.6637),
+    ];
+    let mut offline = Vec::new();
+    for (example, tf) in windows {
+        let text = set_key(&config_text(example), "tf_s", &tf.to_string());
+        let cfg = write(dir.path(), &format!("{example}_offline.yaml"), &text);
+        let json = dir.path().join(format!("{example}_offline.json"));
+        let st = Command::new(KNR)
+            .arg("sim")
+            .arg(&cfg)
+            .args(["--method", "knr", "--json"])
+            .arg(&json)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        offline.push(f(&v["results"][0], "mse_settled"));
+    }
+    let mut online: Vec<Vec<f64>> = vec![Vec::new(); 3];
+    for seed in 1..=8u16 {
+        let params = vec![
+            format!("koopman.seed:={seed}"),
+            format!("plant.noise_seed:={seed}"),
+        ];
+        let pairs: Vec<_> = windows
+            .iter()
+            .enumerate()
+            .map(|(i, (e, t))| pair(e, 150 + 3 * seed + i as u16, *t, &params, dir.path()))
+            .collect();
+        let track: Vec<f64> = windows.iter().map(|w| w.1).collect();
+        for (i, s) in finish(pairs, &track).iter().enumerate() {
+            online[i].push(f(s, "tracking_mse_settled"));
+        }
+    }
+    let mut failures = Vec::new();
+    for (i, (e, _)) in windows.iter().enumerate() {
+        let v = &online[i];
+        let (lo, hi) = v
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
+        let above = v.iter().filter(|&&x| x.is_nan() || x > offline[i]).count();
+        println!(
+            "| {e} | {:.2e} | {lo:.2e} | {hi:.2e} | {above} of 8 | {v:?} |",
+            offline[i]
+        );
+        if above > 0 {
+            failures.push(format!(
+                "{e}: {above} of 8 seeds above the offline {:.2e}",
+                offline[i]
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:?}");
+}
