@@ -7,7 +7,9 @@
 //! Any scenario is one command: the config (a shipped example or `--config FILE`) and the
 //! `--ros-args` go to both nodes, the `--change`s to the plant; all are checked before a node
 //! starts. The plant records too (DIR/plant.mcap), so the figure marks the instants its
-//! changes took effect, on the same (system) clock as the controller's recording.
+//! changes took effect, on the same (system) clock as the controller's recording, and with a
+//! `--change` DIR/scenario.json scores the run against the first one ([`knr::scenario`] on the
+//! true output of the recording).
 
 use super::args::NodeArgs;
 use super::children::{Child, Signal};
@@ -68,6 +70,7 @@ struct DemoFiles {
     bag: PathBuf,
     plant_bag: PathBuf,
     png: PathBuf,
+    scenario: PathBuf,
 }
 
 impl DemoFiles {
@@ -79,6 +82,7 @@ impl DemoFiles {
             bag: out.join("run.mcap"),
             plant_bag: out.join("plant.mcap"),
             png: out.join("tracking.png"),
+            scenario: out.join("scenario.json"),
         }
     }
 }
@@ -132,6 +136,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     node.setup("controller")?;
     super::plant::changes(&node.setup("plant")?.cfg, &a.changes)?;
     let _ = std::fs::remove_file(&files.summary);
+    let _ = std::fs::remove_file(&files.scenario);
     println!(
         "knr demo {name}: plant + controller over DDS for {dur} s (outputs in {})",
         out.display()
@@ -148,6 +153,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
     if record {
         let b = knr::record::Bag::open(&files.bag)?;
         let extra = plant_changes(&files.plant_bag, !a.changes.is_empty());
+        if let Some(first) = extra.first().and_then(|m| m.log_times_ns.first()) {
+            let cfg = node.setup("controller")?.cfg;
+            write_score(&b, &cfg, *first as f64 * 1e-9, &files.scenario)?;
+        }
         knr::record::figure::figure_with(&b, &files.png, &title, &extra)?;
         println!(
             "wrote {}, {}, {}, {}",
@@ -180,6 +189,48 @@ fn print_mse(summary: &Path) -> Result<()> {
         f("true_tracking_mse_settled")
     );
     Ok(())
+}
+
+/// DIR/scenario.json: the score (`knr::scenario`) of the true output of the controller's
+/// recording `bag` against the first plant change, at `change_t` (s, the recording's clock:
+/// both nodes log on the system clock of this host), with the detections, model swaps and
+/// commands outside the box.
+fn write_score(
+    bag: &knr::record::Bag,
+    cfg: &knr::config::Config,
+    change_t: f64,
+    path: &Path,
+) -> Result<()> {
+    use knr::scenario::{score, ScoreWindows};
+    let series = knr::record::scenario::series(bag, cfg)?;
+    let Some(track_start) = series.track_start else {
+        eprintln!("knr demo: never tracked; no {}", path.display());
+        return Ok(());
+    };
+    let w = ScoreWindows::new(change_t, track_start + cfg.controller.settle_s);
+    let sc = score(&series.errors, &series.detections, &w);
+    let rel = |v: &[f64]| v.iter().map(|t| t - change_t).collect::<Vec<_>>();
+    let json = serde_json::json!({
+        "change_t": change_t,
+        "track_start": track_start,
+        "score": sc,
+        "commands_outside": series.commands_outside,
+        "detections_after_change_s": rel(&series.detections),
+        "swaps_after_change_s": rel(&series.swaps),
+        "true_samples": series.errors.len(),
+    });
+    let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3e}"));
+    println!(
+        "change at {:.2} s of tracking: settled MSE before {}, after {}; detected after {} s, recovered after {} s; {} commands outside the box",
+        change_t - track_start,
+        f(sc.mse_before),
+        f(sc.mse_after),
+        f(sc.detected_after_s),
+        f(sc.recovered_after_s),
+        series.commands_outside
+    );
+    std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// The instants the plant's changes took effect, from its recording (when there were any).
