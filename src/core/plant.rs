@@ -445,11 +445,6 @@ impl InputGain {
         assert_eq!(gain.len(), inner.n_inputs(), "one gain per input");
         Self { inner, gain }
     }
-
-    /// The gains.
-    pub fn gain(&self) -> &[f64] {
-        &self.gain
-    }
 }
 
 impl Plant for InputGain {

@@ -104,11 +104,6 @@ impl Schedule {
     pub fn next_at(&self) -> Option<f64> {
         self.changes.get(self.next).map(|c| c.at_s)
     }
-
-    /// All changes, in time order.
-    pub fn changes(&self) -> &[PlantChange] {
-        &self.changes
-    }
 }
 
 #[cfg(test)]

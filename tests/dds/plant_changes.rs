@@ -204,13 +204,17 @@ fn check_steps(bag: &Bag) -> Steps {
     n
 }
 
-#[test]
-fn scheduled_and_runtime_changes_reach_the_plant_and_the_truth_reaches_the_controller() {
-    require_isolation();
-    require_cyclonedds();
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    let domain = 121;
+/// The recordings and summary of one run.
+struct Run {
+    plant_bag: std::path::PathBuf,
+    ctl_bag: std::path::PathBuf,
+    summary: std::path::PathBuf,
+    plant_log: String,
+}
+
+/// A lockstep plant with noise and a scheduled change, set over DDS while it waits, then a
+/// controller on its simulated time for 30 s; both recording.
+fn run(d: &std::path::Path, domain: u16) -> Run {
     let text = insert_after(
         &config_text("van_der_pol"),
         "plant",
@@ -257,10 +261,24 @@ fn scheduled_and_runtime_changes_reach_the_plant_and_the_truth_reaches_the_contr
         tail(&d.join("ctl.log"))
     );
     plant.terminate();
-    let log = std::fs::read_to_string(d.join("plant.log")).unwrap();
+    Run {
+        plant_bag,
+        ctl_bag,
+        summary,
+        plant_log: std::fs::read_to_string(d.join("plant.log")).unwrap(),
+    }
+}
+
+#[test]
+fn scheduled_and_runtime_changes_reach_the_plant_and_the_truth_reaches_the_controller() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let r = run(dir.path(), 121);
+    let log = &r.plant_log;
     assert_eq!(log.matches("plant changed").count(), 2, "{log}");
 
-    let bag = Bag::open(&plant_bag).unwrap();
+    let bag = Bag::open(&r.plant_bag).unwrap();
     let evs = events(&bag);
     assert!(
         !evs[0].1.new_parameters.is_empty(),
@@ -292,7 +310,7 @@ fn scheduled_and_runtime_changes_reach_the_plant_and_the_truth_reaches_the_contr
     // 0.5 (1 - x1^2) x2 dt, zero only where x2 or 1 - x1^2 vanishes
     assert!(n.old_mu_off > n.checked / 2, "{n:?}");
     // rosbags and mcap read the plant's bag, /parameter_events included
-    let v = crate::record_bags::check_bag(&plant_bag, false);
+    let v = crate::record_bags::check_bag(&r.plant_bag, false);
     for topic in [
         "/knr/state",
         "/knr/true_state",
@@ -304,8 +322,12 @@ fn scheduled_and_runtime_changes_reach_the_plant_and_the_truth_reaches_the_contr
             "{topic}: {v}"
         );
     }
+    check_truth(&r);
+}
 
-    let s = crate::common::summary(&summary);
+/// The controller scored the true state beside the measured one, and recorded it.
+fn check_truth(r: &Run) {
+    let s = crate::common::summary(&r.summary);
     let (measured, truth) = (
         f(&s, "tracking_mse_settled"),
         f(&s, "true_tracking_mse_settled"),
@@ -322,7 +344,7 @@ fn scheduled_and_runtime_changes_reach_the_plant_and_the_truth_reaches_the_contr
         (0.5e-4..1.5e-4).contains(&noise),
         "measured - true = {noise:e}"
     );
-    let cb = Bag::open(&ctl_bag).unwrap();
+    let cb = Bag::open(&r.ctl_bag).unwrap();
     assert!(
         cb.channel("/knr/true_state")
             .is_some_and(|ch| !cb.on(ch).is_empty()),

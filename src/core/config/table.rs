@@ -350,7 +350,7 @@ pub struct Descriptor {
     pub description: String,
     /// The accepted numbers, if the parameter is a number with a range.
     pub range: Option<NumRange>,
-    /// May change while the controller runs.
+    /// May change while the node runs (the `plant.*` ones on the plant node).
     pub runtime: bool,
 }
 
