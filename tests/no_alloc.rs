@@ -106,11 +106,20 @@ fn controller_ticks_do_not_allocate() {
 
 #[test]
 fn online_controller_ticks_do_not_allocate() {
+    use knr::config::StateFilter;
+    online_ticks(StateFilter::None);
+    // with the state filter: its EKF step runs in `on_state`
+    online_ticks(StateFilter::Kalman);
+}
+
+fn online_ticks(filter: knr::config::StateFilter) {
     use knr::config::Config;
     use knr::online::{run_fit_job, OnlineController, Phase};
     use knr::plant::Rk4;
     let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
     let mut cfg = Config::load(std::path::Path::new(&path)).expect("config");
+    cfg.controller.state_filter = filter;
+    cfg.controller.filter_measurement_std = vec![0.01, 0.01];
     cfg.koopman.explore_s = 5.0;
     cfg.koopman.refit_period_s = 1e9; // no fit jobs inside the measured stretch
     let plant = cfg.plant.build();
@@ -147,11 +156,20 @@ fn online_controller_ticks_do_not_allocate() {
     }
     // 300 track ticks (delay compensation, data pairing, buffer, stats) without the heap
     let mut total = 0;
+    let updates = |oc: &OnlineController| oc.filter_stats().map_or(0, |s| s.updates);
+    let updates_before = updates(&oc);
     for _ in 0..300 {
         total += step(k, &mut oc, &mut x, true);
         k += 1;
     }
-    assert_eq!(total, 0, "allocations in 300 online ticks");
+    assert_eq!(total, 0, "{filter:?}: allocations in 300 online ticks");
+    if filter == knr::config::StateFilter::Kalman {
+        assert_eq!(
+            updates(&oc) - updates_before,
+            300,
+            "the filter ran on every state"
+        );
+    }
 }
 
 #[test]

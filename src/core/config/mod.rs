@@ -183,6 +183,12 @@ pub struct ControllerConfig {
     pub reset_service: String,
     /// Request/reply mapping of services on DDS.
     pub service_mapping: ServiceMapping,
+    /// The state estimator in front of the law (`online::filter`).
+    pub state_filter: StateFilter,
+    /// Its measurement noise std per state (state units; 0: trust the measurement).
+    pub filter_measurement_std: Vec<f64>,
+    /// Its process noise std per state and step (state units): the model's one-step error.
+    pub filter_process_std: Vec<f64>,
 }
 
 /// What starts a control tick.
@@ -204,6 +210,16 @@ pub enum SafeCommand {
     Zero,
     /// The last command published before the state went stale.
     Hold,
+}
+
+/// The state estimator between the `state` topic and the NR law.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateFilter {
+    /// The measured state as it arrives.
+    None,
+    /// An extended Kalman filter on the lifted model (`online::filter`).
+    Kalman,
 }
 
 /// How ROS 2 services map onto DDS topics (see ros2-client's `ServiceMapping`).

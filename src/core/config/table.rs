@@ -13,8 +13,9 @@
 //! from serde's own variant list ([`variants`]), so no name is spelled twice. The built-in
 //! plants' parameters, names and units live beside their dynamics in [`crate::plant::BUILTINS`].
 
+use super::Trigger;
 use super::{Durability, Reliability};
-use super::{ExploreMode, QosConfig, QosOverride, SafeCommand, ServiceMapping, Trigger};
+use super::{ExploreMode, QosConfig, QosOverride, SafeCommand, ServiceMapping, StateFilter};
 use crate::koopman::HorizonVariant;
 use crate::newton::Derivative;
 use crate::plant::{BuiltinPlant, BUILTINS};
@@ -179,6 +180,15 @@ pub static PARAMS: &[ParamDef] = &[
     def("controller.service_mapping", Kind::Choice(variants::<ServiceMapping>),
         Fallback::Text("enhanced"), "", Range::Any, false,
         "DDS service mapping: enhanced (rmw_fastrtps, ros2-client), cyclone (rmw_cyclonedds)"),
+    def("controller.state_filter", Kind::Choice(variants::<StateFilter>), Fallback::Text("none"),
+        "", Range::Any, true,
+        "state estimator before the NR law: none, or kalman (EKF on the lifted model)"),
+    def("controller.filter_measurement_std", Kind::Floats(Dim::States),
+        Fallback::SameAs("plant.noise_std"), "state units", Range::NonNegative, true,
+        "Kalman filter: std of the measurement noise per state (0: trust the measurement)"),
+    def("controller.filter_process_std", Kind::Floats(Dim::States), Fallback::Fill(1e-3),
+        "state units", Range::Positive, true,
+        "Kalman filter: std of the model's one-step error per state"),
     // ---- koopman
     def("koopman.basis", Kind::Texts, Fallback::States, "", Range::Any, false,
         "lifting functions of states and inputs; the first n must be the states"),

@@ -211,6 +211,11 @@ fn check_range(range: Range, key: &str, v: &Value) -> VResult<()> {
                 return bad(key, format!("must be in {lo}..={hi}, is {i}"));
             }
         }
+        (Range::Positive | Range::NonNegative, Value::Sequence(s)) => {
+            for (i, x) in s.iter().enumerate() {
+                check_range(range, &format!("{key}[{i}]"), x)?;
+            }
+        }
         (Range::Positive, Value::Mapping(m)) => {
             for (name, x) in m {
                 let name = name.as_str().unwrap_or("?");

@@ -10,7 +10,10 @@
 //! - `explorer`: the excitation of the explore phase (free steps or the paper's trials);
 //! - [`pairing`]: timed states and commands into snapshot pairs, in a rolling buffer;
 //! - [`learner`]: fit jobs, their health gates and the model slot;
-//! - `tracker`: Newton-Raphson on the model, with delay compensation and the tracking error.
+//! - `tracker`: Newton-Raphson on the model, with delay compensation and the tracking error;
+//! - [`filter`]: the state estimator the law uses with `controller.state_filter: kalman` (an
+//!   EKF on the model in use). The learner keeps the measurements: a model fitted to
+//!   estimates its predecessor smoothed would learn that model back, not the plant.
 //!
 //! Life cycle:
 //! - **Explore** (no model yet): the explorer drives the plant (through
@@ -28,6 +31,7 @@
 //! snapshot pair spans a hole ([`pairing`]).
 
 mod explorer;
+pub mod filter;
 pub mod learner;
 pub mod pairing;
 mod tracker;
@@ -35,11 +39,12 @@ mod tracker;
 pub use learner::{run_fit_job, FitData, FitJob, FitOutcome, GateSettings, Verdict};
 pub use pairing::{PairingRules, RollingBuffer};
 
-use crate::config::{Config, ExploreMode, SafeCommand};
+use crate::config::{Config, ExploreMode, SafeCommand, StateFilter};
 use crate::expr::Program;
 use crate::koopman::{KoopmanError, KoopmanModel};
 use crate::newton::{InputBox, KoopmanPredictor, NrSettings, StepStatus};
 use explorer::{Explorer, Seen};
+use filter::{FilterStats, Noise};
 use learner::Learner;
 use pairing::DataPairing;
 use std::sync::Arc;
@@ -266,6 +271,7 @@ pub struct OnlineController {
     pairing: DataPairing,
     learner: Learner,
     tracker: Tracker,
+    filter: filter::StateFilter,
     report: TickReport,
     /// Counters.
     pub counters: Counters,
@@ -285,6 +291,8 @@ impl OnlineController {
             .map_err(|e| OnlineError::Outputs(e.to_string()))?;
         let cap = ((cfg.koopman.window_s / dt).ceil() as usize).saturating_mul(2) + 16;
         let cmd = Commands::new(cfg);
+        let mut filter = filter::StateFilter::new(n, m, dt);
+        filter.set_basis(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs)?;
         let mut me = Self {
             cfg: cfg.clone(),
             phases: Phases {
@@ -305,6 +313,7 @@ impl OnlineController {
             explorer: Explorer::new(cfg),
             learner: Learner::new(),
             tracker: Tracker::new(cfg, outputs),
+            filter,
             report: TickReport::new(m, k),
             counters: Counters::default(),
             tracking: TrackingStats::default(),
@@ -396,7 +405,39 @@ impl OnlineController {
             self.phases.now != Phase::Track && self.cfg.koopman.explore_mode == ExploreMode::Trials;
         self.pairing
             .on_state(now, data, self.cfg.koopman.window_s, keep_all);
+        self.filter_state(now);
         Ok(())
+    }
+
+    /// The state filter's step for the state just stored (`controller.state_filter`).
+    fn filter_state(&mut self, now: f64) {
+        let c = &self.cfg.controller;
+        if c.state_filter != StateFilter::Kalman {
+            return;
+        }
+        let Some(model) = self.learner.model.as_deref() else {
+            self.filter.reset();
+            return;
+        };
+        let u = self.pairing.closed_input().unwrap_or(&self.cmd.u);
+        let noise = Noise {
+            measurement_std: &c.filter_measurement_std,
+            process_std: &c.filter_process_std,
+        };
+        self.filter.update(model, now, &self.state.x, u, noise);
+    }
+
+    /// The state filter's estimate of the newest state, when the filter is on and has one.
+    pub fn state_estimate(&self) -> Option<&[f64]> {
+        match self.cfg.controller.state_filter {
+            StateFilter::Kalman => self.filter.estimate(),
+            StateFilter::None => None,
+        }
+    }
+
+    /// The state filter's counters, when the filter is on.
+    pub fn filter_stats(&self) -> Option<&FilterStats> {
+        (self.cfg.controller.state_filter == StateFilter::Kalman).then_some(&self.filter.stats)
     }
 
     /// A reference message (k values, a setpoint held until the next).
@@ -545,8 +586,14 @@ impl OnlineController {
     }
 
     fn track_tick(&mut self, now: f64) {
+        let x_nr = match self.cfg.controller.state_filter {
+            StateFilter::Kalman => self.filter.estimate(),
+            StateFilter::None => None,
+        };
+        let x_nr = x_nr.unwrap_or(&self.state.x);
         let input = TrackInput {
             x: &self.state.x,
+            x_nr,
             x_t: self.state.t.unwrap_or(now),
             fresh: self.report.fresh_state,
             u: &self.cmd.u,
@@ -599,6 +646,10 @@ impl OnlineController {
 
     fn install_model(&mut self, model: Arc<KoopmanModel>, pred: KoopmanPredictor, now: f64) {
         let first = self.tracker.install(&self.cfg, &model, pred);
+        // a basis that does not compile leaves the filter passing the measurement through
+        let _ = self
+            .filter
+            .set_basis(&model.basis, &model.states, &model.inputs);
         self.learner.install(model);
         if !first || self.phases.explore_ended.is_some() {
             return;
@@ -637,12 +688,15 @@ impl OnlineController {
     }
 
     /// Apply changed runtime settings (the `ros2 param set` ones: alpha, damping, input box,
-    /// timeout, safe command, status decimation, delay compensation, refit period, ridge,
-    /// gates); they take effect at the next tick. Structural settings must not differ from the
+    /// timeout, safe command, status decimation, delay compensation, state filter and its
+    /// noise levels, refit period, ridge, gates); they take effect at the next tick. Structural settings must not differ from the
     /// running ones (the parameter layer refuses them).
     pub fn update_settings(&mut self, cfg: &Config) -> Result<(), String> {
         let s = NrSettings::from_config(&cfg.controller);
         s.validate(self.cmd.u.len())?;
+        if cfg.controller.state_filter != self.cfg.controller.state_filter {
+            self.filter.reset(); // switched on: it starts from the next state
+        }
         self.cmd.set_box(s.input_box.clone());
         self.tracker.set_settings(s);
         self.cfg = cfg.clone();
@@ -666,6 +720,7 @@ impl OnlineController {
     pub fn reset_model(&mut self, now: f64) {
         self.learner.reset();
         self.tracker.reset();
+        self.filter.reset();
         self.pairing.buffer_mut().trim_before(f64::INFINITY);
         self.phases.explore_started = Some(now);
         self.phases.explore_ended = None;

@@ -318,6 +318,8 @@ pub struct DataPairing {
     /// The next stored sample starts a segment.
     break_segment: bool,
     actuation_latency: f64,
+    /// Whether the last `on_state` closed a sample (its input average is in `input.avg`).
+    closed: bool,
 }
 
 impl DataPairing {
@@ -333,6 +335,7 @@ impl DataPairing {
             recording: false,
             break_segment: true,
             actuation_latency: 0.0,
+            closed: false,
         }
     }
 
@@ -349,6 +352,12 @@ impl DataPairing {
     /// Whether samples are being stored.
     pub fn is_recording(&self) -> bool {
         self.recording
+    }
+
+    /// The input the plant held between the previous sample and the one the last `on_state`
+    /// gave, if that call closed a sample (the state filter's prediction uses it).
+    pub fn closed_input(&self) -> Option<&[f64]> {
+        self.closed.then_some(&self.input.avg[..])
     }
 
     /// Set the actuation latency from a measured transport latency ([`PairingRules`]).
@@ -386,6 +395,7 @@ impl DataPairing {
     /// and opens `x`. Drops samples older than `window_s` unless `keep_all` (the trials of
     /// the paper's protocol are kept whole for the first fit).
     pub fn on_state(&mut self, now: f64, x: &[f64], window_s: f64, keep_all: bool) {
+        self.closed = false;
         if !self.recording {
             self.pending = None;
             return;
@@ -402,6 +412,7 @@ impl DataPairing {
             self.input.integrate_to(now);
             let u = self.input.finish(p.t, now);
             self.buffer.push(p.t, &self.pend_x, u, p.segment_start);
+            self.closed = true;
         }
         self.pend_x.copy_from_slice(x);
         self.pending = Some(Pending {

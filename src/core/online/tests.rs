@@ -1,7 +1,8 @@
 //! In-process closed loops of the online protocol (no DDS, no clock: time is simulated).
 
 use super::*;
-use crate::koopman::Dataset;
+use crate::config::StateFilter;
+use crate::koopman::{Dataset, KoopmanModel};
 use crate::plant::Rk4;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,11 +20,27 @@ fn run(
     cfg: &Config,
     seconds: f64,
     delay_s: f64,
+    corrupt: impl FnMut(usize, &mut Vec<f64>),
+) -> OnlineController {
+    run_observed(cfg, None, seconds, delay_s, corrupt, |_, _, _| {})
+}
+
+/// [`run`] from `model` if given (learning frozen: that model throughout), and
+/// `observe(controller, t, x)` with the plant's true state `x` at each sample time `t`, after
+/// the tick that used the sample.
+fn run_observed(
+    cfg: &Config,
+    model: Option<KoopmanModel>,
+    seconds: f64,
+    delay_s: f64,
     mut corrupt: impl FnMut(usize, &mut Vec<f64>),
+    mut observe: impl FnMut(&OnlineController, f64, &[f64]),
 ) -> OnlineController {
     let plant = cfg.plant.build();
     let dt = cfg.controller.dt();
-    let mut oc = OnlineController::new(cfg, None).unwrap();
+    let frozen = model.is_some();
+    let mut oc = OnlineController::new(cfg, model).unwrap();
+    oc.freeze_learning(frozen);
     let mut x = cfg.plant.initial_state.clone();
     let mut u = vec![0.0; cfg.plant.m()];
     let mut rk = Rk4::new(cfg.plant.n());
@@ -36,6 +53,7 @@ fn run(
         let tick_t = t + delay_s;
         let rep = oc.tick(tick_t);
         let u_new = rep.u.clone();
+        observe(&oc, t, &x);
         if let Some(x0) = oc.take_reset_request() {
             // a state sampled before the reset arrives just before the reply: it must not
             // start the trial
@@ -378,4 +396,247 @@ fn freeze_and_reset_model() {
     assert!(oc.model().is_none());
     assert_eq!(oc.buffer_len(), 0);
     assert_eq!(oc.model_version(), v);
+}
+
+/// The settled tracking error of the plant's true state, `h(x)` against `r` at the sample
+/// time, over the samples `controller.settle_s` or more into tracking (the measured
+/// `TrackingStats` score the noisy measurement).
+#[derive(Clone, Copy, Debug, Default)]
+struct TrueScore {
+    sum: f64,
+    count: u64,
+}
+
+impl TrueScore {
+    fn add(&mut self, oc: &OnlineController, t: f64, x: &[f64]) {
+        if oc.phase() != Phase::Track || oc.tracking.count == 0 {
+            return;
+        }
+        let ts = t - oc.tracker.start();
+        if ts < oc.cfg.controller.settle_s - 1e-9 {
+            return;
+        }
+        let k = oc.report.output.len();
+        let (mut y, mut r) = ([0.0; 8], [0.0; 8]);
+        oc.tracker.output(x, &mut y[..k]);
+        let srcs = oc
+            .cfg
+            .controller
+            .reference
+            .as_ref()
+            .expect("a configured reference");
+        crate::reference::Reference::from_exprs(srcs)
+            .unwrap()
+            .eval(ts, &mut r[..k]);
+        self.sum += (0..k).map(|i| (y[i] - r[i]) * (y[i] - r[i])).sum::<f64>();
+        self.count += 1;
+    }
+
+    fn mse(&self) -> f64 {
+        self.sum / self.count.max(1) as f64
+    }
+}
+
+/// A standard normal draw (Box-Muller).
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+    let u2: f64 = rng.random_range(0.0..1.0);
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// A closed loop with Gaussian measurement noise of `cfg.plant.noise_std` (seeded): the true
+/// settled MSE and the controller.
+fn run_noisy(
+    cfg: &Config,
+    model: Option<KoopmanModel>,
+    seconds: f64,
+    seed: u64,
+) -> (f64, OnlineController) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let std = cfg.plant.noise_std.clone();
+    let mut score = TrueScore::default();
+    let oc = run_observed(
+        cfg,
+        model,
+        seconds,
+        0.0,
+        |_, msg| {
+            for (v, s) in msg.iter_mut().zip(&std) {
+                *v += s * normal(&mut rng);
+            }
+        },
+        |oc, t, x| score.add(oc, t, x),
+    );
+    (score.mse(), oc)
+}
+
+/// `name`'s config with measurement noise `noise` on every state and the filter `filter`
+/// (its measurement std the noise's, as `controller.filter_measurement_std` defaults to).
+fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
+    let mut cfg = config(name, "");
+    if let Ok(v) = std::env::var("KNR_REFIT_PERIOD") {
+        cfg.koopman.refit_period_s = v.parse().unwrap();
+    }
+    let n = cfg.plant.n();
+    cfg.plant.noise_std = vec![noise; n];
+    cfg.controller.state_filter = filter;
+    cfg.controller.filter_measurement_std = vec![noise.max(0.01); n];
+    cfg
+}
+
+/// Not a test: the true settled MSE with and without the filter, for process noise levels
+/// (`KNR_EXAMPLE`, `KNR_SECONDS`, `KNR_PROCESS_STD`: comma-separated;
+/// `cargo test --release --lib online::tests::noise_table -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn noise_table() {
+    let name = std::env::var("KNR_EXAMPLE").unwrap_or_else(|_| "van_der_pol".into());
+    let secs: f64 = std::env::var("KNR_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(45.0);
+    // per state, `:`-separated (`1e-5:1e-3`), or one value for every state
+    let qs: Vec<Vec<f64>> = std::env::var("KNR_PROCESS_STD")
+        .unwrap_or_else(|_| "1e-3".into())
+        .split(',')
+        .map(|v| v.split(':').map(|q| q.parse().unwrap()).collect())
+        .collect();
+    let seeds: u64 = std::env::var("KNR_SEEDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    // KNR_FROZEN: every run starts from the model of a noise-free run and keeps it
+    let start = std::env::var("KNR_FROZEN").is_ok().then(|| {
+        let (_, oc) = run_noisy(&noisy_config(&name, 0.0, StateFilter::None), None, secs, 1);
+        (**oc.model().unwrap()).clone()
+    });
+    for seed in 1..=seeds {
+        for (label, noise, filter) in [
+            ("noise-free, none", 0.0, StateFilter::None),
+            ("noise 0.01, none", 0.01, StateFilter::None),
+        ] {
+            let (mse, oc) = run_noisy(
+                &noisy_config(&name, noise, filter),
+                start.clone(),
+                secs,
+                seed,
+            );
+            eprintln!(
+                "{name} seed {seed} {label:>26}: true settled {mse:.3e} measured {:.3e}",
+                oc.tracking.mse_settled().unwrap_or(f64::NAN)
+            );
+        }
+        for q in &qs {
+            for noise in [0.0, 0.01] {
+                let mut cfg = noisy_config(&name, noise, StateFilter::Kalman);
+                let n = cfg.plant.n();
+                cfg.controller.filter_process_std = match q.len() {
+                    1 => vec![q[0]; n],
+                    _ => q.clone(),
+                };
+                let (mse, oc) = run_noisy(&cfg, start.clone(), secs, seed);
+                eprintln!(
+                    "{name} seed {seed} noise {noise}, kalman q {q:?}: true settled {mse:.3e} \
+                     measured {:.3e} NIS {:.2}",
+                    oc.tracking.mse_settled().unwrap_or(f64::NAN),
+                    oc.filter_stats()
+                        .and_then(|s| s.mean_nis())
+                        .unwrap_or(f64::NAN)
+                );
+            }
+        }
+    }
+}
+
+/// README "Measurement noise": Van der Pol with noise of std 0.01 on both states. The true
+/// settled MSE (the plant's noise-free state against r) with the filter is below the one
+/// without, seed by seed, and below 1.4e-5; a filter on a noise-free plant changes nothing
+/// with the default measurement std (`plant.noise_std`, 0 there: the measurement passes
+/// through), and costs at most 2x when it wrongly assumes noise of 0.01.
+#[test]
+fn the_state_filter_keeps_measurement_noise_from_the_command() {
+    let free = run_noisy(
+        &noisy_config("van_der_pol", 0.0, StateFilter::None),
+        None,
+        45.0,
+        1,
+    )
+    .0;
+    let mut worst = 0.0f64;
+    for seed in [1, 2] {
+        let none = run_noisy(
+            &noisy_config("van_der_pol", 0.01, StateFilter::None),
+            None,
+            45.0,
+            seed,
+        );
+        let (kalman, oc) = run_noisy(
+            &noisy_config("van_der_pol", 0.01, StateFilter::Kalman),
+            None,
+            45.0,
+            seed,
+        );
+        let nis = oc.filter_stats().unwrap().mean_nis().unwrap();
+        eprintln!(
+            "vdp noise 0.01 seed {seed}: true settled {:.3e} without the filter, {kalman:.3e} \
+             with (noise-free {free:.3e}); mean NIS {nis:.2}",
+            none.0
+        );
+        // measured 7.88e-6 / 6.79e-6 (seed 1) and 5.51e-6 / 4.41e-6 (seed 2); seeds 3 and 4
+        // gave ratios 0.79 and 0.68, so the filter's gain is no accident of one seed
+        assert!(
+            kalman < none.0,
+            "seed {seed}: {kalman:e} with, {:e} without",
+            none.0
+        );
+        worst = worst.max(kalman);
+    }
+    // the worst of seeds 1-4 measured 6.79e-6: twice that
+    assert!(worst < 1.4e-5, "{worst:e}");
+    // noise-free: the default measurement std is the plant's (0): a pass-through
+    let mut cfg = noisy_config("van_der_pol", 0.0, StateFilter::Kalman);
+    cfg.controller.filter_measurement_std = vec![0.0, 0.0];
+    let (passed, oc) = run_noisy(&cfg, None, 45.0, 1);
+    assert!(oc.filter_stats().unwrap().updates > 1000);
+    assert!((passed / free - 1.0).abs() < 1e-6, "{passed:e} vs {free:e}");
+    // a filter that assumes noise of 0.01 where there is none: measured 3.73e-7 (1.47x)
+    let (wrong, _) = run_noisy(
+        &noisy_config("van_der_pol", 0.0, StateFilter::Kalman),
+        None,
+        45.0,
+        1,
+    );
+    eprintln!("vdp noise-free: {free:.3e}, filter assuming 0.01 {wrong:.3e}");
+    assert!(wrong < 2.0 * free, "{wrong:e} vs {free:e}");
+}
+
+/// `controller.state_filter` is a runtime setting: switched on, the filter starts from the
+/// next state and the law uses its estimate; switched off, the measurement again.
+#[test]
+fn the_state_filter_switches_at_runtime() {
+    let cfg = config("van_der_pol", "");
+    let mut oc = run(&cfg, 25.0, 0.0, |_, _| {});
+    assert_eq!(oc.phase(), Phase::Track);
+    assert!(oc.state_estimate().is_none() && oc.filter_stats().is_none());
+    let mut on = cfg.clone();
+    on.controller.state_filter = StateFilter::Kalman;
+    on.controller.filter_measurement_std = vec![0.01, 0.01];
+    oc.update_settings(&on).unwrap();
+    let dt = cfg.controller.dt();
+    let x = oc.state().to_vec();
+    for k in 0..3 {
+        let t = 25.0 + k as f64 * dt;
+        let y = [x[0] + 0.01 * (k as f64 - 1.0), x[1]];
+        oc.on_state(t, &y).unwrap();
+        oc.tick(t);
+        let est = oc.state_estimate().expect("an estimate").to_vec();
+        if k == 0 {
+            assert_eq!(est, y, "the first state starts the filter");
+        } else {
+            assert_ne!(est, y, "the estimate blends model and measurement");
+        }
+    }
+    assert_eq!(oc.filter_stats().unwrap().updates, 2);
+    oc.update_settings(&cfg).unwrap();
+    assert!(oc.state_estimate().is_none());
 }

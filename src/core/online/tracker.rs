@@ -19,8 +19,10 @@ use crate::reference::Reference;
 /// The tick's view of the controller state the tracker reads.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct TrackInput<'a> {
-    /// The state.
+    /// The measured state (scored).
     pub x: &'a [f64],
+    /// The state the law uses: the filter's estimate, or `x` without a filter.
+    pub x_nr: &'a [f64],
     /// Its sample time.
     pub x_t: f64,
     /// Whether no earlier tick used it.
@@ -190,8 +192,8 @@ impl Tracker {
         let compensate = cfg.controller.delay_compensation && age > 0.0;
         let x_used: &[f64] = match (model, &self.lift) {
             (Some(model), Some(basis)) if compensate => {
-                let n = input.x.len();
-                self.xu[..n].copy_from_slice(input.x);
+                let n = input.x_nr.len();
+                self.xu[..n].copy_from_slice(input.x_nr);
                 self.xu[n..].copy_from_slice(input.u);
                 basis.lift(&self.xu, &mut self.zbuf);
                 let frac = (age / dt).min(1.0);
@@ -203,11 +205,11 @@ impl Tracker {
                     for c in 0..input.u.len() {
                         next += model.b[(i, c)] * input.u[c];
                     }
-                    self.x_comp[i] = input.x[i] + frac * (next - input.x[i]);
+                    self.x_comp[i] = input.x_nr[i] + frac * (next - input.x_nr[i]);
                 }
                 &self.x_comp
             }
-            _ => input.x,
+            _ => input.x_nr,
         };
         let message = if self.holding(cfg) {
             "tracking: no reference received, holding the output where tracking began"
@@ -311,6 +313,7 @@ mod tests {
         let (mut u_new, mut stats) = ([0.0], TrackingStats::default());
         let input = TrackInput {
             x: &x,
+            x_nr: &x,
             x_t: 4.0,
             fresh: true,
             u: &[0.0],
@@ -349,6 +352,7 @@ mod tests {
         {
             let input = TrackInput {
                 x: &x,
+                x_nr: &x,
                 x_t: at,
                 fresh: true,
                 u: &[0.0],
