@@ -18,6 +18,9 @@
       u_max: [100.0]
       state_timeout_s: 0.5
       nr_derivative: finite_difference   # paper: FDM for Ex. 1
+      # with `state_filter: kalman` (off here: this plant is noise-free); x1' = x2 is kinematics,
+      # so the model's x1 row errs less (measured: README "Measurement noise")
+      filter_process_std: [3.0e-4, 1.0e-3]
     koopman:
       basis: ["x1", "x2", "x1^2", "x1^2*x2"]   # the paper's basis
       ridge: 1.0e-8

@@ -164,9 +164,10 @@ fn online_ticks(filter: knr::config::StateFilter) {
     }
     assert_eq!(total, 0, "{filter:?}: allocations in 300 online ticks");
     if filter == knr::config::StateFilter::Kalman {
+        // the first state after the first model starts the filter; it predicts from the next
         assert_eq!(
             updates(&oc) - updates_before,
-            300,
+            299,
             "the filter ran on every state"
         );
     }
@@ -220,7 +221,8 @@ fn recording_a_message_does_not_allocate_once_warm() {
         message: "tracking".into(),
         ..Default::default()
     };
-    // as large as the controller's (17 key/values), more than a small buffer holds
+    // as large as the controller's (up to 21 key/values with the state filter), more than a
+    // small buffer holds
     let diagnostics = DiagnosticArray {
         header: Default::default(),
         status: vec![DiagnosticStatus {
@@ -228,7 +230,7 @@ fn recording_a_message_does_not_allocate_once_warm() {
             name: "knr: /knr/controller".into(),
             message: "tracking".into(),
             hardware_id: "/knr/controller".into(),
-            values: (0..17)
+            values: (0..21)
                 .map(|i| KeyValue {
                     key: format!("diagnostic_key_number_{i}"),
                     value: format!("{:.6e}", i as f64 * 1.2345),

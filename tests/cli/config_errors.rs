@@ -224,6 +224,21 @@ const CASES: &[(&str, &str, &[&str])] = &[
         &["\"brake\"", "zero, hold"],
     ),
     (
+        "state_filter_bad.yaml",
+        "controller.state_filter",
+        &["\"ekf\"", "none, kalman"],
+    ),
+    (
+        "filter_process_std_zero.yaml",
+        "controller.filter_process_std[1]",
+        &["positive", "is 0"],
+    ),
+    (
+        "filter_measurement_std_negative.yaml",
+        "controller.filter_measurement_std[1]",
+        &["non-negative", "-0.01"],
+    ),
+    (
         "gate_margin_zero.yaml",
         "koopman.gate_margin",
         &["positive", "is 0"],

@@ -189,6 +189,8 @@ pub struct ControllerConfig {
     pub filter_measurement_std: Vec<f64>,
     /// Its process noise std per state and step (state units): the model's one-step error.
     pub filter_process_std: Vec<f64>,
+    /// Its random-walk std per step of the model's one-step bias (state units; 0: none).
+    pub filter_bias_std: Vec<f64>,
 }
 
 /// What starts a control tick.
@@ -539,6 +541,18 @@ mod tests {
         assert_eq!(c.controller.alpha, 20.0);
         assert_eq!(c.koopman.basis, vec!["x1", "x2"]);
         assert_eq!(c.sim.runs, 10);
+        assert_eq!(c.controller.state_filter, StateFilter::None);
+    }
+
+    #[test]
+    fn the_filter_measurement_std_defaults_to_the_plant_noise() {
+        let c = load(
+            "/**:\n  ros__parameters:\n    plant: {noise_std: [0.01, 0.02]}\n    controller: {state_filter: kalman}\n",
+        )
+        .unwrap();
+        assert_eq!(c.controller.state_filter, StateFilter::Kalman);
+        assert_eq!(c.controller.filter_measurement_std, vec![0.01, 0.02]);
+        assert_eq!(c.controller.filter_process_std, vec![1e-3, 1e-3]);
     }
 
     #[test]

@@ -189,6 +189,9 @@ pub static PARAMS: &[ParamDef] = &[
     def("controller.filter_process_std", Kind::Floats(Dim::States), Fallback::Fill(1e-3),
         "state units", Range::Positive, true,
         "Kalman filter: std of the model's one-step error per state"),
+    def("controller.filter_bias_std", Kind::Floats(Dim::States), Fallback::Fill(1e-7),
+        "state units", Range::NonNegative, true,
+        "Kalman filter: random-walk std per step of the model's one-step bias (0: no bias states)"),
     // ---- koopman
     def("koopman.basis", Kind::Texts, Fallback::States, "", Range::Any, false,
         "lifting functions of states and inputs; the first n must be the states"),

@@ -11,8 +11,9 @@
 //! transition `x+ = f(x, u) = C (A phi(x, u) + B u)` (`C = [I_n 0]`: the first n basis
 //! functions are the states), its Jacobian `F = C A dphi/dx` comes from the basis' exact
 //! symbolic derivatives (`expr::Program`), the state is measured directly (`H = I`), and the
-//! noise levels are per state, in state units. It is also the smaller filter: n x n
-//! (n <= 4 for the shipped plants) against N x N (up to 9).
+//! noise levels are per state, in state units. It is also the smaller filter: 2n states with
+//! the bias states below (n <= 4 for the shipped plants) against N (up to 9) and the same
+//! biases.
 //!
 //! **One step per fresh state**, on the pairing's rules ([`PairingRules::gap`]): a sample
 //! 0.5 to 1.5 model steps after the last one is predicted one step with the input the plant
@@ -25,6 +26,18 @@
 //! shares, and the new model only changes the transition from the next sample on. Resetting
 //! `P` at each refit (once a second) would hand the law a few raw measurements every second.
 //! A reset of the model (`~/reset_model`) drops the estimate with the model.
+//!
+//! **Bias states** (`controller.filter_bias_std` above 0, the default): the state is
+//! `[x, b]`, `x+ = f(x, u) + b`, `b+ = b + w_b`. A model fitted to noisy data is biased (the
+//! errors in its regressors, and in closed loop a command that depends on the noise: measured
+//! on Van der Pol, the one-step input gain of x1 4.7x the noise-free model's), and without
+//! them the filter would follow the model's offset wherever it trusts the model more than the
+//! measurement; the offset varies slowly, so a random walk of small std takes it up
+//! (`bias_states_find_a_constant_model_offset`). The law still gets `x` alone.
+//!
+//! **The learner keeps the measurements.** The estimates carry the model that made them: a
+//! refit on them learns its predecessor (measured on Van der Pol: true MSE 6.3e-5 against
+//! 3.0e-6; README "Measurement noise").
 //!
 //! The covariance update is Joseph's form, `P = (I-K) P- (I-K)^T + K R K^T`, which stays
 //! symmetric positive semi-definite in floating point; `S = P- + R >= Q > 0`, so the gain
@@ -43,6 +56,9 @@ pub struct Noise<'a> {
     pub measurement_std: &'a [f64],
     /// Process noise std per model step (`controller.filter_process_std`).
     pub process_std: &'a [f64],
+    /// Random-walk std per step of the model's one-step bias (`controller.filter_bias_std`);
+    /// all 0: no bias states.
+    pub bias_std: &'a [f64],
 }
 
 /// What the filter did with the last measurement.
@@ -83,16 +99,21 @@ pub struct StateFilter {
     /// `phi(x, u)` with `dphi/dx`, and its sources.
     lift: Option<Program>,
     lift_src: Vec<String>,
-    /// The estimate, its time and covariance (n x n row-major).
+    /// Bias states: n, or 0 (`Noise::bias_std` all 0 when the filter started).
+    nb: usize,
+    /// The estimate `[x, bias]` (room for 2n), its time and covariance (`(n + nb)` squared,
+    /// row-major).
     x: Vec<f64>,
     t: Option<f64>,
     p: Vec<f64>,
-    /// Scratch: `[x, u]`, `z`, `dphi/dx` (N x n), F, P-, S, a column, the innovation, K.
+    /// Scratch: `[x, u]`, `z`, `dphi/dx` (N x n), F, P-, a product, S (n x n), a column, the
+    /// innovation, K (`(n + nb)` x n).
     xu: Vec<f64>,
     z: Vec<f64>,
     dz: Vec<f64>,
     f: Vec<f64>,
     pm: Vec<f64>,
+    tmp: Vec<f64>,
     s: Vec<f64>,
     col: Vec<f64>,
     e: Vec<f64>,
@@ -109,18 +130,20 @@ impl StateFilter {
             rules: PairingRules::new(dt),
             lift: None,
             lift_src: Vec::new(),
-            x: vec![0.0; n],
+            nb: 0,
+            x: vec![0.0; 2 * n],
             t: None,
-            p: vec![0.0; n * n],
+            p: vec![0.0; 4 * n * n],
             xu: vec![0.0; n + m],
             z: Vec::new(),
             dz: Vec::new(),
-            f: vec![0.0; n * n],
-            pm: vec![0.0; n * n],
+            f: vec![0.0; 4 * n * n],
+            pm: vec![0.0; 4 * n * n],
+            tmp: vec![0.0; 4 * n * n],
             s: vec![0.0; n * n],
             col: vec![0.0; n],
             e: vec![0.0; n],
-            k: vec![0.0; n * n],
+            k: vec![0.0; 2 * n * n],
             stats: FilterStats::default(),
         }
     }
@@ -155,14 +178,20 @@ impl StateFilter {
         self.t = None;
     }
 
-    /// The estimate, if the filter has one.
+    /// The estimate of the state, if the filter has one.
     pub fn estimate(&self) -> Option<&[f64]> {
-        self.t.map(|_| &self.x[..])
+        self.t.map(|_| &self.x[..self.n])
     }
 
-    /// The estimate's error covariance (n x n, row-major).
+    /// The estimate of the model's one-step bias per state (zeros without bias states).
+    pub fn bias(&self) -> &[f64] {
+        &self.x[self.n..self.n + self.nb]
+    }
+
+    /// The error covariance of `[x, bias]` (`(n + nb)` squared, row-major).
     pub fn covariance(&self) -> &[f64] {
-        &self.p
+        let ns = self.n + self.nb;
+        &self.p[..ns * ns]
     }
 
     /// The measurement `y` sampled at `t`; `u` is the input the plant held since the last
@@ -210,26 +239,40 @@ impl StateFilter {
     }
 
     /// Start from the measurement: `x = y`, `P = R + Q` (the error of a measurement, and no
-    /// state is known better than the model can keep it).
+    /// state is known better than the model can keep it); bias states (when `bias_std` has a
+    /// level above 0) start at 0 with the variance of one step's model error.
     fn initialise(&mut self, t: f64, y: &[f64], noise: Noise) {
         let n = self.n;
-        self.x.copy_from_slice(y);
+        self.nb = if noise.bias_std.iter().any(|v| *v > 0.0) {
+            n
+        } else {
+            0
+        };
+        let ns = n + self.nb;
+        self.x.iter_mut().for_each(|v| *v = 0.0);
+        self.x[..n].copy_from_slice(y);
         self.p.iter_mut().for_each(|v| *v = 0.0);
         for i in 0..n {
-            self.p[i * n + i] = var(noise.measurement_std[i]) + var(noise.process_std[i]);
+            self.p[i * ns + i] = var(noise.measurement_std[i]) + var(noise.process_std[i]);
+        }
+        for i in n..ns {
+            self.p[i * ns + i] = var(noise.process_std[i - n]) + var(noise.bias_std[i - n]);
         }
         self.t = Some(t);
         self.stats.initialisations += 1;
     }
 
-    /// `x- = C (A phi(x, u) + B u)`, `P- = F P F^T + Q` with `F = C A dphi/dx`.
+    /// `x- = C (A phi(x, u) + B u) + b`, `b- = b`; `P- = F P F^T + Q` with the Jacobian
+    /// `F = [[C A dphi/dx, I], [0, I]]` (without bias states, its first block alone).
     fn predict(&mut self, model: &KoopmanModel, u: &[f64], noise: Noise) {
-        let n = self.n;
+        let (n, nb) = (self.n, self.nb);
+        let ns = n + nb;
         let big_n = self.z.len();
         let lift = self.lift.as_ref().expect("checked by update");
-        self.xu[..n].copy_from_slice(&self.x);
+        self.xu[..n].copy_from_slice(&self.x[..n]);
         self.xu[n..].copy_from_slice(u);
         lift.eval_with_jacobian(&self.xu, &mut self.z, &mut self.dz);
+        self.f.iter_mut().for_each(|v| *v = 0.0);
         for i in 0..n {
             let mut next = 0.0;
             for c in 0..big_n {
@@ -238,39 +281,48 @@ impl StateFilter {
             for (j, uj) in u.iter().enumerate() {
                 next += model.b[(i, j)] * uj;
             }
-            self.x[i] = next;
+            self.x[i] = next + if nb > 0 { self.x[n + i] } else { 0.0 };
             for j in 0..n {
                 let mut d = 0.0;
                 for c in 0..big_n {
                     d += model.a[(i, c)] * self.dz[c * n + j];
                 }
-                self.f[i * n + j] = d;
+                self.f[i * ns + j] = d;
             }
         }
-        // P- = F P F^T + Q, through s = F P
-        for i in 0..n {
-            for j in 0..n {
-                self.s[i * n + j] = (0..n).map(|c| self.f[i * n + c] * self.p[c * n + j]).sum();
+        for i in 0..nb {
+            self.f[i * ns + n + i] = 1.0;
+            self.f[(n + i) * ns + n + i] = 1.0;
+        }
+        // P- = F P F^T + Q, through tmp = F P
+        let (f, p) = (&self.f, &self.p);
+        for i in 0..ns {
+            for j in 0..ns {
+                self.tmp[i * ns + j] = (0..ns).map(|c| f[i * ns + c] * p[c * ns + j]).sum();
             }
         }
-        for i in 0..n {
-            for j in 0..n {
-                self.pm[i * n + j] = (0..n).map(|c| self.s[i * n + c] * self.f[j * n + c]).sum();
+        for i in 0..ns {
+            for j in 0..ns {
+                self.pm[i * ns + j] = (0..ns).map(|c| self.tmp[i * ns + c] * f[j * ns + c]).sum();
             }
-            self.pm[i * n + i] += var(noise.process_std[i]);
+            self.pm[i * ns + i] += if i < n {
+                var(noise.process_std[i])
+            } else {
+                var(noise.bias_std[i - n])
+            };
         }
     }
 
-    /// The correction by `y` from `P-` (`pm`): `K = P- S^-1`, `S = P- + R`, Joseph's form
-    /// for `P`. False if the numbers failed.
+    /// The correction by `y` (which measures the first n states) from `P-` (`pm`):
+    /// `K = P- H^T S^-1`, `S = H P- H^T + R`, Joseph's form for `P`. False if the numbers
+    /// failed.
     fn correct(&mut self, y: &[f64], noise: Noise) -> bool {
-        let n = self.n;
-        // K's row i solves S k = P-[:, i] (S and P- symmetric)
-        for i in 0..n {
+        let (n, nb) = (self.n, self.nb);
+        let ns = n + nb;
+        // K's row i solves S k = (P- H^T)[i, :] = P-[i, 0..n] (S symmetric)
+        for i in 0..ns {
             self.fill_s(noise);
-            for c in 0..n {
-                self.col[c] = self.pm[c * n + i];
-            }
+            self.col.copy_from_slice(&self.pm[i * ns..i * ns + n]);
             if !cholesky_solve_in_place(&mut self.s, &mut self.col, n) {
                 return false;
             }
@@ -286,7 +338,7 @@ impl StateFilter {
             return false;
         }
         let nis: f64 = (0..n).map(|c| self.e[c] * self.col[c]).sum();
-        for i in 0..n {
+        for i in 0..ns {
             self.x[i] += (0..n).map(|c| self.k[i * n + c] * self.e[c]).sum::<f64>();
         }
         self.stats.nis_sum += nis;
@@ -294,44 +346,51 @@ impl StateFilter {
         self.x.iter().chain(&self.p).all(|v| v.is_finite())
     }
 
-    /// `S = P- + R` into `s`.
+    /// `S = H P- H^T + R` (n x n) into `s`.
     fn fill_s(&mut self, noise: Noise) {
-        let n = self.n;
-        self.s.copy_from_slice(&self.pm);
+        let (n, ns) = (self.n, self.n + self.nb);
         for i in 0..n {
+            for j in 0..n {
+                self.s[i * n + j] = self.pm[i * ns + j];
+            }
             self.s[i * n + i] += var(noise.measurement_std[i]);
         }
     }
 
-    /// `P = (I-K) P- (I-K)^T + K R K^T`, through `f = I - K` and `s = (I-K) P-`.
+    /// `P = (I-KH) P- (I-KH)^T + K R K^T`, through `f = I - KH` and `tmp = (I-KH) P-`.
     fn joseph(&mut self, noise: Noise) {
-        let n = self.n;
-        for i in 0..n {
-            for j in 0..n {
+        let (n, ns) = (self.n, self.n + self.nb);
+        for i in 0..ns {
+            for j in 0..ns {
                 let id = if i == j { 1.0 } else { 0.0 };
-                self.f[i * n + j] = id - self.k[i * n + j];
+                let kh = if j < n { self.k[i * n + j] } else { 0.0 };
+                self.f[i * ns + j] = id - kh;
             }
         }
-        for i in 0..n {
-            for j in 0..n {
-                self.s[i * n + j] = (0..n).map(|c| self.f[i * n + c] * self.pm[c * n + j]).sum();
+        for i in 0..ns {
+            for j in 0..ns {
+                self.tmp[i * ns + j] = (0..ns)
+                    .map(|c| self.f[i * ns + c] * self.pm[c * ns + j])
+                    .sum();
             }
         }
-        for i in 0..n {
-            for j in 0..n {
-                let mut v: f64 = (0..n).map(|c| self.s[i * n + c] * self.f[j * n + c]).sum();
+        for i in 0..ns {
+            for j in 0..ns {
+                let mut v: f64 = (0..ns)
+                    .map(|c| self.tmp[i * ns + c] * self.f[j * ns + c])
+                    .sum();
                 v += (0..n)
                     .map(|c| self.k[i * n + c] * var(noise.measurement_std[c]) * self.k[j * n + c])
                     .sum::<f64>();
-                self.p[i * n + j] = v;
+                self.p[i * ns + j] = v;
             }
         }
         // symmetric to rounding
-        for i in 0..n {
+        for i in 0..ns {
             for j in 0..i {
-                let v = 0.5 * (self.p[i * n + j] + self.p[j * n + i]);
-                self.p[i * n + j] = v;
-                self.p[j * n + i] = v;
+                let v = 0.5 * (self.p[i * ns + j] + self.p[j * ns + i]);
+                self.p[i * ns + j] = v;
+                self.p[j * ns + i] = v;
             }
         }
     }
@@ -419,6 +478,7 @@ mod tests {
         let noise = Noise {
             measurement_std: &r_std,
             process_std: &q_std,
+            bias_std: &[0.0, 0.0],
         };
         let q = DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
             2,
@@ -466,7 +526,6 @@ mod tests {
             );
         }
         let emp: Vec<f64> = sum.iter().map(|s| s / steps as f64).collect();
-        eprintln!("Riccati {p_inf:?}\nmeasured {emp:?}");
         for i in [0, 3] {
             let want = p_inf[(i / 2, i % 2)];
             assert!(
@@ -485,6 +544,112 @@ mod tests {
         assert!((nis / 2.0 - 1.0).abs() < 0.02, "mean NIS {nis}");
     }
 
+    /// Bias states: a model that misses a constant one-step offset of the plant. Without bias
+    /// states the estimate lags the plant by the offset over the gain (measured 9.6e-3 in x1,
+    /// 12x the error std); with them the bias is found and the estimate's mean error is
+    /// below a tenth of its std. The filter's covariance is then the Riccati solution of the
+    /// augmented system `[x, b]` (to 1e-9).
+    #[test]
+    fn bias_states_find_a_constant_model_offset() {
+        let a = DMatrix::from_row_slice(2, 2, &[0.999, 0.01, -0.02, 0.995]);
+        let b = DMatrix::from_row_slice(2, 1, &[0.0, 0.01]);
+        let m = model(&["x1", "x2"], a.clone(), b.clone());
+        let offset = [2e-4, -5e-4];
+        let (q_std, r_std) = ([1e-4, 1e-4], [1e-2, 1e-2]);
+        let run = |bias_std: [f64; 2]| {
+            let noise = Noise {
+                measurement_std: &r_std,
+                process_std: &q_std,
+                bias_std: &bias_std,
+            };
+            let mut f = filter_for(&m);
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let mut x = [0.3, -0.1];
+            let (mut mean, mut sq) = ([0.0; 2], [0.0; 2]);
+            let (burn_in, steps) = (20_000, 100_000);
+            for k in 0..burn_in + steps {
+                let u = [(k as f64 * 0.003).sin()];
+                let x0 = x;
+                for i in 0..2 {
+                    x[i] = a[(i, 0)] * x0[0]
+                        + a[(i, 1)] * x0[1]
+                        + b[(i, 0)] * u[0]
+                        + offset[i]
+                        + q_std[i] * normal(&mut rng);
+                }
+                let y = [
+                    x[0] + r_std[0] * normal(&mut rng),
+                    x[1] + r_std[1] * normal(&mut rng),
+                ];
+                f.update(&m, k as f64 * 0.01, &y, &u, noise);
+                if k >= burn_in {
+                    let est = f.estimate().unwrap();
+                    for i in 0..2 {
+                        mean[i] += (est[i] - x[i]) / steps as f64;
+                        sq[i] += (est[i] - x[i]).powi(2) / steps as f64;
+                    }
+                }
+            }
+            let std: Vec<f64> = (0..2).map(|i| (sq[i] - mean[i] * mean[i]).sqrt()).collect();
+            (f, mean, std)
+        };
+        let (_, mean, std) = run([0.0, 0.0]);
+        assert!(
+            mean[0].abs() > 3.0 * std[0],
+            "the offset shows: {mean:?} {std:?}"
+        );
+        let (f, mean, std) = run([1e-7, 1e-7]);
+        for i in 0..2 {
+            assert!(mean[i].abs() < 0.1 * std[i], "state {i}: {mean:?} {std:?}");
+            assert!(
+                (f.bias()[i] / offset[i] - 1.0).abs() < 0.2,
+                "{:?}",
+                f.bias()
+            );
+        }
+        // the augmented system's Riccati solution
+        let mut aa = DMatrix::identity(4, 4);
+        aa.view_mut((0, 0), (2, 2)).copy_from(&a);
+        aa[(0, 2)] = 1.0;
+        aa[(1, 3)] = 1.0;
+        let qa =
+            DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1e-8, 1e-8, 1e-14, 1e-14]));
+        let ra = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![1e-4, 1e-4]));
+        let mut h = DMatrix::zeros(2, 4);
+        h[(0, 0)] = 1.0;
+        h[(1, 1)] = 1.0;
+        let p_inf = riccati_h(&aa, &h, &qa, &ra);
+        for i in 0..16 {
+            let (got, want) = (f.covariance()[i], p_inf[(i / 4, i % 4)]);
+            assert!(
+                (got - want).abs() <= 1e-9 * p_inf[(0, 0)],
+                "P[{i}] = {got:e}, Riccati {want:e}"
+            );
+        }
+    }
+
+    /// [`riccati`] for a measurement matrix `h`.
+    fn riccati_h(
+        a: &DMatrix<f64>,
+        h: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+    ) -> DMatrix<f64> {
+        let ns = a.nrows();
+        let mut p = DMatrix::identity(ns, ns) * 1e-4;
+        for _ in 0..200_000 {
+            let pm = a * &p * a.transpose() + q;
+            let s = h * &pm * h.transpose() + r;
+            let k = &pm * h.transpose() * s.try_inverse().unwrap();
+            let next = (DMatrix::identity(ns, ns) - k * h) * &pm;
+            if (&next - &p).norm() < 1e-22 {
+                return next;
+            }
+            p = next;
+        }
+        p
+    }
+
     /// The transition's Jacobian is the derivative of `x+ = C (A phi(x, u) + B u)`: against
     /// central differences on a nonlinear, input-dependent basis.
     #[test]
@@ -498,10 +663,11 @@ mod tests {
         let noise = Noise {
             measurement_std: &[0.01, 0.01],
             process_std: &[1e-3, 1e-3],
+            bias_std: &[0.0, 0.0],
         };
         let (x0, u) = ([0.4, -0.7], [1.3]);
         let step = |f: &mut StateFilter, x: [f64; 2]| {
-            f.x.copy_from_slice(&x);
+            f.x[..2].copy_from_slice(&x);
             f.predict(&m, &u, noise);
             [f.x[0], f.x[1]]
         };
@@ -536,6 +702,7 @@ mod tests {
         let noise = Noise {
             measurement_std: &[0.01, 0.01],
             process_std: &[1e-3, 1e-3],
+            bias_std: &[0.0, 0.0],
         };
         assert_eq!(
             f.update(&m, 0.0, &[1.0, 0.0], &[0.0], noise),
@@ -564,6 +731,7 @@ mod tests {
         let trusted = Noise {
             measurement_std: &[0.0, 0.0],
             process_std: &[1e-3, 1e-3],
+            bias_std: &[0.0, 0.0],
         };
         for k in 1..50 {
             let y = [2.0 + 0.1 * (k as f64).sin(), 0.3];

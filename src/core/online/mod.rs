@@ -423,6 +423,7 @@ impl OnlineController {
         let noise = Noise {
             measurement_std: &c.filter_measurement_std,
             process_std: &c.filter_process_std,
+            bias_std: &c.filter_bias_std,
         };
         self.filter.update(model, now, &self.state.x, u, noise);
     }
@@ -694,8 +695,10 @@ impl OnlineController {
     pub fn update_settings(&mut self, cfg: &Config) -> Result<(), String> {
         let s = NrSettings::from_config(&cfg.controller);
         s.validate(self.cmd.u.len())?;
-        if cfg.controller.state_filter != self.cfg.controller.state_filter {
-            self.filter.reset(); // switched on: it starts from the next state
+        let (new, old) = (&cfg.controller, &self.cfg.controller);
+        if (new.state_filter, &new.filter_bias_std) != (old.state_filter, &old.filter_bias_std) {
+            // switched on, or bias states added or dropped: it starts from the next state
+            self.filter.reset();
         }
         self.cmd.set_box(s.input_box.clone());
         self.tracker.set_settings(s);

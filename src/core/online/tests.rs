@@ -484,9 +484,12 @@ fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
     cfg
 }
 
-/// Not a test: the true settled MSE with and without the filter, for process noise levels
-/// (`KNR_EXAMPLE`, `KNR_SECONDS`, `KNR_PROCESS_STD`: comma-separated;
-/// `cargo test --release --lib online::tests::noise_table -- --ignored --nocapture`).
+/// Not a test: the true settled MSE without noise, with noise of 0.01 on every state without
+/// the filter and with it (also on the noise-free plant, assuming noise of 0.01), for noise
+/// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`; `KNR_PROCESS_STD` (comma-separated
+/// sets) and `KNR_BIAS_STD` override the config's filter levels, `KNR_FROZEN` starts every
+/// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period;
+/// `cargo test --release --offline --lib online::tests::noise_table -- --ignored --nocapture`).
 #[test]
 #[ignore]
 fn noise_table() {
@@ -495,11 +498,12 @@ fn noise_table() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(45.0);
-    // per state, `:`-separated (`1e-5:1e-3`), or one value for every state
+    // per state, `:`-separated (`1e-5:1e-3`), or one value for every state; unset: the
+    // config's
     let qs: Vec<Vec<f64>> = std::env::var("KNR_PROCESS_STD")
-        .unwrap_or_else(|_| "1e-3".into())
+        .unwrap_or_default()
         .split(',')
-        .map(|v| v.split(':').map(|q| q.parse().unwrap()).collect())
+        .map(|v| v.split(':').filter_map(|q| q.parse().ok()).collect())
         .collect();
     let seeds: u64 = std::env::var("KNR_SEEDS")
         .ok()
@@ -531,17 +535,25 @@ fn noise_table() {
                 let mut cfg = noisy_config(&name, noise, StateFilter::Kalman);
                 let n = cfg.plant.n();
                 cfg.controller.filter_process_std = match q.len() {
+                    0 => cfg.controller.filter_process_std.clone(),
                     1 => vec![q[0]; n],
                     _ => q.clone(),
                 };
+                if let Ok(v) = std::env::var("KNR_BIAS_STD") {
+                    let b: Vec<f64> = v.split(':').map(|q| q.parse().unwrap()).collect();
+                    cfg.controller.filter_bias_std = if b.len() == 1 { vec![b[0]; n] } else { b };
+                }
                 let (mse, oc) = run_noisy(&cfg, start.clone(), secs, seed);
                 eprintln!(
-                    "{name} seed {seed} noise {noise}, kalman q {q:?}: true settled {mse:.3e} \
-                     measured {:.3e} NIS {:.2}",
+                    "{name} seed {seed} noise {noise}, kalman q {:?} b {:?}: true settled \
+                     {mse:.3e} measured {:.3e} NIS {:.2} {:?}",
+                    cfg.controller.filter_process_std,
+                    cfg.controller.filter_bias_std,
                     oc.tracking.mse_settled().unwrap_or(f64::NAN),
                     oc.filter_stats()
                         .and_then(|s| s.mean_nis())
-                        .unwrap_or(f64::NAN)
+                        .unwrap_or(f64::NAN),
+                    oc.phase()
                 );
             }
         }
@@ -549,65 +561,52 @@ fn noise_table() {
 }
 
 /// README "Measurement noise": Van der Pol with noise of std 0.01 on both states. The true
-/// settled MSE (the plant's noise-free state against r) with the filter is below the one
-/// without, seed by seed, and below 1.4e-5; a filter on a noise-free plant changes nothing
-/// with the default measurement std (`plant.noise_std`, 0 there: the measurement passes
-/// through), and costs at most 2x when it wrongly assumes noise of 0.01.
+/// settled MSE (the plant's noise-free state against r) with the filter (the config's noise
+/// levels) is below 0.8x the one without, seed by seed, and below 8.7e-6; on a noise-free
+/// plant the filter changes nothing with the default measurement std (`plant.noise_std`, 0
+/// there: the measurement passes through), and costs at most 1.5x when it wrongly assumes
+/// noise of 0.01.
 #[test]
 fn the_state_filter_keeps_measurement_noise_from_the_command() {
-    let free = run_noisy(
-        &noisy_config("van_der_pol", 0.0, StateFilter::None),
-        None,
-        45.0,
-        1,
-    )
-    .0;
+    let run = |noise, filter, seed| {
+        let (mse, oc) = run_noisy(
+            &noisy_config("van_der_pol", noise, filter),
+            None,
+            45.0,
+            seed,
+        );
+        let nis = oc.filter_stats().and_then(|s| s.mean_nis());
+        (mse, nis)
+    };
+    let (free, _) = run(0.0, StateFilter::None, 1);
     let mut worst = 0.0f64;
     for seed in [1, 2] {
-        let none = run_noisy(
-            &noisy_config("van_der_pol", 0.01, StateFilter::None),
-            None,
-            45.0,
-            seed,
-        );
-        let (kalman, oc) = run_noisy(
-            &noisy_config("van_der_pol", 0.01, StateFilter::Kalman),
-            None,
-            45.0,
-            seed,
-        );
-        let nis = oc.filter_stats().unwrap().mean_nis().unwrap();
+        let (none, _) = run(0.01, StateFilter::None, seed);
+        let (kalman, nis) = run(0.01, StateFilter::Kalman, seed);
         eprintln!(
-            "vdp noise 0.01 seed {seed}: true settled {:.3e} without the filter, {kalman:.3e} \
-             with (noise-free {free:.3e}); mean NIS {nis:.2}",
-            none.0
+            "vdp noise 0.01 seed {seed}: true settled {none:.3e} without the filter, \
+             {kalman:.3e} with (noise-free {free:.3e}); mean NIS {nis:.2?}"
         );
-        // measured 7.88e-6 / 6.79e-6 (seed 1) and 5.51e-6 / 4.41e-6 (seed 2); seeds 3 and 4
-        // gave ratios 0.79 and 0.68, so the filter's gain is no accident of one seed
+        // measured 7.88e-6 / 2.98e-6 (seed 1), 5.51e-6 / 2.60e-6 (seed 2), and on seeds 3 and
+        // 4 6.60e-6 / 4.34e-6 and 6.71e-6 / 3.73e-6: ratios 0.38 to 0.66
         assert!(
-            kalman < none.0,
-            "seed {seed}: {kalman:e} with, {:e} without",
-            none.0
+            kalman < 0.8 * none,
+            "seed {seed}: {kalman:e} with, {none:e} without"
         );
         worst = worst.max(kalman);
     }
-    // the worst of seeds 1-4 measured 6.79e-6: twice that
-    assert!(worst < 1.4e-5, "{worst:e}");
+    // twice the worst of seeds 1-4 (4.34e-6)
+    assert!(worst < 8.7e-6, "{worst:e}");
     // noise-free: the default measurement std is the plant's (0): a pass-through
     let mut cfg = noisy_config("van_der_pol", 0.0, StateFilter::Kalman);
     cfg.controller.filter_measurement_std = vec![0.0, 0.0];
     let (passed, oc) = run_noisy(&cfg, None, 45.0, 1);
     assert!(oc.filter_stats().unwrap().updates > 1000);
     assert!((passed / free - 1.0).abs() < 1e-6, "{passed:e} vs {free:e}");
-    // a filter that assumes noise of 0.01 where there is none: measured 3.73e-7 (1.47x)
-    let (wrong, _) = run_noisy(
-        &noisy_config("van_der_pol", 0.0, StateFilter::Kalman),
-        None,
-        45.0,
-        1,
-    );
+    // a filter that assumes noise of 0.01 where there is none: measured 2.89e-7 (1.14x)
+    let (wrong, _) = run(0.0, StateFilter::Kalman, 1);
     eprintln!("vdp noise-free: {free:.3e}, filter assuming 0.01 {wrong:.3e}");
-    assert!(wrong < 2.0 * free, "{wrong:e} vs {free:e}");
+    assert!(wrong < 1.5 * free, "{wrong:e} vs {free:e}");
 }
 
 /// `controller.state_filter` is a runtime setting: switched on, the filter starts from the

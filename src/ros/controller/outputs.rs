@@ -371,6 +371,15 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
     if let Some(mse) = core.tracking.mse_settled() {
         values.push(kv("tracking_mse_settled", format!("{mse:.3e}")));
     }
+    if let Some(f) = core.filter_stats() {
+        // the filter is on: its mean normalised innovation squared is n when its noise
+        // levels fit the data (far above: the model errs more than filter_process_std says)
+        values.push(kv("state_filter", "kalman".into()));
+        let nis = f
+            .mean_nis()
+            .map_or_else(|| "none".into(), |v| format!("{v:.3}"));
+        values.push(kv("filter_mean_nis", nis));
+    }
     values
 }
 
