@@ -10,7 +10,7 @@
 //! law would get an `x` that disagrees with the rest of its own `z`. In `x`, the model is the
 //! transition `x+ = f(x, u) = C (A phi(x, u) + B u)` (`C = [I_n 0]`: the first n basis
 //! functions are the states), its Jacobian `F = C A dphi/dx` comes from the basis' exact
-//! symbolic derivatives (`expr::Program`), the state is measured directly (`H = I`), and the
+//! symbolic derivatives (`expr::Program`), the state is measured directly (`H = [I 0]`), and the
 //! noise levels are per state, in state units. It is also the smaller filter: 2n states with
 //! the bias states below (n <= 4 for the shipped plants) against N (up to 9) and the same
 //! biases.
@@ -20,7 +20,7 @@
 //! held in between (the data pairing's time average of the commands, which is also what the
 //! learner's snapshot pair holds) and corrected by the measurement; a closer sample only
 //! corrects (it measures the same state again); a hole (> 1.5 steps), the first state, or
-//! a numeric failure starts the filter again from the measurement, with `P = R`.
+//! a numeric failure starts the filter again from the measurement, with `P = R + Q`.
 //!
 //! **A model swap keeps the estimate and its covariance**: both are in `x`, which every model
 //! shares, and the new model only changes the transition from the next sample on. Resetting
@@ -39,9 +39,10 @@
 //! refit on them learns its predecessor (measured on Van der Pol: true MSE 6.3e-5 against
 //! 3.0e-6; README "Measurement noise").
 //!
-//! The covariance update is Joseph's form, `P = (I-K) P- (I-K)^T + K R K^T`, which stays
-//! symmetric positive semi-definite in floating point; `S = P- + R >= Q > 0`, so the gain
-//! exists even with `R = 0` (then `K = I`: the filter passes the measurement through).
+//! The covariance update is Joseph's form, `P = (I-KH) P- (I-KH)^T + K R K^T`, which stays
+//! symmetric positive semi-definite in floating point; `S = H P- H^T + R >= Q > 0`, so the
+//! gain exists even with `R = 0` (then the state's gain is `I`: the filter passes the
+//! measurement through).
 //! Nothing here allocates after [`StateFilter::set_basis`].
 
 use super::pairing::{Gap, PairingRules};
