@@ -601,7 +601,11 @@ fn the_state_filter_keeps_measurement_noise_from_the_command() {
     let mut cfg = noisy_config("van_der_pol", 0.0, StateFilter::Kalman);
     cfg.controller.filter_measurement_std = vec![0.0, 0.0];
     let (passed, oc) = run_noisy(&cfg, None, 45.0, 1);
-    assert!(oc.filter_stats().unwrap().updates > 1000);
+    let stats = oc.filter_stats().unwrap();
+    assert!(stats.updates > 1000);
+    // model swaps keep the estimate: one start, at the first state after the first model
+    assert!(oc.counters.fits_accepted > 5, "{:?}", oc.counters);
+    assert_eq!(stats.initialisations, 1);
     assert!((passed / free - 1.0).abs() < 1e-6, "{passed:e} vs {free:e}");
     // a filter that assumes noise of 0.01 where there is none: measured 2.89e-7 (1.14x)
     let (wrong, _) = run(0.0, StateFilter::Kalman, 1);
