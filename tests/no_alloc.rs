@@ -122,11 +122,20 @@ fn controller_ticks_do_not_allocate() {
 
 #[test]
 fn online_controller_ticks_do_not_allocate() {
+    use knr::config::StateFilter;
+    online_ticks(StateFilter::None);
+    // with the state filter: its EKF step runs in `on_state`
+    online_ticks(StateFilter::Kalman);
+}
+
+fn online_ticks(filter: knr::config::StateFilter) {
     use knr::config::Config;
     use knr::online::{run_fit_job, OnlineController, Phase};
     use knr::plant::Rk4;
     let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
     let mut cfg = Config::load(std::path::Path::new(&path)).expect("config");
+    cfg.controller.state_filter = filter;
+    cfg.controller.filter_measurement_std = vec![0.01, 0.01];
     cfg.koopman.explore_s = 5.0;
     cfg.koopman.refit_period_s = 1e9; // no fit jobs inside the measured stretch
     let plant = cfg.plant.build();
@@ -164,11 +173,21 @@ fn online_controller_ticks_do_not_allocate() {
     }
     // 300 track ticks (delay compensation, data pairing, buffer, stats) without the heap
     let mut total = 0;
+    let updates = |oc: &OnlineController| oc.filter_stats().map_or(0, |s| s.updates);
+    let updates_before = updates(&oc);
     for _ in 0..300 {
         total += step(k, &mut oc, &mut x, true);
         k += 1;
     }
-    assert_eq!(total, 0, "allocations in 300 online ticks");
+    assert_eq!(total, 0, "{filter:?}: allocations in 300 online ticks");
+    if filter == knr::config::StateFilter::Kalman {
+        // the first state after the first model starts the filter; it predicts from the next
+        assert_eq!(
+            updates(&oc) - updates_before,
+            299,
+            "the filter ran on every state"
+        );
+    }
 }
 
 #[test]
@@ -219,7 +238,8 @@ fn recording_a_message_does_not_allocate_once_warm() {
         message: "tracking".into(),
         ..Default::default()
     };
-    // as large as the controller's (17 key/values), more than a small buffer holds
+    // as large as the controller's (up to 21 key/values with the state filter), more than a
+    // small buffer holds
     let diagnostics = DiagnosticArray {
         header: Default::default(),
         status: vec![DiagnosticStatus {
@@ -227,7 +247,7 @@ fn recording_a_message_does_not_allocate_once_warm() {
             name: "knr: /knr/controller".into(),
             message: "tracking".into(),
             hardware_id: "/knr/controller".into(),
-            values: (0..17)
+            values: (0..21)
                 .map(|i| KeyValue {
                     key: format!("diagnostic_key_number_{i}"),
                     value: format!("{:.6e}", i as f64 * 1.2345),

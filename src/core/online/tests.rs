@@ -1,7 +1,8 @@
 //! In-process closed loops of the online protocol (no DDS, no clock: time is simulated).
 
 use super::*;
-use crate::koopman::Dataset;
+use crate::config::StateFilter;
+use crate::koopman::{Dataset, KoopmanModel};
 use crate::plant::Rk4;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +22,7 @@ fn run(
     delay_s: f64,
     corrupt: impl FnMut(usize, &mut Vec<f64>),
 ) -> OnlineController {
-    run_with(cfg, seconds, delay_s, corrupt, false)
+    run_observed(cfg, None, seconds, delay_s, corrupt, |_, _, _| {})
 }
 
 /// [`run`]; with `true_state` the uncorrupted state also goes to `on_true_state`.
@@ -29,12 +30,32 @@ fn run_with(
     cfg: &Config,
     seconds: f64,
     delay_s: f64,
-    mut corrupt: impl FnMut(usize, &mut Vec<f64>),
+    corrupt: impl FnMut(usize, &mut Vec<f64>),
     true_state: bool,
+) -> OnlineController {
+    run_observed(cfg, None, seconds, delay_s, corrupt, |oc, t, x| {
+        if true_state {
+            oc.on_true_state(t, x).unwrap();
+        }
+    })
+}
+
+/// [`run`] from `model` if given (learning frozen: that model throughout), and
+/// `observe(controller, t, x)` with the plant's true state `x` at each sample time `t`, after
+/// the tick that used the sample.
+fn run_observed(
+    cfg: &Config,
+    model: Option<KoopmanModel>,
+    seconds: f64,
+    delay_s: f64,
+    mut corrupt: impl FnMut(usize, &mut Vec<f64>),
+    mut observe: impl FnMut(&mut OnlineController, f64, &[f64]),
 ) -> OnlineController {
     let plant = cfg.plant.build();
     let dt = cfg.controller.dt();
-    let mut oc = OnlineController::new(cfg, None).unwrap();
+    let frozen = model.is_some();
+    let mut oc = OnlineController::new(cfg, model).unwrap();
+    oc.freeze_learning(frozen);
     let mut x = cfg.plant.initial_state.clone();
     let mut u = vec![0.0; cfg.plant.m()];
     let mut rk = Rk4::new(cfg.plant.n());
@@ -44,12 +65,10 @@ fn run_with(
         let mut msg = x.clone();
         corrupt(k, &mut msg);
         let _ = oc.on_state(t, &msg);
-        if true_state {
-            oc.on_true_state(t, &x).unwrap();
-        }
         let tick_t = t + delay_s;
         let rep = oc.tick(tick_t);
         let u_new = rep.u.clone();
+        observe(&mut oc, t, &x);
         if let Some(x0) = oc.take_reset_request() {
             // a state sampled before the reset arrives just before the reply: it must not
             // start the trial
@@ -437,4 +456,250 @@ fn true_state_scores_the_noise_free_output_and_never_controls() {
     assert!(oc.on_true_state(50.0, &[1.0]).is_err());
     assert!(oc.on_true_state(50.0, &[f64::NAN, 0.0]).is_err());
     assert_eq!(oc.counters.rejected_messages, before + 2);
+}
+
+/// The settled tracking error of the plant's true state, `h(x)` against `r` at the sample
+/// time, over the samples `controller.settle_s` or more into tracking (the measured
+/// `TrackingStats` score the noisy measurement).
+#[derive(Clone, Copy, Debug, Default)]
+struct TrueScore {
+    sum: f64,
+    count: u64,
+}
+
+impl TrueScore {
+    fn add(&mut self, oc: &OnlineController, t: f64, x: &[f64]) {
+        if oc.phase() != Phase::Track || oc.tracking.count == 0 {
+            return;
+        }
+        let ts = t - oc.tracker.start();
+        if ts < oc.cfg.controller.settle_s - 1e-9 {
+            return;
+        }
+        let k = oc.report.output.len();
+        let (mut y, mut r) = ([0.0; 8], [0.0; 8]);
+        oc.tracker.output(x, &mut y[..k]);
+        let srcs = oc
+            .cfg
+            .controller
+            .reference
+            .as_ref()
+            .expect("a configured reference");
+        crate::reference::Reference::from_exprs(srcs)
+            .unwrap()
+            .eval(ts, &mut r[..k]);
+        self.sum += (0..k).map(|i| (y[i] - r[i]) * (y[i] - r[i])).sum::<f64>();
+        self.count += 1;
+    }
+
+    fn mse(&self) -> f64 {
+        self.sum / self.count.max(1) as f64
+    }
+}
+
+/// A standard normal draw (Box-Muller).
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+    let u2: f64 = rng.random_range(0.0..1.0);
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// A closed loop with Gaussian measurement noise of `cfg.plant.noise_std` (seeded): the true
+/// settled MSE and the controller.
+fn run_noisy(
+    cfg: &Config,
+    model: Option<KoopmanModel>,
+    seconds: f64,
+    seed: u64,
+) -> (f64, OnlineController) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let std = cfg.plant.noise_std.clone();
+    let mut score = TrueScore::default();
+    let oc = run_observed(
+        cfg,
+        model,
+        seconds,
+        0.0,
+        |_, msg| {
+            for (v, s) in msg.iter_mut().zip(&std) {
+                *v += s * normal(&mut rng);
+            }
+        },
+        |oc, t, x| score.add(oc, t, x),
+    );
+    (score.mse(), oc)
+}
+
+/// `name`'s config with measurement noise `noise` on every state and the filter `filter`
+/// (its measurement std the noise's, as `controller.filter_measurement_std` defaults to).
+fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
+    let mut cfg = config(name, "");
+    if let Ok(v) = std::env::var("KNR_REFIT_PERIOD") {
+        cfg.koopman.refit_period_s = v.parse().unwrap();
+    }
+    let n = cfg.plant.n();
+    cfg.plant.noise_std = vec![noise; n];
+    cfg.controller.state_filter = filter;
+    cfg.controller.filter_measurement_std = vec![noise.max(0.01); n];
+    cfg
+}
+
+/// Not a test: the true settled MSE without noise, with noise of 0.01 on every state without
+/// the filter and with it (also on the noise-free plant, assuming noise of 0.01), for noise
+/// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`; `KNR_PROCESS_STD` (comma-separated
+/// sets) and `KNR_BIAS_STD` override the config's filter levels, `KNR_FROZEN` starts every
+/// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period;
+/// `cargo test --release --offline --lib online::tests::noise_table -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn noise_table() {
+    let name = std::env::var("KNR_EXAMPLE").unwrap_or_else(|_| "van_der_pol".into());
+    let secs: f64 = std::env::var("KNR_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(45.0);
+    // per state, `:`-separated (`1e-5:1e-3`), or one value for every state; unset: the
+    // config's
+    let qs: Vec<Vec<f64>> = std::env::var("KNR_PROCESS_STD")
+        .unwrap_or_default()
+        .split(',')
+        .map(|v| v.split(':').filter_map(|q| q.parse().ok()).collect())
+        .collect();
+    let seeds: u64 = std::env::var("KNR_SEEDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    // KNR_FROZEN: every run starts from the model of a noise-free run and keeps it
+    let start = std::env::var("KNR_FROZEN").is_ok().then(|| {
+        let (_, oc) = run_noisy(&noisy_config(&name, 0.0, StateFilter::None), None, secs, 1);
+        (**oc.model().unwrap()).clone()
+    });
+    for seed in 1..=seeds {
+        for (label, noise, filter) in [
+            ("noise-free, none", 0.0, StateFilter::None),
+            ("noise 0.01, none", 0.01, StateFilter::None),
+        ] {
+            let (mse, oc) = run_noisy(
+                &noisy_config(&name, noise, filter),
+                start.clone(),
+                secs,
+                seed,
+            );
+            eprintln!(
+                "{name} seed {seed} {label:>26}: true settled {mse:.3e} measured {:.3e}",
+                oc.tracking.mse_settled().unwrap_or(f64::NAN)
+            );
+        }
+        for q in &qs {
+            for noise in [0.0, 0.01] {
+                let mut cfg = noisy_config(&name, noise, StateFilter::Kalman);
+                let n = cfg.plant.n();
+                cfg.controller.filter_process_std = match q.len() {
+                    0 => cfg.controller.filter_process_std.clone(),
+                    1 => vec![q[0]; n],
+                    _ => q.clone(),
+                };
+                if let Ok(v) = std::env::var("KNR_BIAS_STD") {
+                    let b: Vec<f64> = v.split(':').map(|q| q.parse().unwrap()).collect();
+                    cfg.controller.filter_bias_std = if b.len() == 1 { vec![b[0]; n] } else { b };
+                }
+                let (mse, oc) = run_noisy(&cfg, start.clone(), secs, seed);
+                eprintln!(
+                    "{name} seed {seed} noise {noise}, kalman q {:?} b {:?}: true settled \
+                     {mse:.3e} measured {:.3e} NIS {:.2} {:?}",
+                    cfg.controller.filter_process_std,
+                    cfg.controller.filter_bias_std,
+                    oc.tracking.mse_settled().unwrap_or(f64::NAN),
+                    oc.filter_stats()
+                        .and_then(|s| s.mean_nis())
+                        .unwrap_or(f64::NAN),
+                    oc.phase()
+                );
+            }
+        }
+    }
+}
+
+/// README "Measurement noise": Van der Pol with noise of std 0.01 on both states. The true
+/// settled MSE (the plant's noise-free state against r) with the filter (the config's noise
+/// levels) is below 0.8x the one without, seed by seed, and below 8.7e-6; on a noise-free
+/// plant the filter changes nothing with the default measurement std (`plant.noise_std`, 0
+/// there: the measurement passes through), and costs at most 1.5x when it wrongly assumes
+/// noise of 0.01.
+#[test]
+fn the_state_filter_keeps_measurement_noise_from_the_command() {
+    let run = |noise, filter, seed| {
+        let (mse, oc) = run_noisy(
+            &noisy_config("van_der_pol", noise, filter),
+            None,
+            45.0,
+            seed,
+        );
+        let nis = oc.filter_stats().and_then(|s| s.mean_nis());
+        (mse, nis)
+    };
+    let (free, _) = run(0.0, StateFilter::None, 1);
+    let mut worst = 0.0f64;
+    for seed in [1, 2] {
+        let (none, _) = run(0.01, StateFilter::None, seed);
+        let (kalman, nis) = run(0.01, StateFilter::Kalman, seed);
+        eprintln!(
+            "vdp noise 0.01 seed {seed}: true settled {none:.3e} without the filter, \
+             {kalman:.3e} with (noise-free {free:.3e}); mean NIS {nis:.2?}"
+        );
+        // measured 7.88e-6 / 2.98e-6 (seed 1), 5.51e-6 / 2.60e-6 (seed 2), and on seeds 3 and
+        // 4 6.60e-6 / 4.34e-6 and 6.71e-6 / 3.73e-6: ratios 0.38 to 0.66
+        assert!(
+            kalman < 0.8 * none,
+            "seed {seed}: {kalman:e} with, {none:e} without"
+        );
+        worst = worst.max(kalman);
+    }
+    // twice the worst of seeds 1-4 (4.34e-6)
+    assert!(worst < 8.7e-6, "{worst:e}");
+    // noise-free: the default measurement std is the plant's (0): a pass-through
+    let mut cfg = noisy_config("van_der_pol", 0.0, StateFilter::Kalman);
+    cfg.controller.filter_measurement_std = vec![0.0, 0.0];
+    let (passed, oc) = run_noisy(&cfg, None, 45.0, 1);
+    let stats = oc.filter_stats().unwrap();
+    assert!(stats.updates > 1000);
+    // model swaps keep the estimate: one start, at the first state after the first model
+    assert!(oc.counters.fits_accepted > 5, "{:?}", oc.counters);
+    assert_eq!(stats.initialisations, 1);
+    assert!((passed / free - 1.0).abs() < 1e-6, "{passed:e} vs {free:e}");
+    // a filter that assumes noise of 0.01 where there is none: measured 2.89e-7 (1.14x)
+    let (wrong, _) = run(0.0, StateFilter::Kalman, 1);
+    eprintln!("vdp noise-free: {free:.3e}, filter assuming 0.01 {wrong:.3e}");
+    assert!(wrong < 1.5 * free, "{wrong:e} vs {free:e}");
+}
+
+/// `controller.state_filter` is a runtime setting: switched on, the filter starts from the
+/// next state and the law uses its estimate; switched off, the measurement again.
+#[test]
+fn the_state_filter_switches_at_runtime() {
+    let cfg = config("van_der_pol", "");
+    let mut oc = run(&cfg, 25.0, 0.0, |_, _| {});
+    assert_eq!(oc.phase(), Phase::Track);
+    assert!(oc.state_estimate().is_none() && oc.filter_stats().is_none());
+    let mut on = cfg.clone();
+    on.controller.state_filter = StateFilter::Kalman;
+    on.controller.filter_measurement_std = vec![0.01, 0.01];
+    oc.update_settings(&on).unwrap();
+    let dt = cfg.controller.dt();
+    let x = oc.state().to_vec();
+    for k in 0..3 {
+        let t = 25.0 + k as f64 * dt;
+        let y = [x[0] + 0.01 * (k as f64 - 1.0), x[1]];
+        oc.on_state(t, &y).unwrap();
+        oc.tick(t);
+        let est = oc.state_estimate().expect("an estimate").to_vec();
+        if k == 0 {
+            assert_eq!(est, y, "the first state starts the filter");
+        } else {
+            assert_ne!(est, y, "the estimate blends model and measurement");
+        }
+    }
+    assert_eq!(oc.filter_stats().unwrap().updates, 2);
+    oc.update_settings(&cfg).unwrap();
+    assert!(oc.state_estimate().is_none());
 }
