@@ -6,7 +6,7 @@
 //! the shipped config; the table of every scenario against frozen learning and the batch
 //! refit is `scenario_table` (ignored: about 12 minutes), the no-false-alarm runs are
 //! `unchanged_plants_raise_no_alarm` (ignored: about 7 minutes), and the seed spread is
-//! `seed_spread` (ignored: about 20 minutes). Their commands are in the README ("When the
+//! `seed_spread` (ignored: about 10 minutes). Their commands are in the README ("When the
 //! plant changes").
 
 use crate::common::*;
@@ -317,11 +317,11 @@ fn unchanged_plants_raise_no_alarm() {
     assert!(failures.is_empty(), "{failures:?}");
 }
 
-/// Online beats offline: 8 seeds of each example (exploration `koopman.seed`, one pair per
-/// example at once), each online settled MSE against the offline KNR mean of `knr sim` over
-/// the same tracking window. Prints the spread.
+/// Online beats offline: 8 seeds of each example (exploration `koopman.seed`; four pairs of
+/// one example at a time), each online settled MSE against the offline KNR mean of `knr sim`
+/// over the same tracking window. Prints the spread.
 #[test]
-#[ignore = "about 25 minutes; run for the README's seed spread"]
+#[ignore = "about 10 minutes; run for the README's seed spread"]
 fn seed_spread() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
@@ -351,20 +351,23 @@ fn seed_spread() {
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
         offline.push(f(&v["results"][0], "mse_settled"));
     }
+    // four pairs of one example at once: 8 seeds in two batches per example
     let mut online: Vec<Vec<f64>> = vec![Vec::new(); 3];
-    for seed in 1..=8u16 {
-        let params = vec![
-            format!("koopman.seed:={seed}"),
-            format!("plant.noise_seed:={seed}"),
-        ];
-        let pairs: Vec<_> = windows
-            .iter()
-            .enumerate()
-            .map(|(i, (e, t))| pair(e, 150 + 3 * seed + i as u16, *t, &params, dir.path()))
-            .collect();
-        let track: Vec<f64> = windows.iter().map(|w| w.1).collect();
-        for (i, s) in finish(pairs, &track).iter().enumerate() {
-            online[i].push(f(s, "tracking_mse_settled"));
+    for (i, (e, t)) in windows.iter().enumerate() {
+        for batch in [1..=4u16, 5..=8u16] {
+            let pairs: Vec<_> = batch
+                .clone()
+                .map(|seed| {
+                    let params = vec![
+                        format!("koopman.seed:={seed}"),
+                        format!("plant.noise_seed:={seed}"),
+                    ];
+                    pair(e, 150 + 10 * i as u16 + seed, *t, &params, dir.path())
+                })
+                .collect();
+            for s in finish(pairs, &[*t; 4]) {
+                online[i].push(f(&s, "tracking_mse_settled"));
+            }
         }
     }
     let mut failures = Vec::new();
