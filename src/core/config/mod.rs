@@ -342,6 +342,45 @@ pub struct KoopmanConfig {
     pub fit_inline: bool,
     /// Seed of the online exploration (excitation and trial states).
     pub seed: u64,
+    /// Which learner re-identifies the model online (issue 11).
+    pub learner: LearnerKind,
+    /// Recursive learner: memory time constant of the forgetting (s).
+    pub rls_memory_s: f64,
+    /// Recursive learner: largest trace of the covariance (unit-RMS regressors).
+    pub rls_trace_max: f64,
+    /// Recursive learner: period of rebuilding the model in use from the estimate (s).
+    pub rls_rebuild_s: f64,
+    /// Recursive learner: the health gate's margin for a rebuilt model.
+    pub rls_gate_margin: f64,
+}
+
+/// The online learner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LearnerKind {
+    /// Refit EDMD over the window every `refit_period_s`, with the exploration data as anchor.
+    Batch,
+    /// Recursive least squares with forgetting, sample by sample (`online::recursive`).
+    Recursive,
+}
+
+/// The change monitor's settings (`online::monitor`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonitorConfig {
+    /// Whether the monitor runs.
+    pub enabled: bool,
+    /// CUSUM alarm level (nats).
+    pub threshold: f64,
+    /// Log mean-square ratio subtracted per sample.
+    pub drift: f64,
+    /// Baseline learning time after tracking settles (s).
+    pub warmup_s: f64,
+    /// The monitor waits this long after a detection; the batch learner's post-change refit
+    /// comes this long after it (s).
+    pub react_s: f64,
+    /// On a detection the recursive learner's covariance is multiplied by this.
+    pub inflation: f64,
 }
 
 /// Offline simulation settings (defaults, ranges and units: the table in [`table`]).
@@ -369,6 +408,8 @@ pub struct Config {
     pub koopman: KoopmanConfig,
     /// Simulation.
     pub sim: SimConfig,
+    /// Change monitor.
+    pub monitor: MonitorConfig,
     /// QoS overrides.
     pub qos: QosConfig,
     /// ROS's `use_sim_time`: the controller runs on the time of `/clock`.
@@ -468,6 +509,10 @@ impl Config {
             value(serde_yaml_ng::to_value(&self.koopman)),
         );
         all.insert("sim".into(), value(serde_yaml_ng::to_value(&self.sim)));
+        all.insert(
+            "monitor".into(),
+            value(serde_yaml_ng::to_value(&self.monitor)),
+        );
         all.insert("qos".into(), value(serde_yaml_ng::to_value(self.qos)));
         all.insert("use_sim_time".into(), Value::Bool(self.use_sim_time));
         all

@@ -14,7 +14,9 @@
 //! plants' parameters, names and units live beside their dynamics in [`crate::plant::BUILTINS`].
 
 use super::{Durability, Reliability};
-use super::{ExploreMode, QosConfig, QosOverride, SafeCommand, ServiceMapping, Trigger};
+use super::{
+    ExploreMode, LearnerKind, QosConfig, QosOverride, SafeCommand, ServiceMapping, Trigger,
+};
 use crate::koopman::HorizonVariant;
 use crate::newton::Derivative;
 use crate::plant::{BuiltinPlant, BUILTINS};
@@ -226,6 +228,17 @@ pub static PARAMS: &[ParamDef] = &[
         "fit inside the tick (deterministic lockstep runs only)"),
     def("koopman.seed", Kind::Int, Fallback::Int(1), "", Range::NonNegative, false,
         "seed of the online excitation and trial states"),
+    def("koopman.learner", Kind::Choice(variants::<LearnerKind>), Fallback::Text("recursive"),
+        "", Range::Any, false,
+        "online learner: recursive (RLS with forgetting, per sample) or batch (window refits)"),
+    def("koopman.rls_memory_s", Kind::Float, Fallback::Float(20.0), "s", Range::Positive, true,
+        "recursive learner: memory time constant of the exponential forgetting"),
+    def("koopman.rls_trace_max", Kind::Float, Fallback::Float(1000.0), "", Range::Positive, true,
+        "recursive learner: bound on the covariance trace (unit-RMS regressors)"),
+    def("koopman.rls_rebuild_s", Kind::Float, Fallback::Float(0.25), "s", Range::Positive, true,
+        "recursive learner: period of rebuilding (and gating) the model in use"),
+    def("koopman.rls_gate_margin", Kind::Float, Fallback::Float(1.2), "", Range::Positive, true,
+        "recursive learner: accept a rebuilt model if its held-out error <= margin x the current's"),
     // ---- sim
     def("sim.tf_s", Kind::Float, Fallback::Float(20.0), "s", Range::Positive, false,
         "offline run length (`knr sim`)"),
@@ -233,6 +246,19 @@ pub static PARAMS: &[ParamDef] = &[
         "offline runs (`knr sim`)"),
     def("sim.seed", Kind::Int, Fallback::Int(1), "", Range::NonNegative, false,
         "offline base seed (`knr sim`)"),
+    // ---- monitor
+    def("monitor.enabled", Kind::Bool, Fallback::Bool(true), "", Range::Any, true,
+        "change monitor: CUSUM on the normalised one-step residual of the model in use"),
+    def("monitor.threshold", Kind::Float, Fallback::Float(20.0), "", Range::Positive, true,
+        "change monitor: alarm level of the CUSUM of ln(residual / baseline mean square)"),
+    def("monitor.drift", Kind::Float, Fallback::Float(2.3), "", Range::NonNegative, true,
+        "change monitor: subtracted per sample (2.3: a residual 3x its baseline RMS)"),
+    def("monitor.warmup_s", Kind::Float, Fallback::Float(3.0), "s", Range::Positive, true,
+        "change monitor: baseline learned over this long once tracking settled"),
+    def("monitor.react_s", Kind::Float, Fallback::Float(1.0), "s", Range::Positive, true,
+        "change monitor: after a detection, the batch refit on post-change data waits this long"),
+    def("monitor.inflation", Kind::Float, Fallback::Float(1e6), "", Range::Positive, true,
+        "change monitor: on a detection the recursive learner's covariance is multiplied by this"),
     // ---- qos (one set per topic: see `qos_topics`)
     def("qos.<topic>.reliability", Kind::Choice(variants::<Reliability>),
         Fallback::Unset("the topic's built-in QoS"), "", Range::Any, false,

@@ -563,6 +563,7 @@ fn build(values: Values, plant: Shape) -> VResult<Config> {
         controller: typed(&values, "controller")?,
         koopman: typed(&values, "koopman")?,
         sim: typed(&values, "sim")?,
+        monitor: typed(&values, "monitor")?,
         qos: typed(&values, "qos")?,
         use_sim_time: values["use_sim_time"].as_bool().expect("filled"),
     })

@@ -11,10 +11,12 @@
 //! `validation_s` of the window is at most `gate_margin` times the current model's.
 
 use super::pairing::RollingBuffer;
+use super::recursive::{model_from_snapshot, Rls, RlsSettings, RlsSnapshot};
 use super::Counters;
-use crate::config::Config;
+use crate::config::{Config, LearnerKind};
 use crate::koopman::{self, Basis, Dataset, FitSettings, KoopmanModel};
 use crate::newton::KoopmanPredictor;
+use nalgebra::DMatrix;
 use std::sync::Arc;
 
 /// Health-gate settings of the online refit.
@@ -53,6 +55,10 @@ pub struct FitJob {
     pub ridge: f64,
     /// Gates.
     pub gates: GateSettings,
+    /// Which learner (the first accepted model of the recursive one starts its estimate).
+    pub learner: LearnerKind,
+    /// The recursive estimator's settings.
+    pub rls: RlsSettings,
 }
 
 impl FitJob {
@@ -60,6 +66,11 @@ impl FitJob {
     /// against `current`.
     pub fn new(cfg: &Config, id: u64, data: FitData, current: Option<Arc<KoopmanModel>>) -> Self {
         let c = cfg;
+        // the recursive estimate's rebuilds have a margin of their own (see its ParamDef)
+        let margin = match data {
+            FitData::Recursive { .. } => c.koopman.rls_gate_margin,
+            _ => c.koopman.gate_margin,
+        };
         FitJob {
             id,
             data,
@@ -74,9 +85,20 @@ impl FitJob {
             ridge: c.koopman.ridge,
             gates: GateSettings {
                 max_condition: c.koopman.gate_max_condition,
-                margin: c.koopman.gate_margin,
+                margin,
             },
+            learner: c.koopman.learner,
+            rls: rls_settings(cfg, c.koopman.rls_memory_s),
         }
+    }
+}
+
+/// The recursive estimator's settings from `cfg`, with memory `memory_s`.
+fn rls_settings(cfg: &Config, memory_s: f64) -> RlsSettings {
+    RlsSettings {
+        memory_s,
+        trace_max: cfg.koopman.rls_trace_max,
+        dt: cfg.controller.dt(),
     }
 }
 
@@ -102,6 +124,18 @@ pub enum FitData {
         split: Option<f64>,
         /// Exploration data kept for every refit.
         anchor: Option<Arc<Dataset>>,
+        /// Only samples from this time on train (after a detected change; else -infinity).
+        since: f64,
+    },
+    /// A snapshot of the recursive estimate: the model is rebuilt from it, and validated on
+    /// the window's samples from `valid_from` on.
+    Recursive {
+        /// The estimate.
+        estimate: RlsSnapshot,
+        /// The window (for the validation gate).
+        window: RollingBuffer,
+        /// Start of the validation data.
+        valid_from: f64,
     },
 }
 
@@ -117,6 +151,7 @@ impl FitData {
                 window,
                 split,
                 anchor,
+                since,
             } => {
                 let scale = window.state_scale();
                 match split {
@@ -130,11 +165,18 @@ impl FitData {
                             Some(a) => (**a).clone(),
                             None => Dataset::new(window.n, window.m),
                         };
-                        train.append(&window.dataset(f64::NEG_INFINITY, *t));
+                        train.append(&window.dataset(*since, *t));
                         (train, window.dataset(*t, f64::INFINITY), scale)
                     }
                 }
             }
+            FitData::Recursive {
+                window, valid_from, ..
+            } => (
+                Dataset::new(window.n, window.m),
+                window.dataset(*valid_from, f64::INFINITY),
+                window.state_scale(),
+            ),
         }
     }
 }
@@ -164,6 +206,12 @@ pub struct FitOutcome {
     pub first_data: Option<Arc<Dataset>>,
     /// The window snapshot, handed back for reuse.
     pub window: Option<RollingBuffer>,
+    /// The recursive estimate started from the first model (recursive learner).
+    pub rls: Option<Box<Rls>>,
+    /// The estimate snapshot, handed back for reuse.
+    pub estimate: Option<RlsSnapshot>,
+    /// The solved recursive estimate (scaled), when a recursive job's model is accepted.
+    pub theta: Option<DMatrix<f64>>,
 }
 
 /// Fit, check and prepare a model; pure and blocking, meant for a worker thread.
@@ -177,7 +225,7 @@ pub fn run_fit_job(mut job: FitJob) -> FitOutcome {
     let (train, valid, scale) = job.data.prepare();
     let first = matches!(job.data, FitData::Window { split: None, .. });
     let mut out = check_fit(&job, &train, &valid, &scale);
-    let window = match std::mem::replace(
+    let (window, estimate) = match std::mem::replace(
         &mut job.data,
         FitData::Prepared {
             train: Dataset::new(0, 0),
@@ -185,14 +233,59 @@ pub fn run_fit_job(mut job: FitJob) -> FitOutcome {
             scale: Vec::new(),
         },
     ) {
-        FitData::Window { window, .. } => Some(window),
-        FitData::Prepared { .. } => None,
+        FitData::Window { window, .. } => (Some(window), None),
+        FitData::Recursive {
+            window, estimate, ..
+        } => (Some(window), Some(estimate)),
+        FitData::Prepared { .. } => (None, None),
     };
     if first && out.verdict == Verdict::Accepted {
+        if job.learner == LearnerKind::Recursive {
+            out.rls = start_rls(&job, &out, &train);
+        }
         out.first_data = Some(Arc::new(train));
     }
     out.window = window;
+    out.estimate = estimate;
     out
+}
+
+/// The recursive estimate from the first model and its training data (None if it cannot
+/// start: the learner then keeps the first model and refits nothing).
+fn start_rls(job: &FitJob, out: &FitOutcome, train: &Dataset) -> Option<Box<Rls>> {
+    let (model, _) = out.model.as_ref()?;
+    let basis = Basis::new(&job.basis, &job.states, &job.inputs).ok()?;
+    Rls::new(basis, model, train, job.ridge, job.rls)
+        .ok()
+        .map(Box::new)
+}
+
+type Candidate = (KoopmanModel, Option<DMatrix<f64>>);
+
+/// The candidate model: a batch fit of `train`, or the recursive estimate's snapshot solved
+/// (with its scaled `Theta`).
+fn candidate(
+    job: &FitJob,
+    basis: &Basis,
+    train: &Dataset,
+    valid: &Dataset,
+) -> Result<Candidate, String> {
+    if let FitData::Recursive { estimate, .. } = &job.data {
+        let (states, inputs) = (&job.states, &job.inputs);
+        return model_from_snapshot(estimate, basis, valid, job.dt, states, inputs)
+            .map(|(m, theta)| (m, Some(theta)))
+            .ok_or_else(|| "the recursive estimate has no solution".to_string());
+    }
+    koopman::fit(
+        basis,
+        train,
+        job.dt,
+        &job.states,
+        &job.inputs,
+        &FitSettings { ridge: job.ridge },
+    )
+    .map(|m| (m, None))
+    .map_err(|e| format!("fit: {e}"))
 }
 
 fn check_fit(job: &FitJob, train: &Dataset, valid: &Dataset, scale: &[f64]) -> FitOutcome {
@@ -204,21 +297,17 @@ fn check_fit(job: &FitJob, train: &Dataset, valid: &Dataset, scale: &[f64]) -> F
         err_current,
         first_data: None,
         window: None,
+        rls: None,
+        estimate: None,
+        theta: None,
     };
     let basis = match Basis::new(&job.basis, &job.states, &job.inputs) {
         Ok(b) => b,
         Err(e) => return reject(format!("basis: {e}"), None, None),
     };
-    let model = match koopman::fit(
-        &basis,
-        train,
-        job.dt,
-        &job.states,
-        &job.inputs,
-        &FitSettings { ridge: job.ridge },
-    ) {
+    let (model, theta) = match candidate(job, &basis, train, valid) {
         Ok(m) => m,
-        Err(e) => return reject(format!("fit: {e}"), None, None),
+        Err(e) => return reject(e, None, None),
     };
     if !model.a.iter().chain(model.b.iter()).all(|v| v.is_finite()) {
         return reject("non-finite A or B".into(), None, None);
@@ -269,6 +358,9 @@ fn check_fit(job: &FitJob, train: &Dataset, valid: &Dataset, scale: &[f64]) -> F
         err_current,
         first_data: None,
         window: None,
+        rls: None,
+        estimate: None,
+        theta,
     }
 }
 
@@ -294,6 +386,13 @@ pub(super) struct Learner {
     spare_window: Option<RollingBuffer>,
     /// `~/freeze_learning`.
     pub frozen: bool,
+    /// The recursive estimate (recursive learner, from the first model on).
+    pub rls: Option<Box<Rls>>,
+    /// An estimate snapshot handed back by a worker, reused by the next job.
+    spare_estimate: Option<RlsSnapshot>,
+    /// After a detected change: refits train (batch) and gates validate on samples from this
+    /// time on.
+    since: Option<f64>,
 }
 
 impl Learner {
@@ -316,17 +415,47 @@ impl Learner {
         self.in_flight.is_some()
     }
 
-    /// Forget the model, the anchor and any job out (its outcome is then stale).
+    /// Forget the model, the anchor, the estimate and any job out (its outcome is then stale).
     pub(super) fn reset(&mut self) {
         self.model = None;
         self.anchor = None;
         self.in_flight = None;
         self.next_refit = f64::INFINITY;
+        self.rls = None;
+        self.since = None;
+    }
+
+    /// A change was detected at `now`. The recursive learner divides its information by
+    /// `monitor.inflation` (its covariance times that: the samples from now on decide, the
+    /// model in use is the prior of directions they do not excite); the batch learner drops the
+    /// exploration anchor and refits on post-change data only, the first time `react_s` after
+    /// the detection. Either's gates then validate on post-change data only.
+    pub(super) fn on_change(&mut self, cfg: &Config, now: f64) {
+        match (cfg.koopman.learner, self.rls.as_mut()) {
+            (LearnerKind::Recursive, Some(rls)) => rls.inflate(cfg.monitor.inflation),
+            _ => {
+                self.anchor = None;
+                self.next_refit = now + cfg.monitor.react_s;
+            }
+        }
+        // the old model wins on older data
+        self.since = Some(now);
+    }
+
+    /// Runtime changes of the estimator's settings apply.
+    pub(super) fn tick(&mut self, cfg: &Config) {
+        if let Some(rls) = self.rls.as_mut() {
+            let s = rls_settings(cfg, cfg.koopman.rls_memory_s);
+            if rls.settings() != s {
+                rls.set_settings(s);
+            }
+        }
     }
 
     /// A job over `buffer`, when one is due at `now` and none is out. The first (no model yet,
     /// exploration not ended) trains on everything; later ones hold out the newest
-    /// `validation_s` and train on the anchor plus the rest.
+    /// `validation_s` and train on the anchor plus the rest (batch), or rebuild the model from
+    /// the recursive estimate (recursive).
     pub(super) fn take_job(
         &mut self,
         cfg: &Config,
@@ -344,7 +473,6 @@ impl Learner {
         }
         let newest = buffer.newest_t()?;
         let oldest = buffer.oldest_t()?;
-        let split = (!first).then(|| (newest - cfg.koopman.validation_s).max(oldest));
         // a plain copy of the ring into a reused snapshot: no per-sample work in the loop
         let mut window = self
             .spare_window
@@ -358,45 +486,79 @@ impl Learner {
         self.next_id += 1;
         self.in_flight = Some(id);
         counters.fits_attempted += 1;
-        self.next_refit = now + cfg.koopman.refit_period_s;
-        let data = FitData::Window {
-            window,
-            split,
-            anchor: self.anchor.clone(),
+        let valid_from = (newest - cfg.koopman.validation_s).max(oldest);
+        let post_change = valid_from.max(self.since.unwrap_or(f64::NEG_INFINITY));
+        let data = match self.rls.as_ref() {
+            Some(rls) if !first => {
+                self.next_refit = now + cfg.koopman.rls_rebuild_s;
+                let mut estimate = self.spare_estimate.take().unwrap_or_default();
+                estimate.clone_from(rls.estimate());
+                FitData::Recursive {
+                    estimate,
+                    window,
+                    valid_from: post_change,
+                }
+            }
+            _ => {
+                self.next_refit = now + cfg.koopman.refit_period_s;
+                // after a change: hold out at most the newer half of the post-change data
+                let split = match self.since {
+                    Some(t) => valid_from.max(t + 0.5 * (newest - t)),
+                    None => valid_from,
+                };
+                let since = self.since.unwrap_or(f64::NEG_INFINITY);
+                FitData::Window {
+                    window,
+                    split: (!first).then_some(split),
+                    anchor: self.anchor.clone(),
+                    since,
+                }
+            }
         };
         Some(FitJob::new(cfg, id, data, self.model.clone()))
     }
 
     /// A job came back at `now`: the model and predictor to install, or why not. The first
     /// model's data becomes the anchor (and leaves `buffer`, which then holds closed-loop data
-    /// only).
+    /// only); its recursive estimate, if any, starts learning.
     pub(super) fn finish(
         &mut self,
         cfg: &Config,
         now: f64,
-        outcome: FitOutcome,
+        mut outcome: FitOutcome,
         buffer: &mut RollingBuffer,
         counters: &mut Counters,
     ) -> Result<(Arc<KoopmanModel>, KoopmanPredictor), String> {
-        if let Some(w) = outcome.window {
+        if let Some(w) = outcome.window.take() {
             self.spare_window = Some(w);
+        }
+        if let Some(e) = outcome.estimate.take() {
+            self.spare_estimate = Some(e);
         }
         if self.in_flight != Some(outcome.id) {
             // a job from before a model reset
             return Err("stale fit (the model was reset)".into());
         }
         self.in_flight = None;
-        if let Some(data) = outcome.first_data {
-            if cfg.koopman.keep_explore_data && self.anchor.is_none() {
+        if let Some(data) = outcome.first_data.take() {
+            let batch = cfg.koopman.learner == LearnerKind::Batch;
+            if batch && cfg.koopman.keep_explore_data && self.anchor.is_none() {
                 self.anchor = Some(data);
                 buffer.trim_before(self.first_data_until + 1e-9);
             }
+        }
+        if let (Some(rls), false) = (outcome.rls.take(), self.frozen) {
+            self.rls.get_or_insert(rls);
         }
         let refused = match (self.frozen, outcome.verdict, outcome.model) {
             // a fit that was running when learning was frozen: the model in use stays
             (true, _, _) => "learning frozen while the fit ran".to_string(),
             (false, Verdict::Accepted, Some(ready)) => {
                 counters.fits_accepted += 1;
+                if let (Some(rls), Some(theta)) = (self.rls.as_mut(), outcome.theta.as_ref()) {
+                    // the model in use is where the directions without data stay
+                    rls.set_reference(theta);
+                }
                 return Ok(ready);
             }
             (false, Verdict::Accepted, None) => {
@@ -426,9 +588,12 @@ mod tests {
     use super::*;
     use crate::plant::{Plant, Rk4};
 
+    /// The shipped example with the batch learner (these tests are about its jobs).
     fn config() -> Config {
         let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
-        Config::load(std::path::Path::new(&path)).unwrap()
+        let mut cfg = Config::load(std::path::Path::new(&path)).unwrap();
+        cfg.koopman.learner = LearnerKind::Batch;
+        cfg
     }
 
     /// 30 s of the true plant under a slow square wave, every 10 ms.
@@ -487,7 +652,7 @@ mod tests {
                 assert_eq!(*split, Some(newest - cfg.koopman.validation_s));
                 assert!(anchor.is_some());
             }
-            FitData::Prepared { .. } => panic!("a window job"),
+            _ => panic!("a window job"),
         }
         assert!(next.current.is_some());
     }

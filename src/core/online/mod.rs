@@ -29,7 +29,9 @@
 
 mod explorer;
 pub mod learner;
+pub mod monitor;
 pub mod pairing;
+pub mod recursive;
 mod tracker;
 
 pub use learner::{run_fit_job, FitData, FitJob, FitOutcome, GateSettings, Verdict};
@@ -41,6 +43,7 @@ use crate::koopman::{KoopmanError, KoopmanModel};
 use crate::newton::{InputBox, KoopmanPredictor, NrSettings, StepStatus};
 use explorer::{Explorer, Seen};
 use learner::Learner;
+use monitor::{ChangeMonitor, MonitorSettings, Residual};
 use pairing::DataPairing;
 use std::sync::Arc;
 use tracker::{TrackInput, Tracker};
@@ -119,6 +122,10 @@ pub struct Counters {
     pub step_status: [u64; 4],
     /// Reset requests sent (trials mode).
     pub resets: u64,
+    /// Plant changes the monitor detected.
+    pub changes_detected: u64,
+    /// Snapshot pairs the recursive learner took.
+    pub recursive_updates: u64,
 }
 
 /// Tracking error statistics (over states used in track, one sample per state).
@@ -271,7 +278,22 @@ pub struct OnlineController {
     pub counters: Counters,
     /// Tracking error.
     pub tracking: TrackingStats,
+    adapt: Adaptation,
 }
+
+/// The per-sample side of learning: the change monitor, its residual scratch, the detection
+/// times, and the cursor of the pairs the recursive learner and the monitor have seen.
+struct Adaptation {
+    monitor: ChangeMonitor,
+    residual: Residual,
+    /// `RollingBuffer::pushes` when last looked at.
+    seen: u64,
+    /// Detection times (the first [`MAX_CHANGE_TIMES`]; preallocated).
+    change_times: Vec<f64>,
+}
+
+/// Detection times kept (the count goes on).
+pub const MAX_CHANGE_TIMES: usize = 64;
 
 impl OnlineController {
     /// Build from a validated config; with `model`, start in track (the first state begins it).
@@ -308,6 +330,12 @@ impl OnlineController {
             report: TickReport::new(m, k),
             counters: Counters::default(),
             tracking: TrackingStats::default(),
+            adapt: Adaptation {
+                monitor: ChangeMonitor::new(n, MonitorSettings::from_config(cfg)),
+                residual: Residual::new(cfg),
+                seen: 0,
+                change_times: Vec::with_capacity(MAX_CHANGE_TIMES),
+            },
         };
         if let Some(model) = model {
             me.warm_start(model)?;
@@ -448,6 +476,7 @@ impl OnlineController {
             }
             _ => self.safe_tick(age.is_none()),
         }
+        self.learn();
         self.state.used_seq = self.state.seq;
         self.finish_tick(now)
     }
@@ -538,7 +567,43 @@ impl OnlineController {
         }
     }
 
+    /// The pairs closed since the last tick: the change monitor sees the residual of the model
+    /// in use, then the recursive learner (if any, and not frozen) takes the pair. Never
+    /// allocates.
+    fn learn(&mut self) {
+        let buffer = self.pairing.buffer();
+        let new = buffer.pushes() - self.adapt.seen;
+        self.adapt.seen = buffer.pushes();
+        let Some(model) = self.learner.model.clone() else {
+            return;
+        };
+        let a = &mut self.adapt;
+        for back in (0..(new as usize).min(buffer.len())).rev() {
+            let Some((x, u, xn, t)) = buffer.recent_pair(back) else {
+                continue;
+            };
+            if let Some(r) = a.residual.compute(&model, x, u, xn) {
+                if a.monitor.on_residual(t, r) {
+                    self.counters.changes_detected += 1;
+                    if a.change_times.len() < MAX_CHANGE_TIMES {
+                        a.change_times.push(t);
+                    }
+                    if !self.learner.frozen {
+                        self.learner.on_change(&self.cfg, t);
+                    }
+                }
+            }
+            if let (Some(rls), false) = (self.learner.rls.as_mut(), self.learner.frozen) {
+                if rls.update(x, u, xn) {
+                    self.counters.recursive_updates += 1;
+                }
+            }
+        }
+        self.learner.tick(&self.cfg);
+    }
+
     fn begin_track(&mut self, now: f64) {
+        self.adapt.monitor.start(now);
         self.learner.schedule(now + self.cfg.koopman.refit_period_s);
         self.tracking = TrackingStats::default();
         self.tracker.begin(&self.cfg, now, &self.state.x);
@@ -645,6 +710,9 @@ impl OnlineController {
         s.validate(self.cmd.u.len())?;
         self.cmd.set_box(s.input_box.clone());
         self.tracker.set_settings(s);
+        self.adapt
+            .monitor
+            .set_settings(MonitorSettings::from_config(cfg));
         self.cfg = cfg.clone();
         Ok(())
     }
@@ -665,6 +733,7 @@ impl OnlineController {
     /// in flight is ignored when it returns.
     pub fn reset_model(&mut self, now: f64) {
         self.learner.reset();
+        self.adapt.monitor.stop();
         self.tracker.reset();
         self.pairing.buffer_mut().trim_before(f64::INFINITY);
         self.phases.explore_started = Some(now);
@@ -678,6 +747,32 @@ impl OnlineController {
         self.pairing.start();
     }
 
+    /// Plant changes the monitor detected so far.
+    pub fn changes_detected(&self) -> u64 {
+        self.counters.changes_detected
+    }
+
+    /// The change monitor's CUSUM statistic (0 until it has a baseline; the alarm level is
+    /// `monitor.threshold`).
+    pub fn change_statistic(&self) -> f64 {
+        self.adapt.monitor.statistic()
+    }
+
+    /// The largest CUSUM statistic since the monitor was first armed.
+    pub fn change_statistic_peak(&self) -> f64 {
+        self.adapt.monitor.peak
+    }
+
+    /// Whether the change monitor watches (its baseline is learned).
+    pub fn monitor_armed(&self) -> bool {
+        self.adapt.monitor.armed()
+    }
+
+    /// Sample times of the detected changes (the first [`MAX_CHANGE_TIMES`]).
+    pub fn change_times(&self) -> &[f64] {
+        &self.adapt.change_times
+    }
+
     /// What the last tick produced.
     pub fn last_report(&self) -> &TickReport {
         &self.report
@@ -689,5 +784,10 @@ impl OnlineController {
     }
 }
 
+/// Closed loops with a plant that changes mid-run (a `tests.rs`, as the purity scan expects
+/// of test-only code that prints).
+#[cfg(test)]
+#[path = "scenarios/tests.rs"]
+mod scenarios;
 #[cfg(test)]
 mod tests;

@@ -75,6 +75,8 @@ pub struct RollingBuffer {
     seg: Vec<bool>,
     head: usize,
     len: usize,
+    /// Samples pushed since construction (the recursive learner's cursor).
+    pushes: u64,
 }
 
 impl Clone for RollingBuffer {
@@ -94,6 +96,7 @@ impl Clone for RollingBuffer {
         self.seg.clone_from(&o.seg);
         self.head = o.head;
         self.len = o.len;
+        self.pushes = o.pushes;
     }
 }
 
@@ -111,6 +114,7 @@ impl RollingBuffer {
             seg: vec![false; cap],
             head: 0,
             len: 0,
+            pushes: 0,
         }
     }
 
@@ -137,6 +141,7 @@ impl RollingBuffer {
         self.x[i * self.n..(i + 1) * self.n].copy_from_slice(x);
         self.u[i * self.m..(i + 1) * self.m].copy_from_slice(u);
         self.seg[i] = segment_start;
+        self.pushes += 1;
         if self.len < self.cap {
             self.len += 1;
         } else {
@@ -159,6 +164,31 @@ impl RollingBuffer {
     /// Time of the newest sample.
     pub fn newest_t(&self) -> Option<f64> {
         (self.len > 0).then(|| self.t[self.idx(self.len - 1)])
+    }
+
+    /// Samples pushed since construction (never decreases; trimming does not count).
+    pub fn pushes(&self) -> u64 {
+        self.pushes
+    }
+
+    /// The pair that ends `back` samples before the newest: `(x, u, x_next, t_next)`, or
+    /// `None` when that sample starts a segment or is the oldest stored.
+    pub fn recent_pair(&self, back: usize) -> Option<(&[f64], &[f64], &[f64], f64)> {
+        let (n, m) = (self.n, self.m);
+        let k = self.len.checked_sub(1 + back)?;
+        if k == 0 {
+            return None;
+        }
+        let (i, p) = (self.idx(k), self.idx(k - 1));
+        if self.seg[i] {
+            return None;
+        }
+        Some((
+            &self.x[p * n..(p + 1) * n],
+            &self.u[p * m..(p + 1) * m],
+            &self.x[i * n..(i + 1) * n],
+            self.t[i],
+        ))
     }
 
     /// Time of the oldest sample.

@@ -1,0 +1,303 @@
+//! The change monitor: a CUSUM on the model's normalised one-step prediction residual.
+//!
+//! Why this statistic: every closed snapshot pair gives the residual `r = x+ - C (A phi + B u)`
+//! of the model in use. After tracking settles, its per-state mean square over `warmup_s`
+//! seconds is the baseline `sigma_i^2`; from then on each pair gives
+//! `s = mean_i (r_i / sigma_i)^2` (about 1 on the plant the baseline was learned on) and the
+//! CUSUM `S <- max(0, S + ln s - drift)` alarms when `S > threshold`.
+//!
+//! The logarithm makes it robust in the way a plant change needs: a change multiplies the
+//! residual for as long as it lasts, so `ln s` stays above `drift` sample after sample, while
+//! a single outlier (a state sample that arrives late, a kick in the reference) adds only its
+//! logarithm once. `drift` is the log of the mean-square ratio that counts as "changed" (2.3:
+//! a residual about 3x its baseline RMS), `threshold` how much evidence it takes.
+//!
+//! It does not run before tracking has settled (`controller.settle_s`, the transient of the
+//! first model), and after a detection it waits for the learner's reaction (`react_s`), then
+//! settles and learns a new baseline, so one change is reported once. A model swap does not
+//! re-arm it: an accepted model passed the gates, so its residual is near the baseline.
+
+use crate::config::Config;
+use crate::koopman::{Basis, KoopmanModel};
+
+/// Settings (`monitor.*`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MonitorSettings {
+    /// Whether the monitor runs.
+    pub enabled: bool,
+    /// Alarm level of the CUSUM (nats).
+    pub threshold: f64,
+    /// Subtracted from each `ln s`.
+    pub drift: f64,
+    /// Seconds of settled tracking that make the baseline.
+    pub warmup_s: f64,
+    /// Seconds after tracking starts (or after a reaction ends) before the warmup.
+    pub settle_s: f64,
+    /// How long the learner's reaction lasts after a detection (s).
+    pub react_s: f64,
+}
+
+impl MonitorSettings {
+    /// From the config's `monitor.*` (and `controller.settle_s`).
+    pub fn from_config(cfg: &Config) -> Self {
+        let m = &cfg.monitor;
+        Self {
+            enabled: m.enabled,
+            threshold: m.threshold,
+            drift: m.drift,
+            warmup_s: m.warmup_s,
+            settle_s: cfg.controller.settle_s,
+            react_s: m.react_s,
+        }
+    }
+}
+
+/// The one-step state residual `x+ - C (A phi(x, u) + B u)` of a model, on preallocated
+/// scratch.
+#[derive(Clone, Debug)]
+pub(super) struct Residual {
+    basis: Option<Basis>,
+    xu: Vec<f64>,
+    z: Vec<f64>,
+    r: Vec<f64>,
+}
+
+impl Residual {
+    /// For the config's basis (none if it does not compile: the config validation refuses
+    /// such a basis, so the monitor then never sees a residual).
+    pub(super) fn new(cfg: &Config) -> Self {
+        let k = &cfg.koopman;
+        let basis = Basis::new(&k.basis, &cfg.plant.states, &cfg.plant.inputs).ok();
+        let (n, m) = (cfg.plant.n(), cfg.plant.m());
+        Self {
+            xu: vec![0.0; n + m],
+            z: vec![0.0; basis.as_ref().map_or(n, Basis::dim)],
+            r: vec![0.0; n],
+            basis,
+        }
+    }
+
+    /// The residual of `model` on the pair `x, u -> xn` (None if the model does not fit the
+    /// basis).
+    pub(super) fn compute(
+        &mut self,
+        model: &KoopmanModel,
+        x: &[f64],
+        u: &[f64],
+        xn: &[f64],
+    ) -> Option<&[f64]> {
+        let basis = self.basis.as_ref()?;
+        let (n, nn) = (x.len(), self.z.len());
+        if model.dim() != nn || model.b.ncols() != u.len() {
+            return None;
+        }
+        self.xu[..n].copy_from_slice(x);
+        self.xu[n..].copy_from_slice(u);
+        basis.lift(&self.xu, &mut self.z);
+        for i in 0..n {
+            let mut p = 0.0;
+            for (j, z) in self.z.iter().enumerate() {
+                p += model.a[(i, j)] * z;
+            }
+            for (j, v) in u.iter().enumerate() {
+                p += model.b[(i, j)] * v;
+            }
+            self.r[i] = xn[i] - p;
+        }
+        Some(&self.r)
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Stage {
+    /// Waiting until this time (settling, or reacting to a detection).
+    Wait(f64),
+    /// Learning the baseline until this time.
+    Warmup(f64),
+    /// Watching.
+    Armed,
+}
+
+/// The change monitor (see the module docs). Never allocates after construction.
+#[derive(Clone, Debug)]
+pub struct ChangeMonitor {
+    settings: MonitorSettings,
+    stage: Option<Stage>,
+    sum: Vec<f64>,
+    count: u64,
+    sigma2: Vec<f64>,
+    cusum: f64,
+    /// Time of the last residual (the baseline's update step).
+    t_last: f64,
+    /// Largest CUSUM value since the baseline was first learned.
+    pub peak: f64,
+    /// Changes detected.
+    pub detections: u32,
+    /// Time of the last detection.
+    pub last_detection: Option<f64>,
+}
+
+impl ChangeMonitor {
+    /// A monitor for n states.
+    pub fn new(n: usize, settings: MonitorSettings) -> Self {
+        Self {
+            settings,
+            stage: None,
+            sum: vec![0.0; n],
+            count: 0,
+            sigma2: vec![0.0; n],
+            cusum: 0.0,
+            t_last: 0.0,
+            peak: 0.0,
+            detections: 0,
+            last_detection: None,
+        }
+    }
+
+    /// New settings (threshold, drift, ... take effect at the next residual).
+    pub fn set_settings(&mut self, settings: MonitorSettings) {
+        self.settings = settings;
+    }
+
+    /// Tracking began at `now`: settle, then learn the baseline.
+    pub fn start(&mut self, now: f64) {
+        self.stage = Some(Stage::Wait(now + self.settings.settle_s));
+        self.cusum = 0.0;
+    }
+
+    /// Stop watching (model reset).
+    pub fn stop(&mut self) {
+        self.stage = None;
+        self.cusum = 0.0;
+    }
+
+    /// The CUSUM statistic (0 before armed).
+    pub fn statistic(&self) -> f64 {
+        self.cusum
+    }
+
+    /// Whether it is watching (a baseline is learned).
+    pub fn armed(&self) -> bool {
+        self.stage == Some(Stage::Armed)
+    }
+
+    /// The residual `r` (n values) of a pair closed at `now`. Returns true on a detection.
+    pub fn on_residual(&mut self, now: f64, r: &[f64]) -> bool {
+        if !self.settings.enabled || !r.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        let fired = match self.stage {
+            None => false,
+            Some(Stage::Wait(until)) => {
+                if now >= until {
+                    self.sum.iter_mut().for_each(|v| *v = 0.0);
+                    self.count = 0;
+                    self.stage = Some(Stage::Warmup(now + self.settings.warmup_s));
+                }
+                false
+            }
+            Some(Stage::Warmup(until)) => {
+                for (s, v) in self.sum.iter_mut().zip(r) {
+                    *s += v * v;
+                }
+                self.count += 1;
+                if now >= until && self.count > 0 {
+                    let c = self.count as f64;
+                    let floor = self.sum.iter().fold(0.0, |a: f64, s| a.max(*s)) / c * 1e-6;
+                    for (g, s) in self.sigma2.iter_mut().zip(&self.sum) {
+                        *g = (s / c).max(floor).max(f64::MIN_POSITIVE);
+                    }
+                    self.cusum = 0.0;
+                    self.stage = Some(Stage::Armed);
+                }
+                false
+            }
+            Some(Stage::Armed) => self.watch(now, r),
+        };
+        self.t_last = now;
+        fired
+    }
+
+    fn watch(&mut self, now: f64, r: &[f64]) -> bool {
+        let n = r.len().max(1) as f64;
+        let s: f64 = r
+            .iter()
+            .zip(&self.sigma2)
+            .map(|(v, g)| v * v / g)
+            .sum::<f64>()
+            / n;
+        let ln = s.max(1e-300).ln();
+        self.cusum = (self.cusum + ln - self.settings.drift).max(0.0);
+        self.peak = self.peak.max(self.cusum);
+        if ln < self.settings.drift {
+            // an unsuspicious sample keeps the baseline current (memory warmup_s), so a slow
+            // move of the operating point along the reference is not a change
+            let beta = 1.0 - (-(now - self.t_last).max(0.0) / self.settings.warmup_s).exp();
+            for (g, v) in self.sigma2.iter_mut().zip(r) {
+                *g += beta * (v * v - *g);
+                *g = g.max(f64::MIN_POSITIVE);
+            }
+        }
+        if self.cusum > self.settings.threshold {
+            self.detections += 1;
+            self.last_detection = Some(now);
+            self.cusum = 0.0;
+            self.stage = Some(Stage::Wait(
+                now + self.settings.react_s + self.settings.settle_s,
+            ));
+            return true;
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn monitor() -> ChangeMonitor {
+        ChangeMonitor::new(
+            2,
+            MonitorSettings {
+                enabled: true,
+                threshold: 20.0,
+                drift: 2.3,
+                warmup_s: 1.0,
+                settle_s: 1.0,
+                react_s: 1.0,
+            },
+        )
+    }
+
+    #[test]
+    fn fires_on_a_lasting_rise_not_on_a_spike_nor_before_armed() {
+        let mut m = monitor();
+        m.start(0.0);
+        let mut t = 0.0;
+        let mut step = |m: &mut ChangeMonitor, r: f64| {
+            t += 0.01;
+            m.on_residual(t, &[r * (t * 37.0).sin(), r * (t * 53.0).cos()])
+        };
+        // a large residual while settling is not watched
+        for _ in 0..100 {
+            assert!(!step(&mut m, 1.0));
+        }
+        for _ in 0..110 {
+            assert!(!step(&mut m, 1e-3));
+        }
+        assert!(m.armed());
+        // one spike of 1000x: ln(1e6) = 13.8 < 20
+        assert!(!step(&mut m, 1.0));
+        for _ in 0..500 {
+            assert!(!step(&mut m, 1e-3));
+        }
+        // a lasting 30x rise is found within a few samples
+        let mut k = 0;
+        while !step(&mut m, 3e-2) {
+            k += 1;
+            assert!(k < 20, "not detected");
+        }
+        assert_eq!(m.detections, 1);
+        assert!(!m.armed(), "waits for the reaction");
+    }
+}

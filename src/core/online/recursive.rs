@@ -1,0 +1,494 @@
+//! The recursive learner: exponentially weighted least squares on the lifted model, updated
+//! sample by sample, with a floor under the information (a bound on the covariance's trace).
+//!
+//! Why: a batch refit over a window that keeps the exploration data as an anchor cannot tell old
+//! data from new, so after a plant change the model never catches up (issue 11). Here every
+//! snapshot pair `w = [phi(x, u); u] -> z' = phi(x+, u)` enters the estimate of
+//! `Theta = [A B]` as it arrives, and older information decays by `lambda = exp(-dt /
+//! memory_s)` per sample: the exploration data ages out like the rest, over about `memory_s`.
+//!
+//! - **Form.** Recursive least squares in information form (the information filter): the
+//!   tick keeps `R = sum lambda^k w w'` and `H = sum lambda^k z' w'` (rank-one updates), and
+//!   the rebuild off the tick solves `Theta = H R^-1` exactly as the batch fit solves its
+//!   normal equations (unit-RMS scaling, symmetric eigen-decomposition). In exact arithmetic
+//!   this is the covariance-form RLS estimate (`P = R^-1`); the covariance form, tried first,
+//!   lost accuracy on closed-loop data, whose regressors are nearly collinear (Van der Pol
+//!   after an input-gain drop: settled MSE 4x the pre-change level against 0.1x for a batch
+//!   refit of the same samples), so the form that never subtracts is used.
+//! - **Coordinates.** The regressors are scaled to unit RMS over the first model's training
+//!   data (fixed then), so the crane's trolley position and `cos(theta)` weigh alike and the
+//!   bound below is dimensionless.
+//! - **Start.** `R` is the first batch model's data's information matrix (`G + ridge * count
+//!   * I`, scaled) and `H = Theta_0 R`: the estimate starts at the batch model, as certain.
+//! - **Regulation.** Forgetting bounds the information of excited directions by about
+//!   `memory_s / dt` samples, so `P` does not collapse; under poor excitation (a settled
+//!   closed loop) the information of the other directions would decay to nothing and `P`
+//!   would blow up. Each update therefore adds `(1 - lambda) f I` to `R` and `(1 - lambda) f
+//!   Theta_ref` to `H`, with `f = p / trace_max`: the information never falls below `f I`
+//!   (so `trace(P) <= trace_max` once the start has aged out), and a direction without data
+//!   stays at `Theta_ref`, the model in use (stabilised forgetting), instead of drifting.
+//! - **Cost.** One update is two lifts and `O(p^2 + N p)` flops on preallocated arrays, no
+//!   allocation (`p = N + m`). The model in use is rebuilt from a [`RlsSnapshot`] off the tick
+//!   (a fit job, see [`super::learner`]).
+
+use crate::koopman::{Basis, Dataset, FitStats, KoopmanModel};
+use nalgebra::DMatrix;
+
+/// Settings of the recursive estimator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RlsSettings {
+    /// Memory time constant (s): `lambda = exp(-dt / memory_s)`.
+    pub memory_s: f64,
+    /// Bound on the trace of `P = R^-1` (unit-RMS regressors), through the information floor.
+    pub trace_max: f64,
+    /// Model step (s).
+    pub dt: f64,
+}
+
+impl RlsSettings {
+    /// The per-sample forgetting factor.
+    pub fn lambda(&self) -> f64 {
+        (-self.dt / self.memory_s).exp()
+    }
+}
+
+/// A copy of the estimate, to rebuild a model from off the tick.
+#[derive(Clone, Debug, Default)]
+pub struct RlsSnapshot {
+    /// `R`, `p x p` row-major (scaled coordinates).
+    pub r: Vec<f64>,
+    /// `H`, `N x p` row-major (scaled coordinates).
+    pub h: Vec<f64>,
+    /// The regressor scale (p values).
+    pub scale: Vec<f64>,
+    /// Lifted dimension N.
+    pub nn: usize,
+    /// Updates so far.
+    pub updates: u64,
+}
+
+impl RlsSnapshot {
+    /// `Theta` in scaled coordinates (`N x p`), the condition number of the unit-diagonal
+    /// information matrix and its rank (eigenvalues above `1e-13 * max`; the pseudo-inverse
+    /// drops the others, as the batch fit does); None when `R` is not finite or has no positive
+    /// eigenvalue.
+    pub fn solve(&self) -> Option<(DMatrix<f64>, f64, usize)> {
+        let (nn, p) = (self.nn, self.scale.len());
+        let d: Vec<f64> = (0..p)
+            .map(|i| {
+                let v = self.r[i * p + i].sqrt();
+                if v > 0.0 && v.is_finite() {
+                    v
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let rn = DMatrix::from_fn(p, p, |i, j| {
+            0.5 * (self.r[i * p + j] + self.r[j * p + i]) / (d[i] * d[j])
+        });
+        if !rn.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let eig = rn.symmetric_eigen();
+        let hi = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+        let lo = eig
+            .eigenvalues
+            .iter()
+            .cloned()
+            .fold(f64::INFINITY, f64::min);
+        if hi <= 0.0 {
+            return None;
+        }
+        let mut vd = eig.eigenvectors.clone();
+        let mut rank = 0;
+        for (j, &l) in eig.eigenvalues.iter().enumerate() {
+            rank += usize::from(l > 1e-13 * hi);
+            let inv = if l > 1e-13 * hi { 1.0 / l } else { 0.0 };
+            vd.column_mut(j).iter_mut().for_each(|v| *v *= inv);
+        }
+        let rinv = vd * eig.eigenvectors.transpose();
+        let hn = DMatrix::from_fn(nn, p, |i, j| self.h[i * p + j] / d[j]);
+        let tn = hn * rinv;
+        let theta = DMatrix::from_fn(nn, p, |i, j| tn[(i, j)] / d[j]);
+        let cond = if lo > 0.0 { hi / lo } else { f64::INFINITY };
+        theta
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some((theta, cond, rank))
+    }
+
+    /// `A` (N x N) and `B` (N x m) in the original coordinates from a scaled `Theta`.
+    pub fn matrices(&self, theta: &DMatrix<f64>) -> (DMatrix<f64>, DMatrix<f64>) {
+        let nn = self.nn;
+        let p = self.scale.len();
+        let a = DMatrix::from_fn(nn, nn, |i, j| theta[(i, j)] / self.scale[j]);
+        let b = DMatrix::from_fn(nn, p - nn, |i, j| theta[(i, nn + j)] / self.scale[nn + j]);
+        (a, b)
+    }
+}
+
+/// The recursive estimator (see the module docs).
+#[derive(Clone, Debug)]
+pub struct Rls {
+    basis: Basis,
+    n: usize,
+    nn: usize,
+    p: usize,
+    est: RlsSnapshot,
+    /// `Theta_ref` (scaled, `N x p`): where directions without data stay.
+    reference: Vec<f64>,
+    settings: RlsSettings,
+    lambda: f64,
+    xu: Vec<f64>,
+    w: Vec<f64>,
+    zn: Vec<f64>,
+}
+
+impl Rls {
+    /// Start from `model`, fitted by the batch fit on `data` with `ridge`.
+    pub fn new(
+        basis: Basis,
+        model: &KoopmanModel,
+        data: &Dataset,
+        ridge: f64,
+        settings: RlsSettings,
+    ) -> Result<Self, String> {
+        let (n, m, nn) = (basis.n_states(), basis.n_inputs(), basis.dim());
+        let p = nn + m;
+        if model.dim() != nn || model.b.ncols() != m {
+            return Err("the model does not match the basis".into());
+        }
+        let (g, count) = information(&basis, data);
+        if count == 0 {
+            return Err("no data to start from".into());
+        }
+        let scale: Vec<f64> = (0..p)
+            .map(|i| {
+                let s = (g[(i, i)] / count as f64).sqrt();
+                if s > 0.0 && s.is_finite() {
+                    s
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let r = DMatrix::from_fn(p, p, |i, j| {
+            g[(i, j)] / (scale[i] * scale[j]) + if i == j { ridge * count as f64 } else { 0.0 }
+        });
+        let theta = DMatrix::from_fn(nn, p, |i, j| {
+            let v = if j < nn {
+                model.a[(i, j)]
+            } else {
+                model.b[(i, j - nn)]
+            };
+            v * scale[j]
+        });
+        let h = &theta * &r;
+        let row_major = |mat: &DMatrix<f64>| {
+            let (rows, cols) = mat.shape();
+            (0..rows * cols)
+                .map(|k| mat[(k / cols, k % cols)])
+                .collect::<Vec<f64>>()
+        };
+        Ok(Self {
+            basis,
+            n,
+            nn,
+            p,
+            reference: row_major(&theta),
+            est: RlsSnapshot {
+                r: row_major(&r),
+                h: row_major(&h),
+                scale,
+                nn,
+                updates: 0,
+            },
+            settings,
+            lambda: settings.lambda(),
+            xu: vec![0.0; n + m],
+            w: vec![0.0; p],
+            zn: vec![0.0; nn],
+        })
+    }
+
+    /// New memory / bound settings (from the next update on).
+    pub fn set_settings(&mut self, settings: RlsSettings) {
+        self.settings = settings;
+        self.lambda = settings.lambda();
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> RlsSettings {
+        self.settings
+    }
+
+    /// Updates so far.
+    pub fn updates(&self) -> u64 {
+        self.est.updates
+    }
+
+    /// The estimate (for a snapshot: `clone_from` into a reused one).
+    pub fn estimate(&self) -> &RlsSnapshot {
+        &self.est
+    }
+
+    /// Trace of the information matrix `R` (scaled coordinates).
+    pub fn information_trace(&self) -> f64 {
+        (0..self.p).map(|i| self.est.r[i * self.p + i]).sum()
+    }
+
+    /// Directions without data stay at `theta` (scaled `N x p` row-major, as
+    /// [`RlsSnapshot::solve`] gives): the model in use. Copies; never allocates.
+    pub fn set_reference(&mut self, theta: &DMatrix<f64>) {
+        if theta.shape() == (self.nn, self.p) {
+            for (k, v) in self.reference.iter_mut().enumerate() {
+                *v = theta[(k / self.p, k % self.p)];
+            }
+        }
+    }
+
+    /// Divide the information by `factor` (`P` times `factor`): the estimate trusts its past
+    /// less, and new samples weigh `factor` times more against it.
+    pub fn inflate(&mut self, factor: f64) {
+        if factor.is_finite() && factor > 0.0 {
+            let f = 1.0 / factor;
+            self.est.r.iter_mut().for_each(|v| *v *= f);
+            self.est.h.iter_mut().for_each(|v| *v *= f);
+        }
+    }
+
+    /// One snapshot pair `x, u -> xn`. Returns false (and changes nothing) when a value is not
+    /// finite. Never allocates.
+    pub fn update(&mut self, x: &[f64], u: &[f64], xn: &[f64]) -> bool {
+        let (n, nn, p) = (self.n, self.nn, self.p);
+        self.xu[..n].copy_from_slice(x);
+        self.xu[n..].copy_from_slice(u);
+        self.basis.lift(&self.xu, &mut self.w[..nn]);
+        self.w[nn..].copy_from_slice(u);
+        self.xu[..n].copy_from_slice(xn);
+        self.basis.lift(&self.xu, &mut self.zn);
+        if !self.w.iter().chain(&self.zn).all(|v| v.is_finite()) {
+            return false;
+        }
+        let est = &mut self.est;
+        for (w, s) in self.w.iter_mut().zip(&est.scale) {
+            *w /= s;
+        }
+        let l = self.lambda;
+        let floor = (1.0 - l) * p as f64 / self.settings.trace_max;
+        for i in 0..p {
+            let wi = self.w[i];
+            let row = &mut est.r[i * p..(i + 1) * p];
+            for (r, wj) in row.iter_mut().zip(&self.w) {
+                *r = l * *r + wi * wj;
+            }
+            row[i] += floor;
+        }
+        for i in 0..nn {
+            let zi = self.zn[i];
+            let row = &mut est.h[i * p..(i + 1) * p];
+            let rf = &self.reference[i * p..(i + 1) * p];
+            for ((h, wj), t) in row.iter_mut().zip(&self.w).zip(rf) {
+                *h = l * *h + zi * wj + floor * t;
+            }
+        }
+        est.updates += 1;
+        true
+    }
+}
+
+/// `G = sum w w'` over the pairs of `data` (`w = [phi(x, u); u]`) and the pair count.
+fn information(basis: &Basis, data: &Dataset) -> (DMatrix<f64>, usize) {
+    let (n, m, nn) = (basis.n_states(), basis.n_inputs(), basis.dim());
+    let p = nn + m;
+    let mut g = DMatrix::<f64>::zeros(p, p);
+    let mut xu = vec![0.0; n + m];
+    let mut w = vec![0.0; p];
+    let mut count = 0;
+    for (x, u, _) in data.pairs() {
+        xu[..n].copy_from_slice(x);
+        xu[n..].copy_from_slice(u);
+        basis.lift(&xu, &mut w[..nn]);
+        w[nn..].copy_from_slice(u);
+        if !w.iter().all(|v| v.is_finite()) {
+            continue;
+        }
+        for i in 0..p {
+            for j in 0..p {
+                g[(i, j)] += w[i] * w[j];
+            }
+        }
+        count += 1;
+    }
+    (g, count)
+}
+
+/// A model from a snapshot: `A`, `B` and statistics (the condition number of the unit-diagonal
+/// information matrix, the per-coordinate one-step residual RMS over `data`), with the scaled
+/// `Theta` (for [`Rls::set_reference`]); None when the estimate cannot be solved.
+pub fn model_from_snapshot(
+    snap: &RlsSnapshot,
+    basis: &Basis,
+    data: &Dataset,
+    dt: f64,
+    states: &[String],
+    inputs: &[String],
+) -> Option<(KoopmanModel, DMatrix<f64>)> {
+    let (theta, condition_number, rank) = snap.solve()?;
+    let (a, b) = snap.matrices(&theta);
+    let residual_rms = lifted_residual_rms(basis, &a, &b, data);
+    let model = KoopmanModel {
+        stats: FitStats {
+            snapshots: snap.updates as usize,
+            residual_rms,
+            condition_number,
+            rank,
+            spectral_radius: crate::koopman::spectral_radius(&a),
+        },
+        a,
+        b,
+        dt,
+        states: states.to_vec(),
+        inputs: inputs.to_vec(),
+        basis: basis.sources().to_vec(),
+    };
+    Some((model, theta))
+}
+
+fn lifted_residual_rms(
+    basis: &Basis,
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    data: &Dataset,
+) -> Vec<f64> {
+    let (n, m, nn) = (basis.n_states(), basis.n_inputs(), basis.dim());
+    let mut xu = vec![0.0; n + m];
+    let (mut z, mut zn) = (vec![0.0; nn], vec![0.0; nn]);
+    let mut sum = vec![0.0; nn];
+    let mut count = 0usize;
+    for (x, u, xn) in data.pairs() {
+        xu[..n].copy_from_slice(x);
+        xu[n..].copy_from_slice(u);
+        basis.lift(&xu, &mut z);
+        xu[..n].copy_from_slice(xn);
+        basis.lift(&xu, &mut zn);
+        for i in 0..nn {
+            let pred: f64 = (0..nn).map(|j| a[(i, j)] * z[j]).sum::<f64>()
+                + (0..m).map(|j| b[(i, j)] * u[j]).sum::<f64>();
+            sum[i] += (zn[i] - pred).powi(2);
+        }
+        count += 1;
+    }
+    sum.iter()
+        .map(|s| (s / count.max(1) as f64).sqrt())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::koopman::{fit, FitSettings};
+    use crate::plant::{Plant, Rk4, VanDerPol};
+
+    fn data(mu: f64, gain: f64, steps: usize) -> Dataset {
+        let plant = VanDerPol::new(mu);
+        let mut d = Dataset::new(2, 1);
+        let (mut x, mut rk) = (vec![0.5, 0.0], Rk4::new(2));
+        d.begin_segment(&x);
+        for k in 0..steps {
+            let u = [if (k / 37) % 2 == 0 { 1.5 } else { -1.5 } + 0.3 * ((k as f64) * 0.7).sin()];
+            rk.advance(&plant as &dyn Plant, &mut x, &[gain * u[0]], 0.01, 4);
+            d.push(&u, &x);
+        }
+        d
+    }
+
+    fn setup() -> (Basis, KoopmanModel, Dataset) {
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let (states, inputs) = (names(&["x1", "x2"]), names(&["u"]));
+        let basis = Basis::new(&names(&["x1", "x2", "x1^2*x2", "x1^3"]), &states, &inputs).unwrap();
+        let d = data(1.0, 1.0, 2000);
+        let model = fit(
+            &basis,
+            &d,
+            0.01,
+            &states,
+            &inputs,
+            &FitSettings { ridge: 1e-8 },
+        )
+        .unwrap();
+        (basis, model, d)
+    }
+
+    #[test]
+    fn starts_at_the_batch_model_and_follows_a_changed_plant() {
+        let (basis, model, d) = setup();
+        let s = RlsSettings {
+            memory_s: 2.0,
+            trace_max: 100.0, // a weak floor: the data decide
+            dt: 0.01,
+        };
+        let mut rls = Rls::new(basis.clone(), &model, &d, 1e-8, s).unwrap();
+        let (theta, _, rank) = rls.estimate().solve().unwrap();
+        let (a, b) = rls.estimate().matrices(&theta);
+        assert_eq!(rank, 5);
+        assert!((a - &model.a).abs().max() < 1e-6 && (b - &model.b).abs().max() < 1e-6);
+        let b0 = model.b[(1, 0)];
+        // the input gain drops to 0.4: after 20 s (10 memories, the old data's weight e^-10)
+        // the input column is that of the new plant
+        let changed = data(1.0, 0.4, 2000);
+        for (x, u, xn) in changed.pairs() {
+            assert!(rls.update(x, u, xn));
+        }
+        let (theta, _, _) = rls.estimate().solve().unwrap();
+        let (_, b) = rls.estimate().matrices(&theta);
+        // against a batch fit of the changed plant's data alone
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let fresh = fit(
+            &basis,
+            &changed,
+            0.01,
+            &names(&["x1", "x2"]),
+            &names(&["u"]),
+            &FitSettings { ridge: 1e-8 },
+        )
+        .unwrap();
+        let (ratio, want) = (b[(1, 0)] / b0, fresh.b[(1, 0)] / b0);
+        assert!(
+            (ratio - want).abs() < 0.01,
+            "B ratio {ratio}, batch fit of the new data {want}"
+        );
+        assert!((ratio - 0.4).abs() < 0.05, "B ratio {ratio}");
+    }
+
+    #[test]
+    fn the_information_floor_holds_under_no_excitation() {
+        let (basis, model, d) = setup();
+        let s = RlsSettings {
+            memory_s: 0.5,
+            trace_max: 0.1,
+            dt: 0.01,
+        };
+        let mut rls = Rls::new(basis, &model, &d, 1e-8, s).unwrap();
+        let (theta0, _, _) = rls.estimate().solve().unwrap();
+        rls.set_reference(&theta0);
+        // the same pair over and over (50 memories): one direction excited; P = R^-1 stays
+        // bounded by the floor (trace <= 0.1) and the unexcited directions stay at the
+        // reference
+        for _ in 0..5000 {
+            assert!(rls.update(&[0.1, 0.0], &[0.0], &[0.1, 0.0]));
+        }
+        let p = 5;
+        let r = &rls.estimate().r;
+        let rm = DMatrix::from_fn(p, p, |i, j| r[i * p + j]);
+        let pm = rm.try_inverse().unwrap();
+        let tr = pm.trace();
+        assert!(tr <= 0.1 + 1e-9, "trace {tr}");
+        let (theta, cond, _) = rls.estimate().solve().unwrap();
+        assert!(cond.is_finite());
+        // the state columns of the x2 row (not excited: x2 = 0 throughout) stay put
+        assert!((theta[(1, 1)] - theta0[(1, 1)]).abs() < 1e-6 * theta0[(1, 1)].abs().max(1.0));
+        assert!(!rls.update(&[f64::NAN, 0.0], &[0.0], &[0.1, 0.0]));
+    }
+}

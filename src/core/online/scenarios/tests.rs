@@ -1,0 +1,354 @@
+//! In-process closed loops with a plant that changes mid-run (issue 11): the recursive
+//! learner, the batch learner and frozen learning, each with the change monitor.
+//!
+//! The plant switches at `t_change`, 20 s into tracking (as in the issue's run); the run ends
+//! 20 s later. The figures (`scenario_table`, ignored: it prints) are per tracked state sample:
+//! - `pre`: settled MSE from `settle_s` into tracking to the change;
+//! - `detect`: first detection at or after the change, seconds after it;
+//! - `recover`: seconds after the change until the rolling 1 s MSE stays within 2x its level
+//!   before the change (its largest value over the settled pre-change stretch: a 1 s window's
+//!   MSE swings with the reference's phase);
+//! - `post`: MSE from 5 s after the change to the end.
+
+use super::*;
+use crate::config::LearnerKind;
+use crate::plant::{DiffDrive, OverheadCrane, Plant, Rk4, VanDerPol};
+
+fn config(name: &str) -> Config {
+    let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
+    Config::load(std::path::Path::new(&path)).unwrap()
+}
+
+/// A plant whose inputs are scaled by `gain` (a worn actuator).
+struct InputGain {
+    inner: Arc<dyn Plant>,
+    gain: f64,
+}
+
+impl Plant for InputGain {
+    fn state_names(&self) -> &[String] {
+        self.inner.state_names()
+    }
+    fn input_names(&self) -> &[String] {
+        self.inner.input_names()
+    }
+    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        let mut v = [0.0; 4];
+        for (a, b) in v.iter_mut().zip(u) {
+            *a = b * self.gain;
+        }
+        self.inner.f(x, &v[..u.len()], dx);
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        self.inner.jacobians(x, u, fx, fu);
+        fu.iter_mut().for_each(|v| *v *= self.gain);
+    }
+}
+
+/// The scenarios of the issue: (name, example, the changed plant).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Scenario {
+    VdpGain,
+    VdpMu,
+    CraneMass,
+    CarRadius,
+}
+
+impl Scenario {
+    const ALL: [Scenario; 4] = [Self::VdpGain, Self::VdpMu, Self::CraneMass, Self::CarRadius];
+
+    fn example(self) -> &'static str {
+        match self {
+            Self::VdpGain | Self::VdpMu => "van_der_pol",
+            Self::CraneMass => "overhead_crane",
+            Self::CarRadius => "diff_drive",
+        }
+    }
+
+    fn changed(self, cfg: &Config) -> Arc<dyn Plant> {
+        use crate::config::PlantModel as M;
+        match self {
+            Self::VdpGain => Arc::new(InputGain {
+                inner: cfg.plant.build(),
+                gain: 0.4,
+            }),
+            Self::VdpMu => Arc::new(VanDerPol::new(3.0)),
+            _ => match cfg.plant.model {
+                M::OverheadCrane { big_m, m, l, g } => {
+                    Arc::new(OverheadCrane::new(big_m, 2.0 * m, l, g))
+                }
+                M::DiffDrive { rho, d } => Arc::new(DiffDrive::new(0.85 * rho, d)),
+                _ => panic!("{self:?} needs its example's plant"),
+            },
+        }
+    }
+}
+
+/// What a run measured (see the module docs).
+#[derive(Clone, Debug)]
+struct Figures {
+    pre: f64,
+    detect: Option<f64>,
+    recover: Option<f64>,
+    post: f64,
+    /// Detections before the change (false alarms).
+    early: usize,
+    detections: u64,
+    u_in_box: bool,
+}
+
+/// Runs `cfg` with state trigger; the plant becomes `changed` (if any) 20 s into tracking and
+/// the run ends `after_s` later. Fit jobs run synchronously; `frozen`: learning frozen from
+/// the first model on.
+fn run_change(
+    cfg: &Config,
+    changed: Option<Arc<dyn Plant>>,
+    after_s: f64,
+    frozen: bool,
+) -> (OnlineController, Figures) {
+    let dt = cfg.controller.dt();
+    let mut plant = cfg.plant.build();
+    let mut changed = changed;
+    let mut oc = OnlineController::new(cfg, None).unwrap();
+    let mut x = cfg.plant.initial_state.clone();
+    let mut u = vec![0.0; cfg.plant.m()];
+    let mut rk = Rk4::new(cfg.plant.n());
+    let (umin, umax) = (&cfg.controller.u_min, &cfg.controller.u_max);
+    let mut trace: Vec<(f64, f64)> = Vec::new(); // (track time, squared error)
+    let (mut t_change, mut t_end) = (f64::INFINITY, f64::INFINITY);
+    let mut u_in_box = true;
+    let mut k = 0usize;
+    loop {
+        let t = k as f64 * dt;
+        if t >= t_end {
+            break;
+        }
+        if t >= t_change {
+            if let Some(p) = changed.take() {
+                plant = p;
+            }
+        }
+        let _ = oc.on_state(t, &x);
+        let (sum, count) = (oc.tracking.sum, oc.tracking.count);
+        let rep = oc.tick(t);
+        let u_new = rep.u.clone();
+        if rep.phase == Phase::Track {
+            u_in_box &= u_new
+                .iter()
+                .enumerate()
+                .all(|(i, v)| *v >= umin[i] && *v <= umax[i]);
+        }
+        if oc.tracking.count == count + 1 {
+            trace.push((t, oc.tracking.sum - sum));
+        }
+        if let Some(x0) = oc.take_reset_request() {
+            x.copy_from_slice(&x0);
+            oc.reset_done(t, true);
+            k += 1;
+            continue;
+        }
+        if let Some(job) = oc.take_fit_job(t) {
+            let out = run_fit_job(job);
+            let first = oc.model().is_none();
+            oc.finish_fit(t, out);
+            if first && oc.model().is_some() {
+                t_change = t + 20.0;
+                t_end = t_change + after_s;
+                oc.freeze_learning(frozen);
+            }
+        }
+        u = u_new;
+        rk.advance(plant.as_ref(), &mut x, &u, dt, cfg.plant.substeps);
+        k += 1;
+        assert!(t < 400.0, "never tracked");
+    }
+    let t0 = t_change - 20.0 + cfg.controller.settle_s;
+    let fig = figures(&oc, &trace, t0, t_change, u_in_box);
+    (oc, fig)
+}
+
+fn mse(trace: &[(f64, f64)], lo: f64, hi: f64) -> f64 {
+    let v: Vec<f64> = trace
+        .iter()
+        .filter(|(t, _)| *t >= lo && *t < hi)
+        .map(|p| p.1)
+        .collect();
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// `(t, MSE over (t - 1, t])` at every sample.
+fn rolling_mse(trace: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let (mut lo, mut acc) = (0usize, 0.0);
+    let mut out = Vec::with_capacity(trace.len());
+    for (hi, &(t, e)) in trace.iter().enumerate() {
+        acc += e;
+        while trace[lo].0 <= t - 1.0 {
+            acc -= trace[lo].1;
+            lo += 1;
+        }
+        out.push((t, acc / (hi + 1 - lo) as f64));
+    }
+    out
+}
+
+fn figures(
+    oc: &OnlineController,
+    trace: &[(f64, f64)],
+    t0: f64,
+    t_change: f64,
+    u_in_box: bool,
+) -> Figures {
+    let pre = mse(trace, t0, t_change);
+    let end = trace.last().map_or(t_change, |p| p.0 + 1e-9);
+    let times = oc.change_times();
+    let detect = times.iter().find(|t| **t >= t_change).map(|t| t - t_change);
+    let early = times.iter().filter(|t| **t < t_change).count();
+    // the rolling 1 s MSE; its level before the change is its largest value over the settled
+    // pre-change stretch (the MSE of a 1 s window swings with the reference's phase: 0.05x to
+    // 1.3x `pre` on Van der Pol); recovered once it stays within 2x that level
+    let rolling = rolling_mse(trace);
+    let level = rolling
+        .iter()
+        .filter(|(t, _)| *t >= t0 + 1.0 && *t < t_change)
+        .fold(0.0, |a: f64, p| a.max(p.1));
+    let last_bad = rolling
+        .iter()
+        .filter(|(t, v)| *t >= t_change && *v > 2.0 * level)
+        .last()
+        .map(|p| p.0);
+    if std::env::var("KNR_TRACE").is_ok() {
+        for (t, v) in rolling.iter().step_by(25).filter(|p| p.0 > t_change - 2.0) {
+            eprintln!(
+                "  t-tc {:6.2} rolling/level {:8.2}",
+                t - t_change,
+                v / level
+            );
+        }
+    }
+    let recover = match last_bad {
+        None => Some(0.0),
+        Some(t) if t + 1.0 < end => Some(t - t_change),
+        Some(_) => None,
+    };
+    Figures {
+        pre,
+        detect,
+        recover,
+        post: mse(trace, t_change + 5.0, end),
+        early,
+        detections: oc.changes_detected(),
+        u_in_box,
+    }
+}
+
+fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
+    let mut cfg = config(name);
+    cfg.koopman.learner = learner;
+    cfg.koopman.seed = seed;
+    // exploration of settings (the ignored tables): KNR_SET="key=value,..."
+    if let Ok(edits) = std::env::var("KNR_SET") {
+        for kv in edits.split(',').filter(|s| !s.is_empty()) {
+            let (k, v) = kv.split_once('=').unwrap();
+            let v: f64 = v.parse().unwrap();
+            match k {
+                "memory" => cfg.koopman.rls_memory_s = v,
+                "trace" => cfg.koopman.rls_trace_max = v,
+                "rebuild" => cfg.koopman.rls_rebuild_s = v,
+                "inflation" => cfg.monitor.inflation = v,
+                "react" => cfg.monitor.react_s = v,
+                "threshold" => cfg.monitor.threshold = v,
+                "drift" => cfg.monitor.drift = v,
+                "warmup" => cfg.monitor.warmup_s = v,
+                "margin" => cfg.koopman.rls_gate_margin = v,
+                _ => panic!("unknown {k}"),
+            }
+        }
+    }
+    cfg
+}
+
+fn fmt(v: Option<f64>) -> String {
+    v.map_or("never".into(), |v| format!("{v:.2}"))
+}
+
+/// Not a test: prints the scenario table (`cargo test --release --offline --lib
+/// online::tests_change::scenario_table -- --ignored --nocapture`; `KNR_SEEDS=1-8`).
+#[test]
+#[ignore]
+fn scenario_table() {
+    let seeds: Vec<u64> = match std::env::var("KNR_SEEDS").ok() {
+        Some(s) => {
+            let (a, b) = s.split_once('-').unwrap_or((&s, &s));
+            (a.parse().unwrap()..=b.parse().unwrap()).collect()
+        }
+        None => vec![1],
+    };
+    let only = std::env::var("KNR_SCENARIO").ok();
+    for sc in Scenario::ALL {
+        if only
+            .as_deref()
+            .is_some_and(|o| !format!("{sc:?}").contains(o))
+        {
+            continue;
+        }
+        for (label, learner, frozen) in [
+            ("recursive", LearnerKind::Recursive, false),
+            ("batch", LearnerKind::Batch, false),
+            ("frozen", LearnerKind::Recursive, true),
+        ] {
+            if std::env::var("KNR_LEARNERS").is_ok_and(|l| !l.contains(label)) {
+                continue;
+            }
+            for &seed in &seeds {
+                let cfg = with(sc.example(), learner, seed);
+                let (oc, f) = run_change(&cfg, Some(sc.changed(&cfg)), 20.0, frozen);
+                eprintln!(
+                    "{sc:?} {label:>9} seed {seed}: pre {:.2e} detect {} recover {} post {:.2e} \
+                     ({:.1}x) early {} detections {} peak {:.1} u in box {} fits {}/{}",
+                    f.pre,
+                    fmt(f.detect),
+                    fmt(f.recover),
+                    f.post,
+                    f.post / f.pre,
+                    f.early,
+                    f.detections,
+                    oc.change_statistic_peak(),
+                    f.u_in_box,
+                    oc.counters.fits_accepted,
+                    oc.counters.fits_attempted
+                );
+            }
+        }
+    }
+}
+
+/// Not a test: 120 s of tracking per shipped example, unchanged plant: detections and settled
+/// MSE of both learners (`KNR_SEEDS` as above).
+#[test]
+#[ignore]
+fn unchanged_table() {
+    let seeds: Vec<u64> = match std::env::var("KNR_SEEDS").ok() {
+        Some(s) => {
+            let (a, b) = s.split_once('-').unwrap_or((&s, &s));
+            (a.parse().unwrap()..=b.parse().unwrap()).collect()
+        }
+        None => vec![1],
+    };
+    for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        for learner in [LearnerKind::Recursive, LearnerKind::Batch] {
+            for &seed in &seeds {
+                let cfg = with(name, learner, seed);
+                let (oc, f) = run_change(&cfg, None, 100.0, false);
+                eprintln!(
+                    "{name} {learner:?} seed {seed}: settled {:.3e} detections {} peak {:.2} armed {} fits {}/{}",
+                    oc.tracking.mse_settled().unwrap_or(f64::NAN),
+                    f.detections,
+                    oc.change_statistic_peak(),
+                    oc.monitor_armed(),
+                    oc.counters.fits_accepted,
+                    oc.counters.fits_attempted
+                );
+            }
+        }
+    }
+}
