@@ -42,6 +42,12 @@ pub struct Summary {
     pub rejected_messages: u64,
     /// Times the state went stale.
     pub state_timeouts: u64,
+    /// Plant changes the change monitor detected.
+    #[serde(default)]
+    pub changes_detected: u64,
+    /// Their sample times on the controller's clock (s; the first 64).
+    #[serde(default)]
+    pub change_times_s: Vec<f64>,
     /// Extra: trigger mode, rate, duration, NR status counts, model version.
     pub details: SummaryDetails,
 }
@@ -122,6 +128,8 @@ impl Summary {
             },
             rejected_messages: counters.rejected_messages,
             state_timeouts: counters.state_timeouts,
+            changes_detected: counters.changes_detected,
+            change_times_s: Vec::new(),
             details: SummaryDetails {
                 trigger: trigger.to_string(),
                 rate_hz,

@@ -579,7 +579,13 @@ impl OnlineController {
         };
         let a = &mut self.adapt;
         for back in (0..(new as usize).min(buffer.len())).rev() {
-            let Some((x, u, xn, t)) = buffer.recent_pair(back) else {
+            let Some(pairing::Pair {
+                x,
+                u,
+                x_next: xn,
+                t_next: t,
+            }) = buffer.recent_pair(back)
+            else {
                 continue;
             };
             if let Some(r) = a.residual.compute(&model, x, u, xn) {

@@ -63,6 +63,19 @@ impl PairingRules {
     }
 }
 
+/// One snapshot pair of the buffer (borrowed).
+#[derive(Clone, Copy, Debug)]
+pub struct Pair<'a> {
+    /// The state.
+    pub x: &'a [f64],
+    /// The input held from it.
+    pub u: &'a [f64],
+    /// The next state.
+    pub x_next: &'a [f64],
+    /// The next state's sample time.
+    pub t_next: f64,
+}
+
 /// Fixed-capacity ring of samples `(t, x, u)`; never grows after construction.
 #[derive(Debug)]
 pub struct RollingBuffer {
@@ -171,9 +184,9 @@ impl RollingBuffer {
         self.pushes
     }
 
-    /// The pair that ends `back` samples before the newest: `(x, u, x_next, t_next)`, or
-    /// `None` when that sample starts a segment or is the oldest stored.
-    pub fn recent_pair(&self, back: usize) -> Option<(&[f64], &[f64], &[f64], f64)> {
+    /// The pair that ends `back` samples before the newest, or `None` when that sample starts
+    /// a segment or is the oldest stored.
+    pub fn recent_pair(&self, back: usize) -> Option<Pair<'_>> {
         let (n, m) = (self.n, self.m);
         let k = self.len.checked_sub(1 + back)?;
         if k == 0 {
@@ -183,12 +196,12 @@ impl RollingBuffer {
         if self.seg[i] {
             return None;
         }
-        Some((
-            &self.x[p * n..(p + 1) * n],
-            &self.u[p * m..(p + 1) * m],
-            &self.x[i * n..(i + 1) * n],
-            self.t[i],
-        ))
+        Some(Pair {
+            x: &self.x[p * n..(p + 1) * n],
+            u: &self.u[p * m..(p + 1) * m],
+            x_next: &self.x[i * n..(i + 1) * n],
+            t_next: self.t[i],
+        })
     }
 
     /// Time of the oldest sample.

@@ -65,6 +65,8 @@ struct RunLog {
     last_phase: Option<Phase>,
     /// Controller time when the track phase began.
     track_began: Option<f64>,
+    /// Change detections already logged.
+    changes_logged: u64,
 }
 
 /// The fit worker thread: jobs in, outcomes out (to the loop's receiver); it ends when the
@@ -156,6 +158,7 @@ impl ControllerLoop {
                 trace,
                 last_phase: None,
                 track_began: None,
+                changes_logged: 0,
             },
             warn: WarnBudget::default(),
             life: Lifecycle::new(),
@@ -490,6 +493,13 @@ impl ControllerLoop {
             }
             self.log.last_phase = Some(phase);
         }
+        let changes = self.core.changes_detected();
+        if changes > self.log.changes_logged {
+            // each detection once (the core keeps the first MAX_CHANGE_TIMES sample times)
+            let at = self.core.change_times().last().copied();
+            warn!(node = %self.name, t, at = ?at, changes, learner = ?self.cfg.koopman.learner, "plant change detected");
+            self.log.changes_logged = changes;
+        }
         if self.opts.trace {
             self.log.trace.push(TraceRow {
                 t,
@@ -567,6 +577,8 @@ impl ControllerLoop {
             core.model_version(),
         );
         summary.details.published = self.out.published.clone();
+        summary.changes_detected = core.changes_detected();
+        summary.change_times_s = core.change_times().to_vec();
         if let Some(stats) = self.out.finish_recording() {
             match &stats.error {
                 Some(e) => {

@@ -275,6 +275,8 @@ fn fill_status(
         s.model_spectral_radius = m.stats.spectral_radius;
     }
     s.tick_compute_us = compute_s * 1e6;
+    s.changes_detected = core.changes_detected().min(u32::MAX as u64) as u32;
+    s.change_statistic = core.change_statistic();
     s.step_status = last.step.map(|st| st as u8).unwrap_or(0);
     s.t_track = last.t_track;
     s.state_age_s = last.state_age_s.unwrap_or(f64::INFINITY);
@@ -354,7 +356,16 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
         kv("fits_rejected", core.counters.fits_rejected.to_string()),
         kv("saturated_ticks", core.counters.step_status[1].to_string()),
         kv("buffer_samples", core.buffer_len().to_string()),
+        kv("learner", format!("{:?}", core.config().koopman.learner)),
+        kv("changes_detected", core.changes_detected().to_string()),
+        kv(
+            "change_statistic",
+            format!("{:.3}", core.change_statistic()),
+        ),
     ];
+    if let Some(t) = core.change_times().last() {
+        values.push(kv("last_change_t", format!("{t:.3}")));
+    }
     if let Some(m) = core.model() {
         values.push(kv(
             "model_condition_number",

@@ -1,9 +1,10 @@
 //! In-process closed loops with a plant that changes mid-run (issue 11): the recursive
 //! learner, the batch learner and frozen learning, each with the change monitor.
 //!
-//! The plant switches at `t_change`, 20 s into tracking (as in the issue's run); the run ends
-//! 20 s later. The figures (`scenario_table`, ignored: it prints) are per tracked state sample:
-//! - `pre`: settled MSE from `settle_s` into tracking to the change;
+//! The plant switches at `t_change`, 20 s into tracking (as in the issue's run; the car, whose
+//! tracking error still decays for about 25 s, 40 s into it); the run ends 20 s later. The
+//! figures (`scenario_table`, ignored: it prints) are per tracked state sample:
+//! - `pre`: MSE over the 10 s before the change;
 //! - `detect`: first detection at or after the change, seconds after it;
 //! - `recover`: seconds after the change until the rolling 1 s MSE stays within 2x its level
 //!   before the change (its largest value over the settled pre-change stretch: a 1 s window's
@@ -65,6 +66,14 @@ impl Scenario {
         }
     }
 
+    /// Seconds of tracking before the change.
+    fn before_s(self) -> f64 {
+        match self {
+            Self::CarRadius => 40.0,
+            _ => 20.0,
+        }
+    }
+
     fn changed(self, cfg: &Config) -> Arc<dyn Plant> {
         use crate::config::PlantModel as M;
         match self {
@@ -97,13 +106,13 @@ struct Figures {
     u_in_box: bool,
 }
 
-/// Runs `cfg` with state trigger; the plant becomes `changed` (if any) 20 s into tracking and
-/// the run ends `after_s` later. Fit jobs run synchronously; `frozen`: learning frozen from
-/// the first model on.
+/// Runs `cfg` with state trigger; the plant becomes `changed` (if any) `before_s` into
+/// tracking and the run ends `after_s` later. Fit jobs run synchronously; `frozen`: learning
+/// frozen from the first model on.
 fn run_change(
     cfg: &Config,
     changed: Option<Arc<dyn Plant>>,
-    after_s: f64,
+    (before_s, after_s): (f64, f64),
     frozen: bool,
 ) -> (OnlineController, Figures) {
     let dt = cfg.controller.dt();
@@ -152,7 +161,7 @@ fn run_change(
             let first = oc.model().is_none();
             oc.finish_fit(t, out);
             if first && oc.model().is_some() {
-                t_change = t + 20.0;
+                t_change = t + before_s;
                 t_end = t_change + after_s;
                 oc.freeze_learning(frozen);
             }
@@ -162,7 +171,7 @@ fn run_change(
         k += 1;
         assert!(t < 400.0, "never tracked");
     }
-    let t0 = t_change - 20.0 + cfg.controller.settle_s;
+    let t0 = t_change - 10.0;
     let fig = figures(&oc, &trace, t0, t_change, u_in_box);
     (oc, fig)
 }
@@ -213,8 +222,8 @@ fn figures(
         .fold(0.0, |a: f64, p| a.max(p.1));
     let last_bad = rolling
         .iter()
-        .filter(|(t, v)| *t >= t_change && *v > 2.0 * level)
-        .last()
+        .rev()
+        .find(|(t, v)| *t >= t_change && *v > 2.0 * level)
         .map(|p| p.0);
     if std::env::var("KNR_TRACE").is_ok() {
         for (t, v) in rolling.iter().step_by(25).filter(|p| p.0 > t_change - 2.0) {
@@ -267,6 +276,14 @@ fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
     cfg
 }
 
+/// The rows of the table: label, learner, change monitor on, learning frozen.
+const ROWS: [(&str, LearnerKind, bool, bool); 4] = [
+    ("recursive", LearnerKind::Recursive, true, false),
+    ("batch+monitor", LearnerKind::Batch, true, false),
+    ("batch", LearnerKind::Batch, false, false),
+    ("frozen", LearnerKind::Recursive, true, true),
+];
+
 fn fmt(v: Option<f64>) -> String {
     v.map_or("never".into(), |v| format!("{v:.2}"))
 }
@@ -291,19 +308,26 @@ fn scenario_table() {
         {
             continue;
         }
-        for (label, learner, frozen) in [
-            ("recursive", LearnerKind::Recursive, false),
-            ("batch", LearnerKind::Batch, false),
-            ("frozen", LearnerKind::Recursive, true),
-        ] {
-            if std::env::var("KNR_LEARNERS").is_ok_and(|l| !l.contains(label)) {
+        for &seed in &seeds {
+            // the same window of an unchanged run: what "post" would be without the change
+            let cfg = with(sc.example(), LearnerKind::Recursive, seed);
+            let (_, f) = run_change(&cfg, None, (sc.before_s(), 20.0), false);
+            eprintln!(
+                "{sc:?} unchanged seed {seed}: pre {:.2e} post {:.2e}",
+                f.pre, f.post
+            );
+        }
+        for (label, learner, monitor, frozen) in ROWS {
+            if std::env::var("KNR_LEARNERS").is_ok_and(|l| !l.split(',').any(|x| x == label)) {
                 continue;
             }
             for &seed in &seeds {
-                let cfg = with(sc.example(), learner, seed);
-                let (oc, f) = run_change(&cfg, Some(sc.changed(&cfg)), 20.0, frozen);
+                let mut cfg = with(sc.example(), learner, seed);
+                cfg.monitor.enabled = monitor;
+                let span = (sc.before_s(), 20.0);
+                let (oc, f) = run_change(&cfg, Some(sc.changed(&cfg)), span, frozen);
                 eprintln!(
-                    "{sc:?} {label:>9} seed {seed}: pre {:.2e} detect {} recover {} post {:.2e} \
+                    "{sc:?} {label:>13} seed {seed}: pre {:.2e} detect {} recover {} post {:.2e} \
                      ({:.1}x) early {} detections {} peak {:.1} u in box {} fits {}/{}",
                     f.pre,
                     fmt(f.detect),
@@ -338,7 +362,7 @@ fn unchanged_table() {
         for learner in [LearnerKind::Recursive, LearnerKind::Batch] {
             for &seed in &seeds {
                 let cfg = with(name, learner, seed);
-                let (oc, f) = run_change(&cfg, None, 100.0, false);
+                let (oc, f) = run_change(&cfg, None, (20.0, 100.0), false);
                 eprintln!(
                     "{name} {learner:?} seed {seed}: settled {:.3e} detections {} peak {:.2} armed {} fits {}/{}",
                     oc.tracking.mse_settled().unwrap_or(f64::NAN),
@@ -349,6 +373,73 @@ fn unchanged_table() {
                     oc.counters.fits_attempted
                 );
             }
+        }
+    }
+}
+
+/// Issue 11's targets, on the recursive learner (the default), over seeds 1-4 of each
+/// scenario. Measured over seeds 1-8 (`scenario_table`): detection 0.02-0.06 s after the
+/// change, recovery 1.4-1.7 s (Van der Pol mu: never above 2x), post-change MSE 0.0-1.1x the
+/// pre-change level. The car's error swings with its reference (the unchanged plant's MSE over
+/// the post-change window is 3-5x that over the pre-change one), so its post-change MSE is held
+/// to the unchanged run's over the same window instead (measured 0.42-0.55x) and its recovery
+/// is not asserted (1.8-16 s against the pre-change level). The bounds are the issue's targets
+/// (0.5 s, 3 s, 2x), not the measured figures. Frozen learning over the same change must miss
+/// them, so that each scenario is a change the model must follow.
+#[test]
+fn the_recursive_learner_detects_and_recovers_from_each_change() {
+    for sc in Scenario::ALL {
+        for seed in 1..=4 {
+            let cfg = with(sc.example(), LearnerKind::Recursive, seed);
+            let span = (sc.before_s(), 20.0);
+            let (_, f) = run_change(&cfg, Some(sc.changed(&cfg)), span, false);
+            let (_, same) = run_change(&cfg, None, span, false);
+            let (_, frozen) = run_change(&cfg, Some(sc.changed(&cfg)), span, true);
+            let what = format!("{sc:?} seed {seed}: {f:?}");
+            assert_eq!((f.early, f.detections), (0, 1), "{what}");
+            assert!(f.detect.is_some_and(|d| d <= 0.5), "{what}");
+            assert!(f.u_in_box, "{what}");
+            if sc == Scenario::CarRadius {
+                assert!(f.post <= 2.0 * same.post, "{what} unchanged {same:?}");
+            } else {
+                assert!(f.recover.is_some_and(|r| r <= 3.0), "{what}");
+                assert!(f.post <= 2.0 * f.pre, "{what}");
+            }
+            assert!(
+                frozen.post > 2.0 * frozen.pre.max(same.post),
+                "{sc:?} seed {seed}: frozen learning recovered: {frozen:?}"
+            );
+        }
+    }
+}
+
+/// No false alarm: 120 s of tracking of each shipped example with an unchanged plant, the
+/// transient when tracking starts and hundreds of model swaps included, gives no detection,
+/// with either learner (measured over seeds 1-8: none, and the CUSUM never left 0). The
+/// recursive learner's settled MSE is no worse than the batch learner's: measured 0.19x-0.98x
+/// on Van der Pol, 0.07x-0.17x on the crane, 0.92x-1.03x on the car (whose settled MSE is its
+/// first seconds' transient); the bound allows 1.1x.
+#[test]
+fn no_false_alarm_on_unchanged_plants_and_no_worse_than_batch() {
+    for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        for seed in 1..=2 {
+            let mut settled = [0.0; 2];
+            for (i, learner) in [LearnerKind::Recursive, LearnerKind::Batch]
+                .into_iter()
+                .enumerate()
+            {
+                let cfg = with(name, learner, seed);
+                let (oc, f) = run_change(&cfg, None, (20.0, 100.0), false);
+                assert!(oc.monitor_armed(), "{name} {learner:?}: never armed");
+                assert_eq!(f.detections, 0, "{name} {learner:?} seed {seed}: {f:?}");
+                settled[i] = oc.tracking.mse_settled().unwrap();
+            }
+            assert!(
+                settled[0] <= 1.1 * settled[1],
+                "{name} seed {seed}: recursive {:.3e} batch {:.3e}",
+                settled[0],
+                settled[1]
+            );
         }
     }
 }
