@@ -1,5 +1,7 @@
 //! Benchmarks of the numeric core on the paper's examples: one KNR tick, one model-based NR
-//! tick, an EDMD fit on 2000 snapshots, and whole paper runs (identification included).
+//! tick, an EDMD fit on 2000 snapshots, one update of the recursive learner beside the batch
+//! refit of the same 2000-pair window (and the rebuild's solve), and whole paper runs
+//! (identification included).
 //!
 //! Run: `cargo bench --bench core`. Figures go to BENCHMARKS.md as measured.
 
@@ -69,6 +71,57 @@ fn edmd(c: &mut Criterion) {
     }
 }
 
+/// One sample of the recursive learner (two lifts, rank-one updates), for each shipped basis,
+/// beside the batch refit of the same window (2000 pairs, 20 s at 100 Hz) and the solve a
+/// rebuild does off the tick.
+fn recursive(c: &mut Criterion) {
+    use knr::online::recursive::{Rls, RlsSettings};
+    for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
+        let cfg = example(name);
+        let plant = cfg.plant.build();
+        let data = sim::collect_trials(&cfg, &*plant, &mut sim::run_rng(1, 0));
+        let basis =
+            Basis::new(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs).expect("basis");
+        let settings = FitSettings {
+            ridge: cfg.koopman.ridge,
+        };
+        let (states, inputs) = (&cfg.plant.states, &cfg.plant.inputs);
+        let model = koopman::fit(&basis, &data, 0.01, states, inputs, &settings).expect("fit");
+        let rls_settings = RlsSettings {
+            memory_s: cfg.koopman.rls_memory_s,
+            trace_max: cfg.koopman.rls_trace_max,
+            dt: cfg.controller.dt(),
+        };
+        let mut rls = Rls::new(
+            basis.clone(),
+            &model,
+            &data,
+            cfg.koopman.ridge,
+            rls_settings,
+        )
+        .expect("rls");
+        let pairs: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = data
+            .pairs()
+            .map(|(x, u, xn)| (x.to_vec(), u.to_vec(), xn.to_vec()))
+            .collect();
+        let label = format!("{name} N={}", basis.dim());
+        let mut k = 0;
+        c.bench_function(&format!("recursive_update/{label}"), |b| {
+            b.iter(|| {
+                let (x, u, xn) = &pairs[k % pairs.len()];
+                k += 1;
+                black_box(rls.update(black_box(x), black_box(u), black_box(xn)))
+            })
+        });
+        c.bench_function(&format!("window_refit_2000/{label}"), |b| {
+            b.iter(|| koopman::fit(&basis, black_box(&data), 0.01, states, inputs, &settings))
+        });
+        c.bench_function(&format!("recursive_solve/{label}"), |b| {
+            b.iter(|| black_box(rls.estimate().solve()))
+        });
+    }
+}
+
 fn paper_runs(c: &mut Criterion) {
     let mut g = c.benchmark_group("paper_run");
     g.sample_size(20);
@@ -87,5 +140,5 @@ fn paper_runs(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, ticks, edmd, paper_runs);
+criterion_group!(benches, ticks, edmd, recursive, paper_runs);
 criterion_main!(benches);

@@ -154,6 +154,56 @@ fn online_controller_ticks_do_not_allocate() {
     assert_eq!(total, 0, "allocations in 300 online ticks");
 }
 
+/// The recursive learner (sample-by-sample update inside the tick) and the change monitor,
+/// across a detection and its reaction (the covariance inflation happens in the tick): the
+/// input gain of the plant drops to 0.4 ten seconds into tracking. Rebuild jobs run between
+/// ticks, as the node's worker does; they are not counted.
+#[test]
+fn recursive_learner_and_monitor_ticks_do_not_allocate() {
+    use knr::config::{Config, LearnerKind};
+    use knr::online::{run_fit_job, OnlineController, Phase};
+    use knr::plant::Rk4;
+    let path = format!("{}/config/van_der_pol.yaml", env!("CARGO_MANIFEST_DIR"));
+    let mut cfg = Config::load(std::path::Path::new(&path)).expect("config");
+    cfg.koopman.explore_s = 10.0;
+    cfg.koopman.learner = LearnerKind::Recursive;
+    let plant = cfg.plant.build();
+    let mut oc = OnlineController::new(&cfg, None).unwrap();
+    let mut x = cfg.plant.initial_state.clone();
+    let mut rk = Rk4::new(2);
+    let dt = cfg.controller.dt();
+    let (mut u, mut gain) = ([0.0], 1.0);
+    let (mut k, mut track_ticks, mut total) = (0usize, 0usize, 0usize);
+    while track_ticks < 2000 {
+        let t = k as f64 * dt;
+        let before = allocs();
+        oc.on_state(t, &x).unwrap();
+        let r = oc.tick(t);
+        u[0] = r.u[0];
+        let n = allocs() - before;
+        if oc.phase() == Phase::Track {
+            total += n;
+            track_ticks += 1;
+            if track_ticks == 1000 {
+                gain = 0.4;
+            }
+        }
+        if let Some(job) = oc.take_fit_job(t) {
+            let out = run_fit_job(job);
+            oc.finish_fit(t, out);
+        }
+        rk.advance(plant.as_ref(), &mut x, &[gain * u[0]], dt, 4);
+        k += 1;
+        assert!(k < 5000, "never reached track");
+    }
+    assert_eq!(oc.changes_detected(), 1, "the change was not detected");
+    assert!(oc.counters.recursive_updates > 1900, "{:?}", oc.counters);
+    assert_eq!(
+        total, 0,
+        "allocations in 2000 ticks with the recursive learner"
+    );
+}
+
 #[test]
 fn recording_a_message_does_not_allocate_once_warm() {
     use knr::record::{ChannelId, ChannelSpec, MsgType, QosDesc, Recorder, RecorderOptions};
@@ -202,7 +252,7 @@ fn recording_a_message_does_not_allocate_once_warm() {
         message: "tracking".into(),
         ..Default::default()
     };
-    // as large as the controller's (17 key/values), more than a small buffer holds
+    // as large as the controller's (22 key/values at most), more than a small buffer holds
     let diagnostics = DiagnosticArray {
         header: Default::default(),
         status: vec![DiagnosticStatus {
@@ -210,7 +260,7 @@ fn recording_a_message_does_not_allocate_once_warm() {
             name: "knr: /knr/controller".into(),
             message: "tracking".into(),
             hardware_id: "/knr/controller".into(),
-            values: (0..17)
+            values: (0..22)
                 .map(|i| KeyValue {
                     key: format!("diagnostic_key_number_{i}"),
                     value: format!("{:.6e}", i as f64 * 1.2345),

@@ -192,7 +192,7 @@ pub static PARAMS: &[ParamDef] = &[
     def("koopman.window_s", Kind::Float, Fallback::Float(20.0), "s", Range::Positive, false,
         "rolling data window of the online refits"),
     def("koopman.refit_period_s", Kind::Float, Fallback::Float(1.0), "s", Range::Positive, true,
-        "re-identification period"),
+        "batch learner: re-identification period"),
     def("koopman.explore_mode", Kind::Choice(variants::<ExploreMode>), Fallback::Text("free"),
         "", Range::Any, false,
         "exploration: free (random steps from anywhere) or trials (the paper's protocol)"),
