@@ -147,13 +147,16 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         };
         eprintln!(
             "{stem}: tracking_mse_settled {settled:.3e} (bound {bound:.3e}); tracking_mse {:.3e}; \
-             state_age_us p50 {} p99 {}; period_jitter_us p99 {}; identifications {}; missed {}",
+             state_age_us p50 {} p99 {}; period_jitter_us p99 {}; identifications {}; missed {}; \
+             changes detected {} at {}",
             f(&s, "tracking_mse"),
             s["state_age_us"]["p50"],
             s["state_age_us"]["p99"],
             s["period_jitter_us"]["p99"],
             s["identifications"],
             s["missed_ticks"],
+            s["changes_detected"],
+            s["change_times_s"],
         );
         let need = need(c.example);
         let track_s = f(&s["details"], "track_s");
@@ -163,6 +166,10 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         assert!(s["identifications"]["accepted"].as_u64().unwrap() >= 1);
         if settled.is_nan() || settled > bound {
             failures.push(format!("{stem}: {settled:.3e} > {bound:.3e}"));
+        }
+        // the plant does not change: the change monitor must stay quiet (issue 11)
+        if s["changes_detected"] != 0 {
+            failures.push(format!("{stem}: false alarm(s) at {}", s["change_times_s"]));
         }
         ages.insert((c.example, c.trigger), f(&s["state_age_us"], "p50"));
     }

@@ -1,14 +1,23 @@
 //! The learner: fit jobs, their health gates, and the slot of the model in use.
 //!
-//! Fits run off the control path. The loop asks for a job when a refit is due
-//! ([`Learner::take_job`], a plain copy of the rolling window into a reused snapshot), a worker
-//! runs [`run_fit_job`], and the outcome comes back through [`Learner::finish`], which decides
-//! whether the new model replaces the current one. The tick never waits for a fit.
+//! Fits run off the control path. The loop asks for a job when one is due
+//! ([`Learner::take_job`]: a plain copy of the rolling window into a reused snapshot, and with
+//! the recursive learner a copy of its estimate), a worker runs [`run_fit_job`], and the
+//! outcome comes back through [`Learner::finish`], which decides whether the new model replaces
+//! the current one. The tick never waits for a fit.
 //!
-//! Gates, in order: the fit succeeds; A, B are finite; the Gram condition number is at most
-//! `gate_max_condition`; the horizon maps and predictor build; and, when there is a current
-//! model and held-out data, the new model's multi-step (one horizon) error on the newest
-//! `validation_s` of the window is at most `gate_margin` times the current model's.
+//! Two learners (`koopman.learner`): `batch` refits EDMD over the exploration data (the anchor)
+//! and the window every `refit_period_s`; `recursive` ([`super::recursive`]) is updated sample
+//! by sample in the tick, starts from the first batch model, and is rebuilt into the model in
+//! use every `rls_rebuild_s`. A detected change ([`Learner::on_change`]) inflates the
+//! recursive estimate's covariance, or makes the batch refits drop the anchor and train on
+//! post-change data only; either's gates then validate on post-change data only.
+//!
+//! Gates, in order: the fit succeeds (or the estimate solves); A, B are finite; the condition
+//! number is at most `gate_max_condition`; the horizon maps and predictor build; and, when
+//! there is a current model and held-out data, the new model's multi-step (one horizon) error
+//! on the newest `validation_s` of the window is at most `gate_margin` (`rls_gate_margin` for a
+//! rebuild) times the current model's.
 
 use super::pairing::RollingBuffer;
 use super::recursive::{model_from_snapshot, Rls, RlsSettings, RlsSnapshot};
@@ -239,10 +248,13 @@ pub fn run_fit_job(mut job: FitJob) -> FitOutcome {
         } => (Some(window), Some(estimate)),
         FitData::Prepared { .. } => (None, None),
     };
-    if first && out.verdict == Verdict::Accepted {
-        if job.learner == LearnerKind::Recursive {
-            out.rls = start_rls(&job, &out, &train);
-        }
+    let accepted = out.verdict == Verdict::Accepted;
+    // the recursive learner hands out window jobs only until its estimate exists: the first
+    // model, or the first refit after a model loaded from a file
+    if accepted && window.is_some() && estimate.is_none() && job.learner == LearnerKind::Recursive {
+        out.rls = start_rls(&job, &out, &train);
+    }
+    if first && accepted {
         out.first_data = Some(Arc::new(train));
     }
     out.window = window;

@@ -17,9 +17,12 @@
 //!   [`OnlineController::take_reset_request`] in trials mode).
 //! - When exploration is over, a first fit job is handed out; excitation goes on until its
 //!   model comes back ([`OnlineController::finish_fit`]), so the tick never waits.
-//! - **Track**: Newton-Raphson on the Koopman predictor. Every `refit_period_s` a new fit job is
-//!   handed out over the rolling window; its model replaces the current one only if it passes
-//!   the health gates ([`run_fit_job`]).
+//! - **Track**: Newton-Raphson on the Koopman predictor. The learner re-identifies: the
+//!   recursive one ([`recursive`], default) takes every closed pair inside the tick and is
+//!   rebuilt into a model every `rls_rebuild_s`; the batch one refits over the rolling window
+//!   every `refit_period_s`. A new model replaces the current one only if it passes the health
+//!   gates ([`run_fit_job`]). The change monitor ([`monitor`]) watches the one-step residual of
+//!   the model in use and makes the learner react to a detected change.
 //! - **Safe**: the state is older than `state_timeout_s` (or there is none yet): the safe
 //!   command is published and the reason is reported; the previous phase resumes when a fresh
 //!   state arrives.
@@ -584,11 +587,19 @@ impl OnlineController {
                 u,
                 x_next: xn,
                 t_next: t,
+                t: t_prev,
             }) = buffer.recent_pair(back)
             else {
                 continue;
             };
-            if let Some(r) = a.residual.compute(&model, x, u, xn) {
+            // the model predicts one step of dt: a pair whose spacing is off by more than a
+            // tenth of it (a late state over DDS) is learned from, but not judged
+            let regular = ((t - t_prev) / self.cfg.controller.dt() - 1.0).abs() <= 0.1;
+            let residual = match regular {
+                true => a.residual.compute(&model, x, u, xn),
+                false => None,
+            };
+            if let Some(r) = residual {
                 if a.monitor.on_residual(t, r) {
                     self.counters.changes_detected += 1;
                     if a.change_times.len() < MAX_CHANGE_TIMES {
@@ -709,7 +720,8 @@ impl OnlineController {
 
     /// Apply changed runtime settings (the `ros2 param set` ones: alpha, damping, input box,
     /// timeout, safe command, status decimation, delay compensation, refit period, ridge,
-    /// gates); they take effect at the next tick. Structural settings must not differ from the
+    /// gates, the recursive learner's and the change monitor's); they take effect at the next
+    /// tick. Structural settings must not differ from the
     /// running ones (the parameter layer refuses them).
     pub fn update_settings(&mut self, cfg: &Config) -> Result<(), String> {
         let s = NrSettings::from_config(&cfg.controller);

@@ -9,7 +9,9 @@
 //! The logarithm makes it robust in the way a plant change needs: a change multiplies the
 //! residual for as long as it lasts, so `ln s` stays above `drift` sample after sample, while
 //! a single outlier (a state sample that arrives late, a kick in the reference) adds only its
-//! logarithm once. `drift` is the log of the mean-square ratio that counts as "changed" (2.3:
+//! logarithm once, and at most a fifth of the threshold: a detection takes five suspicious
+//! samples in a row at least (0.05 s at 100 Hz). Pairs whose spacing is off by more than a
+//! tenth of `dt` (a late state over DDS) are not judged at all. `drift` is the log of the mean-square ratio that counts as "changed" (2.3:
 //! a residual about 3x its baseline RMS), `threshold` how much evidence it takes.
 //!
 //! It does not run before tracking has settled (`controller.settle_s`, the transient of the
@@ -227,7 +229,10 @@ impl ChangeMonitor {
             .sum::<f64>()
             / n;
         let ln = s.max(1e-300).ln();
-        self.cusum = (self.cusum + ln - self.settings.drift).max(0.0);
+        // one sample adds at most a fifth of the threshold: a detection takes at least five
+        // suspicious samples in a row, never one outlier or two
+        let step = (ln - self.settings.drift).min(0.2 * self.settings.threshold);
+        self.cusum = (self.cusum + step).max(0.0);
         self.peak = self.peak.max(self.cusum);
         if ln < self.settings.drift {
             // an unsuspicious sample keeps the baseline current (memory warmup_s), so a slow
@@ -286,8 +291,10 @@ mod tests {
             assert!(!step(&mut m, 1e-3));
         }
         assert!(m.armed());
-        // one spike of 1000x: ln(1e6) = 13.8 < 20
-        assert!(!step(&mut m, 1.0));
+        // spikes of 1000x: one adds at most 4 (a fifth of 20), four in a row 16 < 20
+        for _ in 0..4 {
+            assert!(!step(&mut m, 1.0));
+        }
         for _ in 0..500 {
             assert!(!step(&mut m, 1e-3));
         }

@@ -74,6 +74,8 @@ pub struct Pair<'a> {
     pub x_next: &'a [f64],
     /// The next state's sample time.
     pub t_next: f64,
+    /// The state's sample time.
+    pub t: f64,
 }
 
 /// Fixed-capacity ring of samples `(t, x, u)`; never grows after construction.
@@ -201,6 +203,7 @@ impl RollingBuffer {
             u: &self.u[p * m..(p + 1) * m],
             x_next: &self.x[i * n..(i + 1) * n],
             t_next: self.t[i],
+            t: self.t[p],
         })
     }
 

@@ -11,10 +11,12 @@
 //!   tick keeps `R = sum lambda^k w w'` and `H = sum lambda^k z' w'` (rank-one updates), and
 //!   the rebuild off the tick solves `Theta = H R^-1` exactly as the batch fit solves its
 //!   normal equations (unit-RMS scaling, symmetric eigen-decomposition). In exact arithmetic
-//!   this is the covariance-form RLS estimate (`P = R^-1`); the covariance form, tried first,
-//!   lost accuracy on closed-loop data, whose regressors are nearly collinear (Van der Pol
-//!   after an input-gain drop: settled MSE 4x the pre-change level against 0.1x for a batch
-//!   refit of the same samples), so the form that never subtracts is used.
+//!   this is the covariance-form RLS estimate (`P = R^-1`). The information form is used
+//!   because its update never subtracts (`R` stays symmetric positive definite by
+//!   construction, however collinear the closed-loop regressors), the floor below is a plain
+//!   addition in it, and the rebuild reuses the batch fit's solve. The covariance form, tried
+//!   first, measured alike in the one scenario compared (Van der Pol, input gain 1 -> 0.4,
+//!   before the reaction to a detection existed: 5.5e-6 and 5.7e-6 after the change).
 //! - **Coordinates.** The regressors are scaled to unit RMS over the first model's training
 //!   data (fixed then), so the crane's trolley position and `cos(theta)` weigh alike and the
 //!   bound below is dimensionless.
@@ -473,7 +475,7 @@ mod tests {
         let mut rls = Rls::new(basis, &model, &d, 1e-8, s).unwrap();
         let (theta0, _, _) = rls.estimate().solve().unwrap();
         rls.set_reference(&theta0);
-        // the same pair over and over (50 memories): one direction excited; P = R^-1 stays
+        // the same pair over and over (100 memories): one direction excited; P = R^-1 stays
         // bounded by the floor (trace <= 0.1) and the unexcited directions stay at the
         // reference
         for _ in 0..5000 {

@@ -443,3 +443,32 @@ fn no_false_alarm_on_unchanged_plants_and_no_worse_than_batch() {
         }
     }
 }
+
+/// A model loaded from a file (warm start) has no exploration data: the recursive learner
+/// starts from the first window refit instead, and then learns sample by sample.
+#[test]
+fn a_warm_started_recursive_learner_starts_from_the_first_refit() {
+    let cfg = with("van_der_pol", LearnerKind::Recursive, 1);
+    let plant = cfg.plant.build();
+    let model = crate::sim::identify(&cfg, &*plant, &mut crate::sim::run_rng(1, 0)).unwrap();
+    let mut oc = OnlineController::new(&cfg, Some(model)).unwrap();
+    let (dt, mut x, mut rk) = (
+        cfg.controller.dt(),
+        cfg.plant.initial_state.clone(),
+        Rk4::new(2),
+    );
+    for k in 0..1500 {
+        let t = k as f64 * dt;
+        oc.on_state(t, &x).unwrap();
+        let u = oc.tick(t).u.clone();
+        if let Some(job) = oc.take_fit_job(t) {
+            let out = run_fit_job(job);
+            oc.finish_fit(t, out);
+        }
+        rk.advance(plant.as_ref(), &mut x, &u, dt, cfg.plant.substeps);
+    }
+    assert_eq!(oc.phase(), Phase::Track);
+    assert!(oc.counters.recursive_updates > 1000, "{:?}", oc.counters);
+    // the first refit at 1 s, then rebuilds every 0.25 s
+    assert!(oc.counters.fits_attempted > 40, "{:?}", oc.counters);
+}
