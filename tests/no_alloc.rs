@@ -167,6 +167,7 @@ fn recursive_learner_and_monitor_ticks_do_not_allocate() {
     let mut cfg = Config::load(std::path::Path::new(&path)).expect("config");
     cfg.koopman.explore_s = 10.0;
     cfg.koopman.learner = LearnerKind::Recursive;
+    cfg.monitor.enabled = true;
     let plant = cfg.plant.build();
     let mut oc = OnlineController::new(&cfg, None).unwrap();
     let mut x = cfg.plant.initial_state.clone();

@@ -247,7 +247,7 @@ pub static PARAMS: &[ParamDef] = &[
     def("sim.seed", Kind::Int, Fallback::Int(1), "", Range::NonNegative, false,
         "offline base seed (`knr sim`)"),
     // ---- monitor
-    def("monitor.enabled", Kind::Bool, Fallback::Bool(true), "", Range::Any, true,
+    def("monitor.enabled", Kind::Bool, Fallback::Bool(false), "", Range::Any, true,
         "change monitor: CUSUM on the normalised one-step residual of the model in use"),
     def("monitor.threshold", Kind::Float, Fallback::Float(20.0), "", Range::Positive, true,
         "change monitor: alarm level of the CUSUM of ln(residual / baseline mean square)"),

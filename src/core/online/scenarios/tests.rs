@@ -254,6 +254,9 @@ fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
     let mut cfg = config(name);
     cfg.koopman.learner = learner;
     cfg.koopman.seed = seed;
+    // these runs are about the change monitor: on (the shipped default is off, see
+    // ARCHITECTURE.md "Change monitor")
+    cfg.monitor.enabled = true;
     // exploration of settings (the ignored tables): KNR_SET="key=value,..."
     if let Ok(edits) = std::env::var("KNR_SET") {
         for kv in edits.split(',').filter(|s| !s.is_empty()) {
