@@ -381,8 +381,8 @@ fn unchanged_table() {
 }
 
 /// Issue 11's targets, on the recursive learner (the default), over seeds 1-4 of each
-/// scenario. Measured over seeds 1-8 (`scenario_table`): detection 0.02-0.06 s after the
-/// change, recovery 1.4-1.7 s (Van der Pol mu: never above 2x), post-change MSE 0.0-1.1x the
+/// scenario. Measured over seeds 1-8 (`scenario_table`): detection 0.06 s after the change
+/// (the CUSUM needs five samples), recovery 1.4-1.7 s (Van der Pol mu: never above 2x), post-change MSE 0.0-1.1x the
 /// pre-change level. The car's error swings with its reference (the unchanged plant's MSE over
 /// the post-change window is 3-5x that over the pre-change one), so its post-change MSE is held
 /// to the unchanged run's over the same window instead (measured 0.42-0.55x) and its recovery
