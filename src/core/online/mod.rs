@@ -20,9 +20,12 @@
 //!   [`OnlineController::take_reset_request`] in trials mode).
 //! - When exploration is over, a first fit job is handed out; excitation goes on until its
 //!   model comes back ([`OnlineController::finish_fit`]), so the tick never waits.
-//! - **Track**: Newton-Raphson on the Koopman predictor. Every `refit_period_s` a new fit job is
-//!   handed out over the rolling window; its model replaces the current one only if it passes
-//!   the health gates ([`run_fit_job`]).
+//! - **Track**: Newton-Raphson on the Koopman predictor. The learner re-identifies: the
+//!   recursive one ([`recursive`], default) takes every closed pair inside the tick and is
+//!   rebuilt into a model every `rls_rebuild_s`; the batch one refits over the rolling window
+//!   every `refit_period_s`. A new model replaces the current one only if it passes the health
+//!   gates ([`run_fit_job`]). The change monitor ([`monitor`]) watches the one-step residual of
+//!   the model in use and makes the learner react to a detected change.
 //! - **Safe**: the state is older than `state_timeout_s` (or there is none yet): the safe
 //!   command is published and the reason is reported; the previous phase resumes when a fresh
 //!   state arrives.
@@ -33,7 +36,9 @@
 mod explorer;
 pub mod filter;
 pub mod learner;
+pub mod monitor;
 pub mod pairing;
+pub mod recursive;
 mod tracker;
 
 pub use learner::{run_fit_job, FitData, FitJob, FitOutcome, GateSettings, Verdict};
@@ -46,6 +51,7 @@ use crate::newton::{InputBox, KoopmanPredictor, NrSettings, StepStatus};
 use explorer::{Explorer, Seen};
 use filter::{FilterStats, Noise};
 use learner::Learner;
+use monitor::{ChangeMonitor, MonitorSettings, Residual};
 use pairing::DataPairing;
 use std::sync::Arc;
 use tracker::{TrackInput, Tracker};
@@ -124,6 +130,10 @@ pub struct Counters {
     pub step_status: [u64; 4],
     /// Reset requests sent (trials mode).
     pub resets: u64,
+    /// Plant changes the monitor detected.
+    pub changes_detected: u64,
+    /// Snapshot pairs the recursive learner took.
+    pub recursive_updates: u64,
 }
 
 /// Tracking error statistics (over states used in track, one sample per state).
@@ -279,7 +289,22 @@ pub struct OnlineController {
     pub tracking: TrackingStats,
     /// Tracking error of the plant's noise-free state (`true_state`; evaluation only).
     pub true_tracking: TrackingStats,
+    adapt: Adaptation,
 }
+
+/// The per-sample side of learning: the change monitor, its residual scratch, the detection
+/// times, and the cursor of the pairs the recursive learner and the monitor have seen.
+struct Adaptation {
+    monitor: ChangeMonitor,
+    residual: Residual,
+    /// `RollingBuffer::pushes` when last looked at.
+    seen: u64,
+    /// Detection times (the first [`MAX_CHANGE_TIMES`]; preallocated).
+    change_times: Vec<f64>,
+}
+
+/// Detection times kept (the count goes on).
+pub const MAX_CHANGE_TIMES: usize = 64;
 
 impl OnlineController {
     /// Build from a validated config; with `model`, start in track (the first state begins it).
@@ -320,6 +345,12 @@ impl OnlineController {
             counters: Counters::default(),
             tracking: TrackingStats::default(),
             true_tracking: TrackingStats::default(),
+            adapt: Adaptation {
+                monitor: ChangeMonitor::new(n, MonitorSettings::from_config(cfg)),
+                residual: Residual::new(cfg),
+                seen: 0,
+                change_times: Vec::with_capacity(MAX_CHANGE_TIMES),
+            },
         };
         if let Some(model) = model {
             me.warm_start(model)?;
@@ -509,6 +540,7 @@ impl OnlineController {
             }
             _ => self.safe_tick(age.is_none()),
         }
+        self.learn();
         self.state.used_seq = self.state.seq;
         self.finish_tick(now)
     }
@@ -599,7 +631,57 @@ impl OnlineController {
         }
     }
 
+    /// The pairs closed since the last tick: the change monitor sees the residual of the model
+    /// in use, then the recursive learner (if any, and not frozen) takes the pair. Never
+    /// allocates.
+    fn learn(&mut self) {
+        let buffer = self.pairing.buffer();
+        let new = buffer.pushes() - self.adapt.seen;
+        self.adapt.seen = buffer.pushes();
+        let Some(model) = self.learner.model.clone() else {
+            return;
+        };
+        let a = &mut self.adapt;
+        for back in (0..(new as usize).min(buffer.len())).rev() {
+            let Some(pairing::Pair {
+                x,
+                u,
+                x_next: xn,
+                t_next: t,
+                t: t_prev,
+            }) = buffer.recent_pair(back)
+            else {
+                continue;
+            };
+            // the model predicts one step of dt: a pair whose spacing is off by more than a
+            // tenth of it (a late state over DDS) is learned from, but not judged
+            let regular = ((t - t_prev) / self.cfg.controller.dt() - 1.0).abs() <= 0.1;
+            let residual = match regular {
+                true => a.residual.compute(&model, x, u, xn),
+                false => None,
+            };
+            if let Some(r) = residual {
+                if a.monitor.on_residual(t, r) {
+                    self.counters.changes_detected += 1;
+                    if a.change_times.len() < MAX_CHANGE_TIMES {
+                        a.change_times.push(t);
+                    }
+                    if !self.learner.frozen {
+                        self.learner.on_change(&self.cfg, t);
+                    }
+                }
+            }
+            if let (Some(rls), false) = (self.learner.rls.as_mut(), self.learner.frozen) {
+                if rls.update(x, u, xn) {
+                    self.counters.recursive_updates += 1;
+                }
+            }
+        }
+        self.learner.tick(&self.cfg);
+    }
+
     fn begin_track(&mut self, now: f64) {
+        self.adapt.monitor.start(now);
         self.learner.schedule(now + self.cfg.koopman.refit_period_s);
         self.tracking = TrackingStats::default();
         self.true_tracking = TrackingStats::default();
@@ -710,7 +792,8 @@ impl OnlineController {
 
     /// Apply changed runtime settings (the `ros2 param set` ones: alpha, damping, input box,
     /// timeout, safe command, status decimation, delay compensation, state filter and its
-    /// noise levels, refit period, ridge, gates); they take effect at the next tick. Structural settings must not differ from the
+    /// noise levels, refit period, ridge, gates, the recursive learner's and the change
+    /// monitor's); they take effect at the next tick. Structural settings must not differ from the
     /// running ones (the parameter layer refuses them).
     pub fn update_settings(&mut self, cfg: &Config) -> Result<(), String> {
         let s = NrSettings::from_config(&cfg.controller);
@@ -722,6 +805,9 @@ impl OnlineController {
         }
         self.cmd.set_box(s.input_box.clone());
         self.tracker.set_settings(s);
+        self.adapt
+            .monitor
+            .set_settings(MonitorSettings::from_config(cfg));
         self.cfg = cfg.clone();
         Ok(())
     }
@@ -742,6 +828,7 @@ impl OnlineController {
     /// in flight is ignored when it returns.
     pub fn reset_model(&mut self, now: f64) {
         self.learner.reset();
+        self.adapt.monitor.stop();
         self.tracker.reset();
         self.filter.reset();
         self.pairing.buffer_mut().trim_before(f64::INFINITY);
@@ -756,6 +843,32 @@ impl OnlineController {
         self.pairing.start();
     }
 
+    /// Plant changes the monitor detected so far.
+    pub fn changes_detected(&self) -> u64 {
+        self.counters.changes_detected
+    }
+
+    /// The change monitor's CUSUM statistic (0 until it has a baseline; the alarm level is
+    /// `monitor.threshold`).
+    pub fn change_statistic(&self) -> f64 {
+        self.adapt.monitor.statistic()
+    }
+
+    /// The largest CUSUM statistic since the monitor was first armed.
+    pub fn change_statistic_peak(&self) -> f64 {
+        self.adapt.monitor.peak
+    }
+
+    /// Whether the change monitor watches (its baseline is learned).
+    pub fn monitor_armed(&self) -> bool {
+        self.adapt.monitor.armed()
+    }
+
+    /// Sample times of the detected changes (the first [`MAX_CHANGE_TIMES`]).
+    pub fn change_times(&self) -> &[f64] {
+        &self.adapt.change_times
+    }
+
     /// What the last tick produced.
     pub fn last_report(&self) -> &TickReport {
         &self.report
@@ -767,5 +880,10 @@ impl OnlineController {
     }
 }
 
+/// Closed loops with a plant that changes mid-run (a `tests.rs`, as the purity scan expects
+/// of test-only code that prints).
+#[cfg(test)]
+#[path = "scenarios/tests.rs"]
+mod scenarios;
 #[cfg(test)]
 mod tests;
