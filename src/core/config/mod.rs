@@ -412,6 +412,8 @@ pub struct MonitorConfig {
     pub react_s: f64,
     /// On a detection the recursive learner's covariance is multiplied by this.
     pub inflation: f64,
+    /// How far the plant's input switch may be off the pairing's estimate (fraction of dt).
+    pub switch_uncertainty: f64,
 }
 
 /// Offline simulation settings (defaults, ranges and units: the table in [`table`]).

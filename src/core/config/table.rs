@@ -263,7 +263,7 @@ pub static PARAMS: &[ParamDef] = &[
     def("sim.seed", Kind::Int, Fallback::Int(1), "", Range::NonNegative, false,
         "offline base seed (`knr sim`)"),
     // ---- monitor
-    def("monitor.enabled", Kind::Bool, Fallback::Bool(false), "", Range::Any, true,
+    def("monitor.enabled", Kind::Bool, Fallback::Bool(true), "", Range::Any, true,
         "change monitor: CUSUM on the normalised one-step residual of the model in use"),
     def("monitor.threshold", Kind::Float, Fallback::Float(20.0), "", Range::Positive, true,
         "change monitor: alarm level of the CUSUM of ln(residual / baseline mean square)"),
@@ -275,6 +275,9 @@ pub static PARAMS: &[ParamDef] = &[
         "change monitor: after a detection, the batch refit on post-change data waits this long"),
     def("monitor.inflation", Kind::Float, Fallback::Float(1e6), "", Range::Positive, true,
         "change monitor: on a detection the recursive learner's covariance is multiplied by this"),
+    def("monitor.switch_uncertainty", Kind::Float, Fallback::Float(0.5), "dt", Range::NonNegative,
+        true, "change monitor: how far (a fraction of dt) the plant's input switch may be off the \
+        pairing's estimate; the residual this explains is not evidence of a change"),
     // ---- qos (one set per topic: see `qos_topics`)
     def("qos.<topic>.reliability", Kind::Choice(variants::<Reliability>),
         Fallback::Unset("the topic's built-in QoS"), "", Range::Any, false,

@@ -656,12 +656,15 @@ impl OnlineController {
             // the model predicts one step of dt: a pair whose spacing is off by more than a
             // tenth of it (a late state over DDS) is learned from, but not judged
             let regular = ((t - t_prev) / self.cfg.controller.dt() - 1.0).abs() <= 0.1;
+            // the input the plant held before (none at a segment start: no switch to judge)
+            let u_prev = buffer.recent_pair(back + 1).map_or(u, |p| p.u);
+            let switch = self.cfg.monitor.switch_uncertainty;
             let residual = match regular {
-                true => a.residual.compute(&model, x, u, xn),
+                true => a.residual.compute(&model, (x, u, xn), u_prev, switch),
                 false => None,
             };
-            if let Some(r) = residual {
-                if a.monitor.on_residual(t, r) {
+            if let Some((r, timing2)) = residual {
+                if a.monitor.on_residual(t, r, timing2) {
                     self.counters.changes_detected += 1;
                     if a.change_times.len() < MAX_CHANGE_TIMES {
                         a.change_times.push(t);

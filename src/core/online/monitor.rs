@@ -14,6 +14,16 @@
 //! tenth of `dt` (a late state over DDS) are not judged at all. `drift` is the log of the mean-square ratio that counts as "changed" (2.3:
 //! a residual about 3x its baseline RMS), `threshold` how much evidence it takes.
 //!
+//! Over DDS the plant switches its input when a command arrives, which the pairing can only
+//! estimate (tick time plus the measured latency): an input switch off by a fraction `f` of
+//! `dt` leaves the pair's input average off by `f (u - u_prev)` and the residual by `B` times
+//! that. On a noise-free plant that is the largest residual there is, far above the model's
+//! own error the baseline learns, and it comes in bursts whenever the command's arrival drifts
+//! across the plant's sampling instant (measured: CUSUM rises of 0.2-0.3 s on the crane and
+//! the car, false alarms at a residual 4x-17x the baseline RMS). So each state's baseline is
+//! widened by that term, with `f = monitor.switch_uncertainty` (0.5: anywhere in the period);
+//! a plant change shows in `B u` and in the drift term, not only in `B (u - u_prev)`.
+//!
 //! It does not run before tracking has settled (`controller.settle_s`, the transient of the
 //! first model), and after a detection it waits for the learner's reaction (`react_s`), then
 //! settles and learns a new baseline, so one change is reported once. A model swap does not
@@ -37,6 +47,8 @@ pub struct MonitorSettings {
     pub settle_s: f64,
     /// How long the learner's reaction lasts after a detection (s).
     pub react_s: f64,
+    /// How far the plant's input switch may be off the pairing's estimate (fraction of dt).
+    pub switch_uncertainty: f64,
 }
 
 impl MonitorSettings {
@@ -50,6 +62,7 @@ impl MonitorSettings {
             warmup_s: m.warmup_s,
             settle_s: cfg.controller.settle_s,
             react_s: m.react_s,
+            switch_uncertainty: m.switch_uncertainty,
         }
     }
 }
@@ -62,6 +75,9 @@ pub(super) struct Residual {
     xu: Vec<f64>,
     z: Vec<f64>,
     r: Vec<f64>,
+    /// Per state, the square of the residual an input switch off by `switch_uncertainty` dt
+    /// would cause.
+    timing2: Vec<f64>,
 }
 
 impl Residual {
@@ -75,22 +91,27 @@ impl Residual {
             xu: vec![0.0; n + m],
             z: vec![0.0; basis.as_ref().map_or(n, Basis::dim)],
             r: vec![0.0; n],
+            timing2: vec![0.0; n],
             basis,
         }
     }
 
-    /// The residual of `model` on the pair `x, u -> xn` (None if the model does not fit the
-    /// basis).
+    /// The residual of `model` on the pair `x, u -> xn`, and the squared residual per state
+    /// that the input switch alone could explain: the plant switched from `u_prev` to `u`
+    /// within `switch` dt of when the pairing assumed, so the input average may be off by up to
+    /// `switch (u - u_prev)` and the residual by `B` times that (None if the model does not
+    /// fit the basis).
     pub(super) fn compute(
         &mut self,
         model: &KoopmanModel,
-        x: &[f64],
-        u: &[f64],
-        xn: &[f64],
-    ) -> Option<&[f64]> {
+        pair: (&[f64], &[f64], &[f64]),
+        u_prev: &[f64],
+        switch: f64,
+    ) -> Option<(&[f64], &[f64])> {
+        let (x, u, xn) = pair;
         let basis = self.basis.as_ref()?;
         let (n, nn) = (x.len(), self.z.len());
-        if model.dim() != nn || model.b.ncols() != u.len() {
+        if model.dim() != nn || model.b.ncols() != u.len() || u_prev.len() != u.len() {
             return None;
         }
         self.xu[..n].copy_from_slice(x);
@@ -101,12 +122,15 @@ impl Residual {
             for (j, z) in self.z.iter().enumerate() {
                 p += model.a[(i, j)] * z;
             }
-            for (j, v) in u.iter().enumerate() {
+            let mut t = 0.0;
+            for (j, (v, w)) in u.iter().zip(u_prev).enumerate() {
                 p += model.b[(i, j)] * v;
+                t += model.b[(i, j)] * (v - w);
             }
             self.r[i] = xn[i] - p;
+            self.timing2[i] = (switch * t) * (switch * t);
         }
-        Some(&self.r)
+        Some((&self.r, &self.timing2))
     }
 }
 
@@ -183,8 +207,10 @@ impl ChangeMonitor {
         self.stage == Some(Stage::Armed)
     }
 
-    /// The residual `r` (n values) of a pair closed at `now`. Returns true on a detection.
-    pub fn on_residual(&mut self, now: f64, r: &[f64]) -> bool {
+    /// The residual `r` (n values) of a pair closed at `now`, and the squared residual per
+    /// state its input switch's timing could explain (`timing2`, added to the baseline when
+    /// the residual is judged). Returns true on a detection.
+    pub fn on_residual(&mut self, now: f64, r: &[f64], timing2: &[f64]) -> bool {
         if !self.settings.enabled || !r.iter().all(|v| v.is_finite()) {
             return false;
         }
@@ -214,18 +240,19 @@ impl ChangeMonitor {
                 }
                 false
             }
-            Some(Stage::Armed) => self.watch(now, r),
+            Some(Stage::Armed) => self.watch(now, r, timing2),
         };
         self.t_last = now;
         fired
     }
 
-    fn watch(&mut self, now: f64, r: &[f64]) -> bool {
+    fn watch(&mut self, now: f64, r: &[f64], timing2: &[f64]) -> bool {
         let n = r.len().max(1) as f64;
         let s: f64 = r
             .iter()
             .zip(&self.sigma2)
-            .map(|(v, g)| v * v / g)
+            .zip(timing2)
+            .map(|((v, g), t)| v * v / (g + t))
             .sum::<f64>()
             / n;
         let ln = s.max(1e-300).ln();
@@ -270,6 +297,7 @@ mod tests {
                 warmup_s: 1.0,
                 settle_s: 1.0,
                 react_s: 1.0,
+                switch_uncertainty: 0.5,
             },
         )
     }
@@ -281,7 +309,11 @@ mod tests {
         let mut t = 0.0;
         let mut step = |m: &mut ChangeMonitor, r: f64| {
             t += 0.01;
-            m.on_residual(t, &[r * (t * 37.0).sin(), r * (t * 53.0).cos()])
+            m.on_residual(
+                t,
+                &[r * (t * 37.0).sin(), r * (t * 53.0).cos()],
+                &[0.0, 0.0],
+            )
         };
         // a large residual while settling is not watched
         for _ in 0..100 {

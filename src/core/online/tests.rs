@@ -541,12 +541,17 @@ fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
     cfg.plant.noise_std = vec![noise; n];
     cfg.controller.state_filter = filter;
     cfg.controller.filter_measurement_std = vec![noise.max(0.01); n];
+    match std::env::var("KNR_LEARNER").as_deref() {
+        Ok("batch") => cfg.koopman.learner = crate::config::LearnerKind::Batch,
+        Ok("recursive") => cfg.koopman.learner = crate::config::LearnerKind::Recursive,
+        _ => {}
+    }
     cfg
 }
 
 /// Not a test: the true settled MSE without noise, with noise of 0.01 on every state without
 /// the filter and with it (also on the noise-free plant, assuming noise of 0.01), for noise
-/// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`; `KNR_PROCESS_STD` (comma-separated
+/// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`, `KNR_LEARNER` (batch|recursive); `KNR_PROCESS_STD` (comma-separated
 /// sets) and `KNR_BIAS_STD` override the config's filter levels, `KNR_FROZEN` starts every
 /// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period;
 /// `cargo test --release --offline --lib online::tests::noise_table -- --ignored --nocapture`).
@@ -626,11 +631,20 @@ fn noise_table() {
 /// plant the filter changes nothing with the default measurement std (`plant.noise_std`, 0
 /// there: the measurement passes through), and costs at most 1.5x when it wrongly assumes
 /// noise of 0.01.
+///
+/// With the batch learner: the recursive one (the default) learns from the noisy states sample
+/// by sample, and the bias that errors in its regressors leave in the model, not the noise on
+/// the command, then dominates (README "Measurement noise": there the filter gains 0.74x to
+/// 1.2x over seeds 1-4).
 #[test]
 fn the_state_filter_keeps_measurement_noise_from_the_command() {
+    let batch = |mut cfg: Config| {
+        cfg.koopman.learner = crate::config::LearnerKind::Batch;
+        cfg
+    };
     let run = |noise, filter, seed| {
         let (mse, oc) = run_noisy(
-            &noisy_config("van_der_pol", noise, filter),
+            &batch(noisy_config("van_der_pol", noise, filter)),
             None,
             45.0,
             seed,
@@ -658,7 +672,7 @@ fn the_state_filter_keeps_measurement_noise_from_the_command() {
     // twice the worst of seeds 1-4 (4.34e-6)
     assert!(worst < 8.7e-6, "{worst:e}");
     // noise-free: the default measurement std is the plant's (0): a pass-through
-    let mut cfg = noisy_config("van_der_pol", 0.0, StateFilter::Kalman);
+    let mut cfg = batch(noisy_config("van_der_pol", 0.0, StateFilter::Kalman));
     cfg.controller.filter_measurement_std = vec![0.0, 0.0];
     let (passed, oc) = run_noisy(&cfg, None, 45.0, 1);
     let stats = oc.filter_stats().unwrap();
