@@ -301,6 +301,9 @@ struct Adaptation {
     seen: u64,
     /// Detection times (the first [`MAX_CHANGE_TIMES`]; preallocated).
     change_times: Vec<f64>,
+    /// The model the monitor judges with: the one in use when it began to learn its baseline,
+    /// kept until it re-arms after a detection (see [`monitor`]).
+    judge: Option<Arc<KoopmanModel>>,
 }
 
 /// Detection times kept (the count goes on).
@@ -350,6 +353,7 @@ impl OnlineController {
                 residual: Residual::new(cfg),
                 seen: 0,
                 change_times: Vec::with_capacity(MAX_CHANGE_TIMES),
+                judge: None,
             },
         };
         if let Some(model) = model {
@@ -642,6 +646,10 @@ impl OnlineController {
             return;
         };
         let a = &mut self.adapt;
+        if !a.monitor.judging() || a.judge.is_none() {
+            a.judge = Some(model.clone());
+        }
+        let judge = a.judge.clone().unwrap_or_else(|| model.clone());
         for back in (0..(new as usize).min(buffer.len())).rev() {
             let Some(pairing::Pair {
                 x,
@@ -660,7 +668,7 @@ impl OnlineController {
             let u_prev = buffer.recent_pair(back + 1).map_or(u, |p| p.u);
             let switch = self.cfg.monitor.switch_uncertainty;
             let residual = match regular {
-                true => a.residual.compute(&model, (x, u, xn), u_prev, switch),
+                true => a.residual.compute(&judge, (x, u, xn), u_prev, switch),
                 false => None,
             };
             if let Some((r, timing2)) = residual {

@@ -24,6 +24,13 @@
 //! widened by that term, with `f = monitor.switch_uncertainty` (0.5: anywhere in the period);
 //! a plant change shows in `B u` and in the drift term, not only in `B (u - u_prev)`.
 //!
+//! The residual is that of one model: the one in use when the baseline began, kept until the
+//! monitor re-arms after a detection. The model in use is rebuilt every fraction of a second,
+//! and over DDS a rebuild now and then fits the newest data a few times worse in one direction
+//! for as long as it is in use (0.25 s); judged with the model in use, that read as a change
+//! (measured: 4-6 false alarms in 150 s on the crane and the car). A plant change makes every
+//! model fitted before it wrong, the judge too; a rebuild leaves the judge as it was.
+//!
 //! It does not run before tracking has settled (`controller.settle_s`, the transient of the
 //! first model), and after a detection it waits for the learner's reaction (`react_s`), then
 //! settles and learns a new baseline, so one change is reported once. A model swap does not
@@ -200,6 +207,12 @@ impl ChangeMonitor {
     /// The CUSUM statistic (0 before armed).
     pub fn statistic(&self) -> f64 {
         self.cusum
+    }
+
+    /// Whether it is learning its baseline or watching: the model it judges with must then
+    /// stay the same.
+    pub fn judging(&self) -> bool {
+        matches!(self.stage, Some(Stage::Warmup(_)) | Some(Stage::Armed))
     }
 
     /// Whether it is watching (a baseline is learned).
