@@ -48,7 +48,7 @@ pub const SCENARIOS: [Scenario; 4] = [
         name: "overhead_crane payload m x2",
         example: "overhead_crane",
         at_s: 50.0,
-        change: "plant.params.m=2.0",
+        change: "plant.params.m=1.0",
         duration: 80.0,
     },
     Scenario {
