@@ -335,8 +335,13 @@ pub struct MarkSet<'a> {
     pub times: &'a [f64],
 }
 
+/// More marks than this in a panel are drawn as a rug along its bottom edge.
+const RUG_ABOVE: usize = 30;
+
 /// Dashed vertical lines at the marks inside the time range, in `color`, with one legend
-/// entry `mark_label` (none if empty); whether it was made.
+/// entry `mark_label` (none if empty); whether it was made. Many marks (the recursive
+/// learner swaps its model every 0.25 s) become short ticks along the bottom edge, so they
+/// do not hide the curves.
 fn draw_marks<'a, 'b: 'a>(
     chart: &mut Chart<'a, 'b>,
     marks: &[f64],
@@ -345,11 +350,20 @@ fn draw_marks<'a, 'b: 'a>(
     color: RGBColor,
 ) -> Result<bool, String> {
     let mut mark_labelled = false;
+    let inside = marks
+        .iter()
+        .filter(|m| m.is_finite() && (t0..=t1).contains(*m))
+        .count();
+    let top = if inside > RUG_ABOVE {
+        y0 + 0.06 * (y1 - y0)
+    } else {
+        y1
+    };
     for &m in marks {
         if m.is_finite() && (t0..=t1).contains(&m) {
             let anno = chart
                 .draw_series(DashedLineSeries::new(
-                    vec![(m, y0), (m, y1)],
+                    vec![(m, y0), (m, top)],
                     6,
                     4,
                     color.stroke_width(2),

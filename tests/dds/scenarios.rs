@@ -4,7 +4,7 @@
 //!
 //! CI runs one scenario, the one of the issue (Van der Pol, input gain 1 -> 0.4 at 40 s), with
 //! the shipped config; the table of every scenario against frozen learning and the batch
-//! refit is `scenario_table` (ignored: about 12 minutes), the no-false-alarm runs are
+//! refit is `scenario_table` (ignored: about 8 minutes), the no-false-alarm runs are
 //! `unchanged_plants_raise_no_alarm` (ignored: about 7 minutes), and the seed spread is
 //! `seed_spread` (ignored: about 10 minutes). Their commands are in the README ("When the
 //! plant changes").
@@ -26,10 +26,10 @@ pub struct Scenario {
     pub duration: f64,
 }
 
-/// The issue's four scenarios. The change comes about 20 s into tracking and the run goes on
+/// The issue's four scenarios, the crane's both ways (payload mass x2, rope length +30%). The change comes about 20 s into tracking and the run goes on
 /// 30 s after it (Van der Pol explores for 20 s; the trials of the crane and the car take
 /// about 25 s with discovery).
-pub const SCENARIOS: [Scenario; 4] = [
+pub const SCENARIOS: [Scenario; 5] = [
     Scenario {
         name: "van_der_pol input gain 1 -> 0.4",
         example: "van_der_pol",
@@ -52,6 +52,13 @@ pub const SCENARIOS: [Scenario; 4] = [
         duration: 80.0,
     },
     Scenario {
+        name: "overhead_crane rope length +30%",
+        example: "overhead_crane",
+        at_s: 50.0,
+        change: "plant.params.l=0.975",
+        duration: 80.0,
+    },
+    Scenario {
         name: "diff_drive wheel radius x0.85",
         example: "diff_drive",
         at_s: 50.0,
@@ -67,7 +74,7 @@ pub enum Learning {
     Adaptive,
     /// `~/freeze_learning` 5 s before the change: the model from before it stays.
     Frozen,
-    /// The batch refit over the window (the learner before issue 11).
+    /// The batch refit over the window without the monitor (the learner before issue 11).
     Window,
 }
 
@@ -90,7 +97,13 @@ fn start(sc: &Scenario, learning: Learning, domain: u16, out: &Path, extra: &[&s
         .args(["--change", &format!("{}:{}", sc.at_s, sc.change)])
         .args(extra);
     if learning == Learning::Window {
-        cmd.args(["--ros-args", "-p", "koopman.learner:=batch"]);
+        cmd.args([
+            "--ros-args",
+            "-p",
+            "koopman.learner:=batch",
+            "-p",
+            "monitor.enabled:=false",
+        ]);
     }
     std::fs::create_dir_all(out).unwrap();
     Node::spawn("knr demo", domain, &mut cmd, &out.join("demo.log"))
@@ -201,7 +214,7 @@ fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
 /// The scenario table of the README: every scenario with the recursive learner, frozen
 /// learning and the window refit (three runs at once, one scenario per batch).
 #[test]
-#[ignore = "about 12 minutes; run for the README's scenario table"]
+#[ignore = "about 8 minutes; run for the README's scenario table"]
 fn scenario_table() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
