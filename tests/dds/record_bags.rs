@@ -382,7 +382,9 @@ fn sigint_finishes_the_file_and_sigkill_leaves_every_flushed_chunk() {
     );
 }
 
-/// A deterministic run: plant and controller in lockstep on simulated time.
+/// A deterministic run: plant and controller in lockstep on simulated time, with the batch
+/// learner: `knr identify` redoes the batch refit from the recording, which the recursive
+/// learner's models (a forgetting estimate over every pair since the start) are not.
 fn lockstep(dir: &Path, domain: u16, tag: &str, duration: f64, extra: &[&str]) -> Value {
     let cfg = write(dir, "vdp.yaml", &config_text("van_der_pol"));
     let plant = Node::spawn(
@@ -414,6 +416,8 @@ fn lockstep(dir: &Path, domain: u16, tag: &str, duration: f64, extra: &[&str]) -
         "controller.trigger:=state",
         "-p",
         "koopman.fit_inline:=true",
+        "-p",
+        "koopman.learner:=batch",
     ]);
     let ctl = controller_with(
         domain,
@@ -547,7 +551,8 @@ fn a_plant_side_recording_identifies_and_plots() {
     );
     plant.terminate();
     let v = check_bag(&bag, false);
-    assert_eq!(v["rosbags"].as_object().unwrap().len(), 2, "{v}");
+    // state, command, true_state and /parameter_events (the plant announces its parameters)
+    assert_eq!(v["rosbags"].as_object().unwrap().len(), 4, "{v}");
     // no status channel: every sample, commands at the plant's receive time
     let (rep, _) = identify(&bag, &cfg, &d.join("m.yaml"));
     assert_eq!(rep["data"], "all");
