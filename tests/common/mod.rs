@@ -192,6 +192,27 @@ pub fn f(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("summary has no number {key}: {v}"))
 }
 
+/// The offline KNR result of `knr sim --method knr` on `example`'s shipped config over `tf_s`
+/// seconds (the paper's protocol; the `results[0]` object of its `--json`), run in `dir`.
+pub fn offline_knr(dir: &Path, example: &str, tf_s: f64) -> serde_json::Value {
+    let text = set_key(&config_text(example), "tf_s", &format!("{tf_s:?}"));
+    let cfg = write(dir, &format!("{example}_offline.yaml"), &text);
+    let json = dir.join(format!("{example}_offline.json"));
+    let st = Command::new(KNR)
+        .arg("sim")
+        .arg(&cfg)
+        .args(["--method", "knr", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    summary(&json)["results"][0].clone()
+}
+
 /// The Python peers need the `cyclonedds` package (installed by launch_scripts/test_all.sh).
 pub fn require_cyclonedds() {
     let ok = Command::new("python3")

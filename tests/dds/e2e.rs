@@ -61,25 +61,8 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         .collect();
     // the offline references first (CPU-heavy), then the loops
     let mut offline = std::collections::BTreeMap::new();
-    for (example, tf) in [("overhead_crane", "50.0"), ("diff_drive", "130.6637")] {
-        let text = set_key(&config_text(example), "tf_s", tf);
-        let cfg = write(dir.path(), &format!("{example}_offline.yaml"), &text);
-        let json = dir.path().join(format!("{example}_offline.json"));
-        let st = std::process::Command::new(KNR)
-            .arg("sim")
-            .arg(&cfg)
-            .args(["--method", "knr", "--json"])
-            .arg(&json)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        let r = &v["results"][0];
+    for (example, tf) in [("overhead_crane", 50.0), ("diff_drive", 130.6637)] {
+        let r = &offline_knr(dir.path(), example, tf);
         offline.insert(
             example,
             (

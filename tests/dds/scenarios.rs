@@ -332,49 +332,37 @@ fn unchanged_plants_raise_no_alarm() {
 
 /// Online beats offline: 8 seeds of each example (exploration `koopman.seed`; four pairs of
 /// one example at a time), each online settled MSE against the offline KNR mean of `knr sim`
-/// over the same tracking window. Prints the spread.
+/// over the same tracking window. Prints the spread. Van der Pol, the one shipped example that
+/// explores freely (random input steps from wherever the plant is), runs a second time with
+/// the paper's identification protocol (`koopman.explore_mode:=trials`, as offline and as the
+/// other two examples): that row is not asserted, it tells the exploration from the learner.
 #[test]
-#[ignore = "about 10 minutes; run for the README's seed spread"]
+#[ignore = "about 12 minutes; run for the README's seed spread"]
 fn seed_spread() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
-    let windows = [
-        ("van_der_pol", 20.0),
-        ("overhead_crane", 50.0),
-        ("diff_drive", 130.6637),
+    let windows: [(&str, f64, &[&str]); 4] = [
+        ("van_der_pol", 20.0, &[]),
+        ("overhead_crane", 50.0, &[]),
+        ("diff_drive", 130.6637, &[]),
+        ("van_der_pol", 20.0, &["koopman.explore_mode:=trials"]),
     ];
     let mut offline = Vec::new();
-    for (example, tf) in windows {
-        let text = set_key(&config_text(example), "tf_s", &tf.to_string());
-        let cfg = write(dir.path(), &format!("{example}_offline.yaml"), &text);
-        let json = dir.path().join(format!("{example}_offline.json"));
-        let st = Command::new(KNR)
-            .arg("sim")
-            .arg(&cfg)
-            .args(["--method", "knr", "--json"])
-            .arg(&json)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        offline.push(f(&v["results"][0], "mse_settled"));
+    for (example, tf, _) in windows {
+        offline.push(f(&offline_knr(dir.path(), example, tf), "mse_settled"));
     }
     // four pairs of one example at once: 8 seeds in two batches per example
-    let mut online: Vec<Vec<f64>> = vec![Vec::new(); 3];
-    for (i, (e, t)) in windows.iter().enumerate() {
+    let mut online: Vec<Vec<f64>> = vec![Vec::new(); windows.len()];
+    for (i, (e, t, extra)) in windows.iter().enumerate() {
         for batch in [1..=4u16, 5..=8u16] {
             let pairs: Vec<_> = batch
                 .clone()
                 .map(|seed| {
-                    let params = vec![
+                    let mut params = vec![
                         format!("koopman.seed:={seed}"),
                         format!("plant.noise_seed:={seed}"),
                     ];
+                    params.extend(extra.iter().map(|p| p.to_string()));
                     pair(e, 150 + 10 * i as u16 + seed, *t, &params, dir.path())
                 })
                 .collect();
@@ -384,17 +372,17 @@ fn seed_spread() {
         }
     }
     let mut failures = Vec::new();
-    for (i, (e, _)) in windows.iter().enumerate() {
+    for (i, (e, _, extra)) in windows.iter().enumerate() {
         let v = &online[i];
         let (lo, hi) = v
             .iter()
             .fold((f64::INFINITY, 0.0f64), |(a, b), &x| (a.min(x), b.max(x)));
         let above = v.iter().filter(|&&x| x.is_nan() || x > offline[i]).count();
         println!(
-            "| {e} | {:.2e} | {lo:.2e} | {hi:.2e} | {above} of 8 | {v:?} |",
+            "| {e} {extra:?} | {:.2e} | {lo:.2e} | {hi:.2e} | {above} of 8 | {v:?} |",
             offline[i]
         );
-        if above > 0 {
+        if above > 0 && extra.is_empty() {
             failures.push(format!(
                 "{e}: {above} of 8 seeds above the offline {:.2e}",
                 offline[i]

@@ -13,37 +13,11 @@
 
 use super::*;
 use crate::config::LearnerKind;
-use crate::plant::{DiffDrive, OverheadCrane, Plant, Rk4, VanDerPol};
+use crate::plant::{DiffDrive, InputGain, OverheadCrane, Plant, Rk4, VanDerPol};
 
 fn config(name: &str) -> Config {
     let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
     Config::load(std::path::Path::new(&path)).unwrap()
-}
-
-/// A plant whose inputs are scaled by `gain` (a worn actuator).
-struct InputGain {
-    inner: Arc<dyn Plant>,
-    gain: f64,
-}
-
-impl Plant for InputGain {
-    fn state_names(&self) -> &[String] {
-        self.inner.state_names()
-    }
-    fn input_names(&self) -> &[String] {
-        self.inner.input_names()
-    }
-    fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        let mut v = [0.0; 4];
-        for (a, b) in v.iter_mut().zip(u) {
-            *a = b * self.gain;
-        }
-        self.inner.f(x, &v[..u.len()], dx);
-    }
-    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
-        self.inner.jacobians(x, u, fx, fu);
-        fu.iter_mut().for_each(|v| *v *= self.gain);
-    }
 }
 
 /// The scenarios of the issue: (name, example, the changed plant).
@@ -77,10 +51,7 @@ impl Scenario {
     fn changed(self, cfg: &Config) -> Arc<dyn Plant> {
         use crate::config::PlantModel as M;
         match self {
-            Self::VdpGain => Arc::new(InputGain {
-                inner: cfg.plant.build(),
-                gain: 0.4,
-            }),
+            Self::VdpGain => Arc::new(InputGain::new(cfg.plant.build(), vec![0.4])),
             Self::VdpMu => Arc::new(VanDerPol::new(3.0)),
             _ => match cfg.plant.model {
                 M::OverheadCrane { big_m, m, l, g } => {
@@ -254,8 +225,8 @@ fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
     let mut cfg = config(name);
     cfg.koopman.learner = learner;
     cfg.koopman.seed = seed;
-    // these runs are about the change monitor: on (the shipped default is off, see
-    // ARCHITECTURE.md "Change monitor")
+    // these runs are about the change monitor: on (the shipped default too), whatever a
+    // config says
     cfg.monitor.enabled = true;
     // exploration of settings (the ignored tables): KNR_SET="key=value,..."
     if let Ok(edits) = std::env::var("KNR_SET") {
@@ -272,6 +243,16 @@ fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
                 "drift" => cfg.monitor.drift = v,
                 "warmup" => cfg.monitor.warmup_s = v,
                 "margin" => cfg.koopman.rls_gate_margin = v,
+                "trials" if v > 0.0 => {
+                    cfg.koopman.explore_mode = crate::config::ExploreMode::Trials
+                }
+                "explore_s" => cfg.koopman.explore_s = v,
+                "explore_u" => {
+                    cfg.koopman.explore_u_min.iter_mut().for_each(|u| *u = -v);
+                    cfg.koopman.explore_u_max.iter_mut().for_each(|u| *u = v);
+                }
+                "hold_max" => cfg.koopman.explore_hold_max_s = v,
+                "hold_min" => cfg.koopman.explore_hold_min_s = v,
                 _ => panic!("unknown {k}"),
             }
         }
@@ -292,7 +273,7 @@ fn fmt(v: Option<f64>) -> String {
 }
 
 /// Not a test: prints the scenario table (`cargo test --release --offline --lib
-/// online::tests_change::scenario_table -- --ignored --nocapture`; `KNR_SEEDS=1-8`).
+/// online::scenarios::scenario_table -- --ignored --nocapture`; `KNR_SEEDS=1-8`).
 #[test]
 #[ignore]
 fn scenario_table() {
@@ -474,4 +455,39 @@ fn a_warm_started_recursive_learner_starts_from_the_first_refit() {
     assert!(oc.counters.recursive_updates > 1000, "{:?}", oc.counters);
     // the first refit at 1 s, then rebuilds every 0.25 s
     assert!(oc.counters.fits_attempted > 40, "{:?}", oc.counters);
+}
+
+/// Not a test: the online settled MSE of `KNR_EXAMPLE` (default Van der Pol) over `KNR_SECONDS`
+/// (20) of tracking in process (simulated time, no delay), exploration seeds `KNR_SEEDS` (1-8),
+/// with the recursive learner, the batch learner and the first model kept, to set beside
+/// `knr sim --method knr`'s offline figure over the same window; `KNR_SET=trials=1` explores
+/// with the paper's protocol instead of the config's (README "When the plant changes", online
+/// against offline).
+#[test]
+#[ignore]
+fn online_vs_offline_table() {
+    let name = std::env::var("KNR_EXAMPLE").unwrap_or_else(|_| "van_der_pol".into());
+    let secs: f64 = std::env::var("KNR_SECONDS").map_or(20.0, |v| v.parse().unwrap());
+    let (a, b) = std::env::var("KNR_SEEDS").map_or((1, 8), |s| {
+        let (a, b) = s.split_once('-').unwrap();
+        (a.parse().unwrap(), b.parse().unwrap())
+    });
+    for seed in a..=b {
+        for (label, learner, frozen) in [
+            ("recursive", LearnerKind::Recursive, false),
+            ("batch", LearnerKind::Batch, false),
+            ("first model frozen", LearnerKind::Recursive, true),
+        ] {
+            let cfg = with(&name, learner, seed);
+            let (oc, f) = run_change(&cfg, None, (secs, 0.0), frozen);
+            eprintln!(
+                "{name} seed {seed} {label:>18}: online settled {:.3e}, {:.3e} in the 10 s \
+                 before {secs} s, {:.3e} in the 15 s from {} s",
+                oc.tracking.mse_settled().unwrap_or(f64::NAN),
+                f.pre,
+                f.post,
+                secs + 5.0
+            );
+        }
+    }
 }
