@@ -7,10 +7,14 @@
 //! - **before**: the MSE over the settled samples before the change, `[settled_from, change)`;
 //! - **detection**: the first detection at or after the change, in seconds after it;
 //! - **recovery**: the rolling MSE (over the last `rolling_s` seconds, each window ending at a
-//!   sample) stays within `recover_factor` x *before* from this many seconds after the change
-//!   to the end of the run. Every window that ends after the change counts, so a controller
-//!   that never leaves the band has recovered at 0 s, one that is still outside at the end has
-//!   not recovered (`None`);
+//!   sample) stays within `recover_factor` x its level before the change from this many
+//!   seconds after the change to the end of the run. Every window that ends after the change
+//!   counts, so a controller that never leaves the band has recovered at 0 s, one that is
+//!   still outside at the end has not recovered (`None`). The rolling MSE's *level* before the
+//!   change is its largest value over the windows that lie wholly in the settled stretch
+//!   before it, not *before*: the error of a tracked reference swings with its phase, and a
+//!   1 s window's MSE with it (over DDS, Van der Pol's peaked at 2.2x-2.5x the settled MSE
+//!   before the change in four runs, so a band of 2x the mean is left by an unchanged loop);
 //! - **after**: the MSE from `after_s` seconds after the change to the end.
 //!
 //! Samples are squared tracking errors (summed over the outputs) on one clock in seconds,
@@ -63,6 +67,9 @@ pub struct Score {
     pub detected_after_s: Option<f64>,
     /// Detections before the change (false alarms).
     pub detections_before: usize,
+    /// The rolling MSE's level before the change: its largest value over the windows wholly
+    /// in `[settled_from, change_t)`.
+    pub rolling_level_before: Option<f64>,
     /// Seconds from the change until the rolling MSE stays within the band.
     pub recovered_after_s: Option<f64>,
     /// The largest rolling MSE after the change.
@@ -93,40 +100,60 @@ pub fn score(samples: &[ErrorSample], detections: &[f64], w: &ScoreWindows) -> S
         .filter(|&&d| d >= w.settled_from && d < w.change_t)
         .count();
     let mse_after = mean_sq(samples, w.change_t + w.after_s, f64::INFINITY);
-    let (recovered_after_s, peak_rolling_mse) = match mse_before {
-        Some(level) => recovery(samples, w, level * w.recover_factor),
+    let rolling = rolling_mse(samples, w.rolling_s);
+    let rolling_level_before = rolling
+        .clone()
+        .filter(|(t, _)| *t >= w.settled_from + w.rolling_s && *t < w.change_t)
+        .map(|(_, v)| v)
+        .reduce(f64::max);
+    let (recovered_after_s, peak_rolling_mse) = match rolling_level_before {
+        Some(level) => recovery(rolling, w.change_t, level * w.recover_factor),
         None => (None, None),
     };
     Score {
         mse_before,
         detected_after_s,
         detections_before,
+        rolling_level_before,
         recovered_after_s,
         peak_rolling_mse,
         mse_after,
     }
 }
 
-/// Seconds after the change from which the rolling MSE stays at most `band`, and the peak.
-fn recovery(samples: &[ErrorSample], w: &ScoreWindows, band: f64) -> (Option<f64>, Option<f64>) {
-    let (mut lo, mut sum) = (0usize, 0.0);
+/// `(t, MSE of the samples in (t - rolling_s, t])` at every sample `t`.
+fn rolling_mse(
+    samples: &[ErrorSample],
+    rolling_s: f64,
+) -> impl Iterator<Item = (f64, f64)> + Clone + '_ {
+    samples
+        .iter()
+        .enumerate()
+        .scan((0usize, 0.0), move |(lo, sum), (hi, s)| {
+            *sum += s.sq;
+            while samples[*lo].t <= s.t - rolling_s {
+                *sum -= samples[*lo].sq;
+                *lo += 1;
+            }
+            Some((s.t, *sum / (hi + 1 - *lo) as f64))
+        })
+}
+
+/// Seconds after `change_t` from which the rolling MSE stays at most `band`, and its peak
+/// after the change.
+fn recovery(
+    rolling: impl Iterator<Item = (f64, f64)>,
+    change_t: f64,
+    band: f64,
+) -> (Option<f64>, Option<f64>) {
     let mut peak: Option<f64> = None;
     // the end time of the last window outside the band, and whether any window ended after it
     let mut last_out: Option<f64> = None;
     let mut any_after_last_out = false;
-    for (hi, s) in samples.iter().enumerate() {
-        sum += s.sq;
-        while samples[lo].t <= s.t - w.rolling_s {
-            sum -= samples[lo].sq;
-            lo += 1;
-        }
-        if s.t < w.change_t {
-            continue;
-        }
-        let rolling = sum / (hi + 1 - lo) as f64;
-        peak = Some(peak.map_or(rolling, |p: f64| p.max(rolling)));
-        if rolling > band {
-            last_out = Some(s.t);
+    for (t, v) in rolling.filter(|(t, _)| *t >= change_t) {
+        peak = Some(peak.map_or(v, |p: f64| p.max(v)));
+        if v > band {
+            last_out = Some(t);
             any_after_last_out = false;
         } else {
             any_after_last_out = true;
@@ -135,7 +162,7 @@ fn recovery(samples: &[ErrorSample], w: &ScoreWindows, band: f64) -> (Option<f64
     let recovered = match last_out {
         None if peak.is_some() => Some(0.0),
         None => None,
-        Some(t) if any_after_last_out => Some(t - w.change_t),
+        Some(t) if any_after_last_out => Some(t - change_t),
         Some(_) => None,
     };
     (recovered, peak)
@@ -190,6 +217,27 @@ mod tests {
         assert_eq!(sc.recovered_after_s, None);
         assert_eq!(sc.detections_before, 2);
         assert!((sc.mse_after.unwrap() - 1e-4).abs() < 1e-12);
+    }
+
+    /// The error of a tracked sinusoid swings with its phase: here the squared error is
+    /// `1e-6 (1 + sin(2 pi t / 6))^2`, unchanged throughout, whose 1 s windows peak far above
+    /// 2x its mean. Against the rolling MSE's own level before the change that loop never
+    /// leaves the band; against 2x the mean it would recover only in its last period.
+    #[test]
+    fn an_unchanged_loop_whose_error_swings_with_the_reference_never_leaves_the_band() {
+        let swing = |t: f64| 1e-6 * (1.0 + (std::f64::consts::TAU * t / 6.0).sin()).powi(2);
+        let s = series(0.01, 40.0, swing);
+        let w = ScoreWindows::new(20.0, 2.0);
+        let sc = score(&s, &[], &w);
+        let (mean, level) = (sc.mse_before.unwrap(), sc.rolling_level_before.unwrap());
+        assert!(
+            level > 2.0 * mean,
+            "the test's premise: level {level} mean {mean}"
+        );
+        assert_eq!(sc.recovered_after_s, Some(0.0), "{sc:?}");
+        // against 2x the mean it leaves the band once a period (6 s), to the last one
+        let (mean_band, _) = recovery(rolling_mse(&s, 1.0), 20.0, 2.0 * mean);
+        assert!(mean_band.is_none_or(|r| r > 20.0 - 6.0), "{mean_band:?}");
     }
 
     #[test]

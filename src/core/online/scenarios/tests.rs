@@ -3,12 +3,13 @@
 //!
 //! The plant switches at `t_change`, 20 s into tracking (as in the run; the car, whose
 //! tracking error still decays for about 25 s, 40 s into it); the run ends 20 s later. The
-//! figures (`scenario_table`, ignored: it prints) are per tracked state sample:
+//! figures (`scenario_table`, ignored: it prints) are per tracked state sample, scored by
+//! [`crate::scenario`]:
 //! - `pre`: MSE over the 10 s before the change;
 //! - `detect`: first detection at or after the change, seconds after it;
 //! - `recover`: seconds after the change until the rolling 1 s MSE stays within 2x its level
-//!   before the change (its largest value over the settled pre-change stretch: a 1 s window's
-//!   MSE swings with the reference's phase);
+//!   before the change (its largest value over the pre-change stretch: a 1 s window's MSE
+//!   swings with the reference's phase);
 //! - `post`: MSE from 5 s after the change to the end.
 
 use super::*;
@@ -147,30 +148,8 @@ fn run_change(
     (oc, fig)
 }
 
-fn mse(trace: &[(f64, f64)], lo: f64, hi: f64) -> f64 {
-    let v: Vec<f64> = trace
-        .iter()
-        .filter(|(t, _)| *t >= lo && *t < hi)
-        .map(|p| p.1)
-        .collect();
-    v.iter().sum::<f64>() / v.len().max(1) as f64
-}
-
-/// `(t, MSE over (t - 1, t])` at every sample.
-fn rolling_mse(trace: &[(f64, f64)]) -> Vec<(f64, f64)> {
-    let (mut lo, mut acc) = (0usize, 0.0);
-    let mut out = Vec::with_capacity(trace.len());
-    for (hi, &(t, e)) in trace.iter().enumerate() {
-        acc += e;
-        while trace[lo].0 <= t - 1.0 {
-            acc -= trace[lo].1;
-            lo += 1;
-        }
-        out.push((t, acc / (hi + 1 - lo) as f64));
-    }
-    out
-}
-
+/// The figures of a run, scored by [`crate::scenario`] (the definitions of `knr demo` and the
+/// DDS tests) over the 10 s before the change.
 fn figures(
     oc: &OnlineController,
     trace: &[(f64, f64)],
@@ -178,44 +157,16 @@ fn figures(
     t_change: f64,
     u_in_box: bool,
 ) -> Figures {
-    let pre = mse(trace, t0, t_change);
-    let end = trace.last().map_or(t_change, |p| p.0 + 1e-9);
+    use crate::scenario::{score, ErrorSample, ScoreWindows};
+    let samples: Vec<ErrorSample> = trace.iter().map(|&(t, sq)| ErrorSample { t, sq }).collect();
     let times = oc.change_times();
-    let detect = times.iter().find(|t| **t >= t_change).map(|t| t - t_change);
-    let early = times.iter().filter(|t| **t < t_change).count();
-    // the rolling 1 s MSE; its level before the change is its largest value over the settled
-    // pre-change stretch (the MSE of a 1 s window swings with the reference's phase: 0.05x to
-    // 1.3x `pre` on Van der Pol); recovered once it stays within 2x that level
-    let rolling = rolling_mse(trace);
-    let level = rolling
-        .iter()
-        .filter(|(t, _)| *t >= t0 + 1.0 && *t < t_change)
-        .fold(0.0, |a: f64, p| a.max(p.1));
-    let last_bad = rolling
-        .iter()
-        .rev()
-        .find(|(t, v)| *t >= t_change && *v > 2.0 * level)
-        .map(|p| p.0);
-    if std::env::var("KNR_TRACE").is_ok() {
-        for (t, v) in rolling.iter().step_by(25).filter(|p| p.0 > t_change - 2.0) {
-            eprintln!(
-                "  t-tc {:6.2} rolling/level {:8.2}",
-                t - t_change,
-                v / level
-            );
-        }
-    }
-    let recover = match last_bad {
-        None => Some(0.0),
-        Some(t) if t + 1.0 < end => Some(t - t_change),
-        Some(_) => None,
-    };
+    let sc = score(&samples, times, &ScoreWindows::new(t_change, t0));
     Figures {
-        pre,
-        detect,
-        recover,
-        post: mse(trace, t_change + 5.0, end),
-        early,
+        pre: sc.mse_before.unwrap_or(f64::NAN),
+        detect: sc.detected_after_s,
+        recover: sc.recovered_after_s,
+        post: sc.mse_after.unwrap_or(f64::NAN),
+        early: times.iter().filter(|t| **t < t_change).count(),
         detections: oc.changes_detected(),
         u_in_box,
     }
