@@ -213,13 +213,16 @@ fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
 
 /// The scenario table of the README: every scenario with the recursive learner, frozen
 /// learning and the window refit (three runs at once, one scenario per batch).
+/// `KNR_SCENARIOS=TEXT` runs only the scenarios whose name contains TEXT (e.g. `crane`).
 #[test]
 #[ignore = "about 8 minutes; run for the README's scenario table"]
 fn scenario_table() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
+    let only = std::env::var("KNR_SCENARIOS").unwrap_or_default();
     let mut rows = Vec::new();
-    for (i, sc) in SCENARIOS.iter().enumerate() {
+    let chosen = SCENARIOS.iter().enumerate();
+    for (i, sc) in chosen.filter(|(_, sc)| sc.name.contains(only.as_str())) {
         let runs: Vec<_> = [Learning::Adaptive, Learning::Frozen, Learning::Window]
             .into_iter()
             .map(|l| (*sc, l))
