@@ -16,7 +16,7 @@
 //! the payload stepped them by 1.4e-3 and 1.8e-3 within one sample. Against the mean square
 //! that step is `s` 1.3x its level before (`ln s` 0.3 above it, far below `drift`: never
 //! detected); against the level and its spread, `ln s` was 3.3 in the half second after it
-//! (a deviation 5-10x the spread's RMS; before it, 99% of the samples below 0.9). The trend
+//! (2.7 in another run; before it, 99% of the samples below 0.9 and 3.1). The trend
 //! keeps a residual that drifts (the crane's trolley runs to -1400 m) from lagging a level
 //! with memory `warmup_s` by its slope times `warmup_s`, on the crane the size of the step.
 //!
@@ -33,9 +33,10 @@
 //! estimate (tick time plus the measured latency): an input switch off by a fraction `f` of
 //! `dt` leaves the pair's input average off by `f (u - u_prev)` and the residual by `B` times
 //! that. On a noise-free plant that is far above the sample-to-sample spread of the model's
-//! own error (crane: 5e-5 on the trolley speed against a spread of 2e-6), and it comes in bursts whenever the command's arrival drifts
-//! across the plant's sampling instant (measured: CUSUM rises of 0.2-0.3 s on the crane and
-//! the car, false alarms at a residual 4x-17x the baseline RMS). So each state's baseline is
+//! own error (crane: 5e-5 on the trolley speed against a spread of 2e-6), and it comes in
+//! bursts whenever the command's arrival drifts across the plant's sampling instant
+//! (measured: CUSUM rises of 0.2-0.3 s on the crane and the car, false alarms at a residual
+//! 4x-17x the baseline RMS). So each state's spread is
 //! widened by that term, with `f = monitor.switch_uncertainty` (0.5: anywhere in the period);
 //! a plant change shows in `B u` and in the drift term, not only in `B (u - u_prev)`.
 //!
