@@ -433,13 +433,14 @@ mod tests {
         (*state >> 11) as f64 / (1u64 << 52) as f64 - 1.0
     }
 
-    /// Over DDS on a noise-free plant the judge's residual is mostly its own model error, a
-    /// level far above the step a plant change adds, drifting as the operating point moves;
-    /// the rest is the input switch's timing, a jitter around it. Measured on the crane's
-    /// payload x2 (README): the velocity residuals sat at 2e-3 and stepped by 1.4e-3, 0.1%
-    /// of a second's drift per sample. Against the residual's mean square that step is
-    /// s ~ 1.7 (ln 0.5, below the drift: never detected); against its drifting level and the
-    /// spread about it, it is a hundred times the spread.
+    /// Over DDS on a noise-free plant the judge's residual is mostly its own model error, far
+    /// above the step a plant change adds and drifting as the operating point moves; the input
+    /// switch's timing adds a jitter (measured on the crane's payload x2, README: velocity
+    /// residuals of 2e-3 moving 3e-5 per 0.1 s, a step of 1.4e-3; against the residual's mean
+    /// square `ln s` rose by 0.3 and it was never detected). Here: model errors that drift by
+    /// 2e-3 per second and swing by 1e-3, a jitter of 1e-4 within what the timing term (1e-4)
+    /// explains, and after 100 s a step of 1e-3 (0.5% of the first state's error then). The
+    /// mean-square baseline misses it; the level baseline finds it in a few samples.
     #[test]
     fn finds_a_step_on_a_drifting_model_error_with_timing_jitter_and_no_alarm_without_it() {
         let run = |step: f64| {
@@ -449,13 +450,12 @@ mod tests {
             let mut detected = None;
             for k in 1..=12_000 {
                 let t = k as f64 * 0.01;
-                // a level 20x the step, drifting by its own size over 10 s, plus a jitter of a
-                // tenth of the step that the switch-timing term explains
-                let level = [2e-2 + 2e-3 * t, -1e-2 + 1e-3 * (0.05 * t).sin()];
+                // the judge's own error, drifting, plus a jitter of a tenth of the step
+                let error = [2e-2 + 2e-3 * t, -1e-2 + 1e-3 * (0.05 * t).sin()];
                 let change = if t >= 100.0 { step } else { 0.0 };
                 let r = [
-                    level[0] + change + 1e-4 * jitter(&mut seed),
-                    level[1] - change + 1e-4 * jitter(&mut seed),
+                    error[0] + change + 1e-4 * jitter(&mut seed),
+                    error[1] - change + 1e-4 * jitter(&mut seed),
                 ];
                 if m.on_residual(t, &r, &[1e-8, 1e-8]) && detected.is_none() {
                     detected = Some(t - 100.0);
@@ -465,7 +465,7 @@ mod tests {
         };
         // unchanged: 120 s of drift and jitter, no alarm
         assert_eq!(run(0.0), (None, 0));
-        // a step of 1e-3 (5% of the level) is found within 0.1 s
+        // the step is found within 0.1 s (ten samples), once
         let (detected, count) = run(1e-3);
         assert!(
             detected.is_some_and(|d| (0.0..=0.1).contains(&d)),
