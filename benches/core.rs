@@ -91,6 +91,7 @@ fn recursive(c: &mut Criterion) {
             memory_s: cfg.koopman.rls_memory_s,
             trace_max: cfg.koopman.rls_trace_max,
             dt: cfg.controller.dt(),
+            instrument: cfg.koopman.rls_instrument,
         };
         let mut rls = Rls::new(
             basis.clone(),

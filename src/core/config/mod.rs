@@ -383,6 +383,8 @@ pub struct KoopmanConfig {
     pub rls_rebuild_s: f64,
     /// Recursive learner: the health gate's margin for a rebuilt model.
     pub rls_gate_margin: f64,
+    /// Recursive learner: the instrument of its estimate (`online::recursive`).
+    pub rls_instrument: RlsInstrument,
 }
 
 /// The online learner.
@@ -393,6 +395,17 @@ pub enum LearnerKind {
     Batch,
     /// Recursive least squares with forgetting, sample by sample (`online::recursive`).
     Recursive,
+}
+
+/// The instrument of the recursive learner's estimate (`online::recursive`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RlsInstrument {
+    /// Least squares: each pair's own regressor (biased by measurement noise).
+    None,
+    /// Instrumental variables: the previous pair's regressor (consistent under white
+    /// measurement noise, also in closed loop).
+    Lagged,
 }
 
 /// The change monitor's settings (`online::monitor`).

@@ -15,8 +15,8 @@
 
 use super::{Durability, Reliability};
 use super::{
-    ExploreMode, LearnerKind, QosConfig, QosOverride, SafeCommand, ServiceMapping, StateFilter,
-    Trigger,
+    ExploreMode, LearnerKind, QosConfig, QosOverride, RlsInstrument, SafeCommand, ServiceMapping,
+    StateFilter, Trigger,
 };
 use crate::koopman::HorizonVariant;
 use crate::newton::Derivative;
@@ -255,6 +255,9 @@ pub static PARAMS: &[ParamDef] = &[
         "recursive learner: period of rebuilding (and gating) the model in use"),
     def("koopman.rls_gate_margin", Kind::Float, Fallback::Float(1.2), "", Range::Positive, true,
         "recursive learner: accept a rebuilt model if its held-out error <= margin x the current's"),
+    def("koopman.rls_instrument", Kind::Choice(variants::<RlsInstrument>), Fallback::Text("lagged"),
+        "", Range::Any, false,
+        "recursive learner: none (least squares) or lagged (the previous pair's regressor as instrument)"),
     // ---- sim
     def("sim.tf_s", Kind::Float, Fallback::Float(20.0), "s", Range::Positive, false,
         "offline run length (`knr sim`)"),

@@ -108,6 +108,7 @@ fn rls_settings(cfg: &Config, memory_s: f64) -> RlsSettings {
         memory_s,
         trace_max: cfg.koopman.rls_trace_max,
         dt: cfg.controller.dt(),
+        instrument: cfg.koopman.rls_instrument,
     }
 }
 

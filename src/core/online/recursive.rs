@@ -33,6 +33,7 @@
 //!   allocation (`p = N + m`). The model in use is rebuilt from a [`RlsSnapshot`] off the tick
 //!   (a fit job, see [`super::learner`]).
 
+use crate::config::RlsInstrument;
 use crate::koopman::{Basis, Dataset, FitStats, KoopmanModel};
 use nalgebra::DMatrix;
 
@@ -45,6 +46,8 @@ pub struct RlsSettings {
     pub trace_max: f64,
     /// Model step (s).
     pub dt: f64,
+    /// The instrument (`koopman.rls_instrument`; see the module docs).
+    pub instrument: RlsInstrument,
 }
 
 impl RlsSettings {
@@ -67,6 +70,8 @@ pub struct RlsSnapshot {
     pub nn: usize,
     /// Updates so far.
     pub updates: u64,
+    /// `R` is not symmetric (an instrumental-variable estimate): solved by SVD.
+    pub asymmetric: bool,
 }
 
 impl RlsSnapshot {
@@ -78,7 +83,7 @@ impl RlsSnapshot {
         let (nn, p) = (self.nn, self.scale.len());
         let d: Vec<f64> = (0..p)
             .map(|i| {
-                let v = self.r[i * p + i].sqrt();
+                let v = self.r[i * p + i].abs().sqrt();
                 if v > 0.0 && v.is_finite() {
                     v
                 } else {
@@ -86,34 +91,22 @@ impl RlsSnapshot {
                 }
             })
             .collect();
-        let rn = DMatrix::from_fn(p, p, |i, j| {
-            0.5 * (self.r[i * p + j] + self.r[j * p + i]) / (d[i] * d[j])
-        });
+        let rn = match self.asymmetric {
+            true => DMatrix::from_fn(p, p, |i, j| self.r[i * p + j] / (d[i] * d[j])),
+            false => DMatrix::from_fn(p, p, |i, j| {
+                0.5 * (self.r[i * p + j] + self.r[j * p + i]) / (d[i] * d[j])
+            }),
+        };
         if !rn.iter().all(|v| v.is_finite()) {
             return None;
         }
-        let eig = rn.symmetric_eigen();
-        let hi = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
-        let lo = eig
-            .eigenvalues
-            .iter()
-            .cloned()
-            .fold(f64::INFINITY, f64::min);
-        if hi <= 0.0 {
-            return None;
-        }
-        let mut vd = eig.eigenvectors.clone();
-        let mut rank = 0;
-        for (j, &l) in eig.eigenvalues.iter().enumerate() {
-            rank += usize::from(l > 1e-13 * hi);
-            let inv = if l > 1e-13 * hi { 1.0 / l } else { 0.0 };
-            vd.column_mut(j).iter_mut().for_each(|v| *v *= inv);
-        }
-        let rinv = vd * eig.eigenvectors.transpose();
+        let (rinv, cond, rank) = match self.asymmetric {
+            true => pseudo_inverse(rn)?,
+            false => symmetric_pseudo_inverse(rn)?,
+        };
         let hn = DMatrix::from_fn(nn, p, |i, j| self.h[i * p + j] / d[j]);
         let tn = hn * rinv;
         let theta = DMatrix::from_fn(nn, p, |i, j| tn[(i, j)] / d[j]);
-        let cond = if lo > 0.0 { hi / lo } else { f64::INFINITY };
         theta
             .iter()
             .all(|v| v.is_finite())
@@ -128,6 +121,53 @@ impl RlsSnapshot {
         let b = DMatrix::from_fn(nn, p - nn, |i, j| theta[(i, nn + j)] / self.scale[nn + j]);
         (a, b)
     }
+}
+
+type PseudoInverse = (DMatrix<f64>, f64, usize);
+
+/// The pseudo-inverse of a symmetric matrix by its eigen-decomposition (eigenvalues at most
+/// `1e-13 * max` dropped), its condition number and rank; None without a positive eigenvalue.
+fn symmetric_pseudo_inverse(rn: DMatrix<f64>) -> Option<PseudoInverse> {
+    let eig = rn.symmetric_eigen();
+    let hi = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let lo = eig
+        .eigenvalues
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
+    if hi <= 0.0 {
+        return None;
+    }
+    let mut vd = eig.eigenvectors.clone();
+    let mut rank = 0;
+    for (j, &l) in eig.eigenvalues.iter().enumerate() {
+        rank += usize::from(l > 1e-13 * hi);
+        let inv = if l > 1e-13 * hi { 1.0 / l } else { 0.0 };
+        vd.column_mut(j).iter_mut().for_each(|v| *v *= inv);
+    }
+    let cond = if lo > 0.0 { hi / lo } else { f64::INFINITY };
+    Some((vd * eig.eigenvectors.transpose(), cond, rank))
+}
+
+/// The same for a general square matrix, by its singular values.
+fn pseudo_inverse(rn: DMatrix<f64>) -> Option<PseudoInverse> {
+    let svd = rn.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let s = &svd.singular_values;
+    let hi = s.iter().cloned().fold(0.0, f64::max);
+    let lo = s.iter().cloned().fold(f64::INFINITY, f64::min);
+    if !(hi > 0.0) {
+        return None;
+    }
+    let mut v = v_t.transpose();
+    let mut rank = 0;
+    for (j, &l) in s.iter().enumerate() {
+        rank += usize::from(l > 1e-13 * hi);
+        let inv = if l > 1e-13 * hi { 1.0 / l } else { 0.0 };
+        v.column_mut(j).iter_mut().for_each(|x| *x *= inv);
+    }
+    let cond = if lo > 0.0 { hi / lo } else { f64::INFINITY };
+    Some((v * u.transpose(), cond, rank))
 }
 
 /// The recursive estimator (see the module docs).
@@ -145,6 +185,10 @@ pub struct Rls {
     xu: Vec<f64>,
     w: Vec<f64>,
     zn: Vec<f64>,
+    /// The instrument: the previous pair's scaled regressor (lagged), and that pair's `x+`
+    /// (NaN: none yet), which must be this pair's `x` for the two to be consecutive.
+    zeta: Vec<f64>,
+    prev_xn: Vec<f64>,
 }
 
 impl Rls {
@@ -205,18 +249,24 @@ impl Rls {
                 scale,
                 nn,
                 updates: 0,
+                asymmetric: settings.instrument == RlsInstrument::Lagged,
             },
             settings,
             lambda: settings.lambda(),
             xu: vec![0.0; n + m],
             w: vec![0.0; p],
             zn: vec![0.0; nn],
+            zeta: vec![0.0; p],
+            prev_xn: vec![f64::NAN; n],
         })
     }
 
-    /// New memory / bound settings (from the next update on).
+    /// New memory / bound settings (from the next update on; the instrument stays).
     pub fn set_settings(&mut self, settings: RlsSettings) {
-        self.settings = settings;
+        self.settings = RlsSettings {
+            instrument: self.settings.instrument,
+            ..settings
+        };
         self.lambda = settings.lambda();
     }
 
@@ -260,10 +310,12 @@ impl Rls {
         }
     }
 
-    /// One snapshot pair `x, u -> xn`. Returns false (and changes nothing) when a value is not
-    /// finite. Never allocates.
+    /// One snapshot pair `x, u -> xn`. Returns whether it entered the estimate: not when a
+    /// value is not finite, nor (lagged instrument) when the pair before was not its
+    /// predecessor (`x` is not that pair's `x+`: a segment start, a skipped pair), which
+    /// leaves it without an instrument. Never allocates.
     pub fn update(&mut self, x: &[f64], u: &[f64], xn: &[f64]) -> bool {
-        let (n, nn, p) = (self.n, self.nn, self.p);
+        let (n, nn) = (self.n, self.nn);
         self.xu[..n].copy_from_slice(x);
         self.xu[n..].copy_from_slice(u);
         self.basis.lift(&self.xu, &mut self.w[..nn]);
@@ -271,32 +323,65 @@ impl Rls {
         self.xu[..n].copy_from_slice(xn);
         self.basis.lift(&self.xu, &mut self.zn);
         if !self.w.iter().chain(&self.zn).all(|v| v.is_finite()) {
+            self.prev_xn.fill(f64::NAN);
             return false;
         }
-        let est = &mut self.est;
-        for (w, s) in self.w.iter_mut().zip(&est.scale) {
+        for (w, s) in self.w.iter_mut().zip(&self.est.scale) {
             *w /= s;
         }
-        let l = self.lambda;
-        let floor = (1.0 - l) * p as f64 / self.settings.trace_max;
-        for i in 0..p {
-            let wi = self.w[i];
-            let row = &mut est.r[i * p..(i + 1) * p];
-            for (r, wj) in row.iter_mut().zip(&self.w) {
-                *r = l * *r + wi * wj;
-            }
-            row[i] += floor;
+        let lagged = self.settings.instrument == RlsInstrument::Lagged;
+        // bitwise: the very sample the pair before ended with (NaN never matches)
+        let consecutive = x.iter().zip(&self.prev_xn).all(|(a, b)| a == b);
+        if lagged && !consecutive {
+            self.zeta.copy_from_slice(&self.w);
+            self.prev_xn.copy_from_slice(xn);
+            return false;
         }
-        for i in 0..nn {
-            let zi = self.zn[i];
-            let row = &mut est.h[i * p..(i + 1) * p];
-            let rf = &self.reference[i * p..(i + 1) * p];
-            for ((h, wj), t) in row.iter_mut().zip(&self.w).zip(rf) {
-                *h = l * *h + zi * wj + floor * t;
-            }
+        let zeta = if lagged { &self.zeta } else { &self.w };
+        accumulate(
+            &mut self.est,
+            &self.w,
+            zeta,
+            &self.zn,
+            &self.reference,
+            self.lambda,
+            self.settings.trace_max,
+        );
+        if lagged {
+            self.zeta.copy_from_slice(&self.w);
+            self.prev_xn.copy_from_slice(xn);
         }
-        est.updates += 1;
+        self.est.updates += 1;
         true
+    }
+}
+
+/// One forgetting step of `est` with regressor `w`, instrument `zeta` and target `zn`:
+/// `R = l R + w zeta' + floor I`, `H = l H + zn zeta' + floor Theta_ref`.
+fn accumulate(
+    est: &mut RlsSnapshot,
+    w: &[f64],
+    zeta: &[f64],
+    zn: &[f64],
+    reference: &[f64],
+    l: f64,
+    trace_max: f64,
+) {
+    let p = w.len();
+    let floor = (1.0 - l) * p as f64 / trace_max;
+    for (i, &wi) in w.iter().enumerate() {
+        let row = &mut est.r[i * p..(i + 1) * p];
+        for (r, zj) in row.iter_mut().zip(zeta) {
+            *r = l * *r + wi * zj;
+        }
+        row[i] += floor;
+    }
+    for (i, &zi) in zn.iter().enumerate() {
+        let row = &mut est.h[i * p..(i + 1) * p];
+        let rf = &reference[i * p..(i + 1) * p];
+        for ((h, zj), t) in row.iter_mut().zip(zeta).zip(rf) {
+            *h = l * *h + zi * zj + floor * t;
+        }
     }
 }
 
@@ -394,12 +479,17 @@ mod tests {
     use crate::plant::{Plant, Rk4, VanDerPol};
 
     fn data(mu: f64, gain: f64, steps: usize) -> Dataset {
+        excited(mu, gain, steps, 1.5)
+    }
+
+    /// Van der Pol from (0.5, 0) under a square wave of amplitude `amp` plus a sine of 0.3.
+    fn excited(mu: f64, gain: f64, steps: usize, amp: f64) -> Dataset {
         let plant = VanDerPol::new(mu);
         let mut d = Dataset::new(2, 1);
         let (mut x, mut rk) = (vec![0.5, 0.0], Rk4::new(2));
         d.begin_segment(&x);
         for k in 0..steps {
-            let u = [if (k / 37) % 2 == 0 { 1.5 } else { -1.5 } + 0.3 * ((k as f64) * 0.7).sin()];
+            let u = [if (k / 37) % 2 == 0 { amp } else { -amp } + 0.3 * ((k as f64) * 0.7).sin()];
             rk.advance(&plant as &dyn Plant, &mut x, &[gain * u[0]], 0.01, 4);
             d.push(&u, &x);
         }
@@ -430,6 +520,7 @@ mod tests {
             memory_s: 2.0,
             trace_max: 100.0, // a weak floor: the data decide
             dt: 0.01,
+            instrument: RlsInstrument::None,
         };
         let mut rls = Rls::new(basis.clone(), &model, &d, 1e-8, s).unwrap();
         let (theta, _, rank) = rls.estimate().solve().unwrap();
@@ -464,6 +555,99 @@ mod tests {
         assert!((ratio - 0.4).abs() < 0.05, "B ratio {ratio}");
     }
 
+    /// `data` with Gaussian noise of std `std` on every measured state (seeded).
+    fn noisy(clean: &Dataset, std: f64, seed: u64) -> Dataset {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut normal = || {
+            let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+            let u2: f64 = rng.random_range(0.0..1.0);
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        let mut d = Dataset::new(2, 1);
+        let mut first = true;
+        for (x, u, xn) in clean.pairs() {
+            if first {
+                d.begin_segment(&[x[0] + std * normal(), x[1] + std * normal()]);
+                first = false;
+            }
+            d.push(u, &[xn[0] + std * normal(), xn[1] + std * normal()]);
+        }
+        d
+    }
+
+    /// Errors in variables: with measurement noise (std 0.01) the least-squares estimate is
+    /// biased (the noise covariance in its information matrix shrinks `A - I`), the
+    /// instrumental-variable one (the previous pair's regressor) is not. Both start from a
+    /// batch fit of noisy data and take 10 memories of noisy samples; their error is measured
+    /// against a batch fit of the same samples without the noise.
+    #[test]
+    fn the_lagged_instrument_is_consistent_under_measurement_noise() {
+        let (basis, _, _) = setup();
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let (states, inputs) = (names(&["x1", "x2"]), names(&["u"]));
+        let fit_of = |d: &Dataset| {
+            fit(
+                &basis,
+                d,
+                0.01,
+                &states,
+                &inputs,
+                &FitSettings { ridge: 1e-8 },
+            )
+            .unwrap()
+        };
+        // 1000 s under a third of `data`'s square wave: closer to a closed loop's excitation
+        let clean = excited(1.0, 1.0, 100_000, 0.5);
+        let truth = fit_of(&clean);
+        let start = noisy(&excited(1.0, 1.0, 2000, 0.5), 0.01, 7);
+        let first = fit_of(&start);
+        let mut errs = Vec::new();
+        for instrument in [RlsInstrument::None, RlsInstrument::Lagged] {
+            let s = RlsSettings {
+                memory_s: 100.0,
+                trace_max: 1000.0,
+                dt: 0.01,
+                instrument,
+            };
+            let mut rls = Rls::new(basis.clone(), &first, &start, 1e-8, s).unwrap();
+            let mut taken = 0;
+            for (x, u, xn) in noisy(&clean, 0.01, 8).pairs() {
+                taken += usize::from(rls.update(x, u, xn));
+            }
+            // one pair (the first) has no instrument
+            assert_eq!(
+                taken,
+                clean.len() - 1 + usize::from(instrument == RlsInstrument::None)
+            );
+            let (theta, _, _) = rls.estimate().solve().unwrap();
+            let (a, b) = rls.estimate().matrices(&theta);
+            // A near the identity: its deviation from it is the dynamics
+            let eye = DMatrix::<f64>::identity(4, 4);
+            let dev = (&a - &truth.a).norm() / (&truth.a - &eye).norm();
+            let err = |m: &DMatrix<f64>, t: &DMatrix<f64>| (m - t).norm() / t.norm();
+            eprintln!(
+                "{instrument:?}: A-I error {dev:.3e} B error {:.3e}",
+                err(&b, &truth.b)
+            );
+            errs.push((dev, err(&b, &truth.b)));
+        }
+        // measured: least squares 5.7e-2 (A-I) and 5.0e-2 (B), the instrument 7.5e-3 and 3.6e-2;
+        // with a memory of 20 s instead of 100 s 3.3e-2 for the instrument (its error is
+        // variance, which a longer memory shrinks), 6.8e-2 for least squares (bias, which
+        // it does not)
+        let ((ls, ls_b), (iv, iv_b)) = (errs[0], errs[1]);
+        assert!(ls > 0.04, "least squares A-I error {ls:.3e}");
+        assert!(
+            iv < 0.015 && iv < ls / 4.0,
+            "instrument {iv:.3e}, least squares {ls:.3e}"
+        );
+        assert!(
+            iv_b < 1.5 * ls_b,
+            "B: instrument {iv_b:.3e}, least squares {ls_b:.3e}"
+        );
+    }
+
     #[test]
     fn the_information_floor_holds_under_no_excitation() {
         let (basis, model, d) = setup();
@@ -471,6 +655,7 @@ mod tests {
             memory_s: 0.5,
             trace_max: 0.1,
             dt: 0.01,
+            instrument: RlsInstrument::None,
         };
         let mut rls = Rls::new(basis, &model, &d, 1e-8, s).unwrap();
         let (theta0, _, _) = rls.estimate().solve().unwrap();

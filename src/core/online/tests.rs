@@ -546,12 +546,18 @@ fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
         Ok("recursive") => cfg.koopman.learner = crate::config::LearnerKind::Recursive,
         _ => {}
     }
+    match std::env::var("KNR_INSTRUMENT").as_deref() {
+        Ok("none") => cfg.koopman.rls_instrument = crate::config::RlsInstrument::None,
+        Ok("lagged") => cfg.koopman.rls_instrument = crate::config::RlsInstrument::Lagged,
+        _ => {}
+    }
     cfg
 }
 
 /// Not a test: the true settled MSE without noise, with noise of 0.01 on every state without
 /// the filter and with it (also on the noise-free plant, assuming noise of 0.01), for noise
-/// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`, `KNR_LEARNER` (batch|recursive); `KNR_PROCESS_STD` (comma-separated
+/// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`, `KNR_LEARNER` (batch|recursive),
+/// `KNR_INSTRUMENT` (none|lagged: `koopman.rls_instrument`); `KNR_PROCESS_STD` (comma-separated
 /// sets) and `KNR_BIAS_STD` override the config's filter levels, `KNR_FROZEN` starts every
 /// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period;
 /// `cargo test --release --offline --lib online::tests::noise_table -- --ignored --nocapture`).
@@ -625,26 +631,20 @@ fn noise_table() {
     }
 }
 
-/// README "Measurement noise": Van der Pol with noise of std 0.01 on both states. The true
+/// README "Measurement noise": Van der Pol with noise of std 0.01 on both states, the
+/// default learner (recursive, with the lagged instrument). The issue's target: the true
 /// settled MSE (the plant's noise-free state against r) with the filter (the config's noise
-/// levels) is below 0.8x the one without, seed by seed, and below 8.7e-6; on a noise-free
-/// plant the filter changes nothing with the default measurement std (`plant.noise_std`, 0
-/// there: the measurement passes through), and costs at most 1.5x when it wrongly assumes
-/// noise of 0.01.
-///
-/// With the batch learner: the recursive one (the default) learns from the noisy states sample
-/// by sample, and the bias that errors in its regressors leave in the model, not the noise on
-/// the command, then dominates (README "Measurement noise": there the filter gains 0.74x to
-/// 1.2x over seeds 1-4).
+/// levels) within 10x of noise-free, here on average over noise seeds 1-4 (measured 2.53e-6,
+/// 1.69e-6, 2.92e-6, 2.45e-6 against 2.46e-7: 9.7x; least squares, `rls_instrument: none`,
+/// 5.48e-6, 4.65e-6, 8.34e-6, 7.00e-6 against 3.16e-7: 20x), and below 0.6x the figure
+/// without the filter seed by seed (measured 0.35x-0.48x). On a noise-free plant the filter
+/// changes nothing with the default measurement std (`plant.noise_std`, 0 there: the
+/// measurement passes through), and costs at most 1.5x when it wrongly assumes noise of 0.01.
 #[test]
 fn the_state_filter_keeps_measurement_noise_from_the_command() {
-    let batch = |mut cfg: Config| {
-        cfg.koopman.learner = crate::config::LearnerKind::Batch;
-        cfg
-    };
     let run = |noise, filter, seed| {
         let (mse, oc) = run_noisy(
-            &batch(noisy_config("van_der_pol", noise, filter)),
+            &noisy_config("van_der_pol", noise, filter),
             None,
             45.0,
             seed,
@@ -653,26 +653,25 @@ fn the_state_filter_keeps_measurement_noise_from_the_command() {
         (mse, nis)
     };
     let (free, _) = run(0.0, StateFilter::None, 1);
-    let mut worst = 0.0f64;
-    for seed in [1, 2] {
+    let mut sum = 0.0;
+    for seed in 1..=4 {
         let (none, _) = run(0.01, StateFilter::None, seed);
         let (kalman, nis) = run(0.01, StateFilter::Kalman, seed);
         eprintln!(
             "vdp noise 0.01 seed {seed}: true settled {none:.3e} without the filter, \
-             {kalman:.3e} with (noise-free {free:.3e}); mean NIS {nis:.2?}"
+             {kalman:.3e} with ({:.1}x noise-free {free:.3e}); mean NIS {nis:.2?}",
+            kalman / free
         );
-        // measured 7.88e-6 / 2.98e-6 (seed 1), 5.51e-6 / 2.60e-6 (seed 2), and on seeds 3 and
-        // 4 6.60e-6 / 4.34e-6 and 6.71e-6 / 3.73e-6: ratios 0.38 to 0.66
         assert!(
-            kalman < 0.8 * none,
+            kalman < 0.6 * none,
             "seed {seed}: {kalman:e} with, {none:e} without"
         );
-        worst = worst.max(kalman);
+        sum += kalman;
     }
-    // twice the worst of seeds 1-4 (4.34e-6)
-    assert!(worst < 8.7e-6, "{worst:e}");
+    let mean = sum / 4.0;
+    assert!(mean <= 10.0 * free, "{mean:e} against noise-free {free:e}");
     // noise-free: the default measurement std is the plant's (0): a pass-through
-    let mut cfg = batch(noisy_config("van_der_pol", 0.0, StateFilter::Kalman));
+    let mut cfg = noisy_config("van_der_pol", 0.0, StateFilter::Kalman);
     cfg.controller.filter_measurement_std = vec![0.0, 0.0];
     let (passed, oc) = run_noisy(&cfg, None, 45.0, 1);
     let stats = oc.filter_stats().unwrap();
@@ -681,7 +680,7 @@ fn the_state_filter_keeps_measurement_noise_from_the_command() {
     assert!(oc.counters.fits_accepted > 5, "{:?}", oc.counters);
     assert_eq!(stats.initialisations, 1);
     assert!((passed / free - 1.0).abs() < 1e-6, "{passed:e} vs {free:e}");
-    // a filter that assumes noise of 0.01 where there is none: measured 2.89e-7 (1.14x)
+    // a filter that assumes noise of 0.01 where there is none: measured 1.58e-7 (0.64x)
     let (wrong, _) = run(0.0, StateFilter::Kalman, 1);
     eprintln!("vdp noise-free: {free:.3e}, filter assuming 0.01 {wrong:.3e}");
     assert!(wrong < 1.5 * free, "{wrong:e} vs {free:e}");

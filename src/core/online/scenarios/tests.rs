@@ -272,6 +272,13 @@ fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
                 "drift" => cfg.monitor.drift = v,
                 "warmup" => cfg.monitor.warmup_s = v,
                 "margin" => cfg.koopman.rls_gate_margin = v,
+                // 0: least squares, 1: the lagged instrument (`koopman.rls_instrument`)
+                "instrument" => {
+                    cfg.koopman.rls_instrument = match v > 0.0 {
+                        true => crate::config::RlsInstrument::Lagged,
+                        false => crate::config::RlsInstrument::None,
+                    }
+                }
                 _ => panic!("unknown {k}"),
             }
         }
