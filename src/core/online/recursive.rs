@@ -1,5 +1,6 @@
 //! The recursive learner: exponentially weighted least squares on the lifted model, updated
-//! sample by sample, with a floor under the information (a bound on the covariance's trace).
+//! sample by sample, with a floor under the information (a bound on the covariance's trace);
+//! by default with an instrument that keeps it consistent under measurement noise.
 //!
 //! Why: a batch refit over a window that keeps the exploration data as an anchor cannot tell old
 //! data from new, so after a plant change the model never catches up (issue 11). Here every
@@ -29,6 +30,19 @@
 //!   Theta_ref` to `H`, with `f = p / trace_max`: the information never falls below `f I`
 //!   (so `trace(P) <= trace_max` once the start has aged out), and a direction without data
 //!   stays at `Theta_ref`, the model in use (stabilised forgetting), instead of drifting.
+//! - **Instrument** (`koopman.rls_instrument: lagged`, the default). With measurement noise
+//!   `e_k` in `x_k`, least squares is biased: `sum w w'` carries the noise's covariance
+//!   (errors in variables; at a fast rate `A` is near the identity and the bias shrinks
+//!   `A - I`), and in closed loop `u_k` is computed from the noisy `x_k` as well. The lagged
+//!   instrument `zeta_k = w_{k-1}`, the previous pair's regressor, is correlated with `w_k`
+//!   (consecutive states) but not with `e_k` or `e_{k+1}` (white noise; `u_{k-1}` was computed
+//!   before `x_k` was measured), so `R = sum lambda^k w zeta'`, `H = sum lambda^k z' zeta'`
+//!   gives a consistent `Theta = H R^-1` (Söderström & Stoica's instrumental variables, in the
+//!   same information form, floor and forgetting). `R` is then not symmetric: the rebuild
+//!   solves it by SVD. A pair whose predecessor is not the pair before in the data (a segment
+//!   start, a skipped pair: its `x` is not the last pair's `x+`) has no instrument and is
+//!   skipped. `none` keeps least squares (`zeta = w`), bit for bit the estimator before.
+//!   Measured: README "Measurement noise".
 //! - **Cost.** One update is two lifts and `O(p^2 + N p)` flops on preallocated arrays, no
 //!   allocation (`p = N + m`). The model in use is rebuilt from a [`RlsSnapshot`] off the tick
 //!   (a fit job, see [`super::learner`]).
@@ -156,7 +170,7 @@ fn pseudo_inverse(rn: DMatrix<f64>) -> Option<PseudoInverse> {
     let s = &svd.singular_values;
     let hi = s.iter().cloned().fold(0.0, f64::max);
     let lo = s.iter().cloned().fold(f64::INFINITY, f64::min);
-    if !(hi > 0.0) {
+    if hi <= 0.0 {
         return None;
     }
     let mut v = v_t.transpose();
@@ -626,10 +640,6 @@ mod tests {
             let eye = DMatrix::<f64>::identity(4, 4);
             let dev = (&a - &truth.a).norm() / (&truth.a - &eye).norm();
             let err = |m: &DMatrix<f64>, t: &DMatrix<f64>| (m - t).norm() / t.norm();
-            eprintln!(
-                "{instrument:?}: A-I error {dev:.3e} B error {:.3e}",
-                err(&b, &truth.b)
-            );
             errs.push((dev, err(&b, &truth.b)));
         }
         // measured: least squares 5.7e-2 (A-I) and 5.0e-2 (B), the instrument 7.5e-3 and 3.6e-2;

@@ -515,11 +515,16 @@ fn run_noisy(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let std = cfg.plant.noise_std.clone();
     let mut score = TrueScore::default();
+    // the tick this long after the state (the noise table's KNR_DELAY; the tests: 0)
+    let delay: f64 = std::env::var("KNR_DELAY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
     let oc = run_observed(
         cfg,
         model,
         seconds,
-        0.0,
+        delay,
         |_, msg| {
             for (v, s) in msg.iter_mut().zip(&std) {
                 *v += s * normal(&mut rng);
@@ -557,7 +562,8 @@ fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
 /// Not a test: the true settled MSE without noise, with noise of 0.01 on every state without
 /// the filter and with it (also on the noise-free plant, assuming noise of 0.01), for noise
 /// seeds 1 to `KNR_SEEDS` (`KNR_EXAMPLE`, `KNR_SECONDS`, `KNR_LEARNER` (batch|recursive),
-/// `KNR_INSTRUMENT` (none|lagged: `koopman.rls_instrument`); `KNR_PROCESS_STD` (comma-separated
+/// `KNR_INSTRUMENT` (none|lagged: `koopman.rls_instrument`), `KNR_DELAY` (s from the state to
+/// its tick); `KNR_PROCESS_STD` (comma-separated
 /// sets) and `KNR_BIAS_STD` override the config's filter levels, `KNR_FROZEN` starts every
 /// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period;
 /// `cargo test --release --offline --lib online::tests::noise_table -- --ignored --nocapture`).
