@@ -75,6 +75,7 @@ fn edmd(c: &mut Criterion) {
 /// beside the batch refit of the same window (2000 pairs, 20 s at 100 Hz) and the solve a
 /// rebuild does off the tick.
 fn recursive(c: &mut Criterion) {
+    use knr::config::RlsInstrument;
     use knr::online::recursive::{Rls, RlsSettings};
     for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
         let cfg = example(name);
@@ -87,38 +88,45 @@ fn recursive(c: &mut Criterion) {
         };
         let (states, inputs) = (&cfg.plant.states, &cfg.plant.inputs);
         let model = koopman::fit(&basis, &data, 0.01, states, inputs, &settings).expect("fit");
-        let rls_settings = RlsSettings {
-            memory_s: cfg.koopman.rls_memory_s,
-            trace_max: cfg.koopman.rls_trace_max,
-            dt: cfg.controller.dt(),
-            instrument: cfg.koopman.rls_instrument,
-        };
-        let mut rls = Rls::new(
-            basis.clone(),
-            &model,
-            &data,
-            cfg.koopman.ridge,
-            rls_settings,
-        )
-        .expect("rls");
         let pairs: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = data
             .pairs()
             .map(|(x, u, xn)| (x.to_vec(), u.to_vec(), xn.to_vec()))
             .collect();
         let label = format!("{name} N={}", basis.dim());
-        let mut k = 0;
-        c.bench_function(&format!("recursive_update/{label}"), |b| {
-            b.iter(|| {
-                let (x, u, xn) = &pairs[k % pairs.len()];
-                k += 1;
-                black_box(rls.update(black_box(x), black_box(u), black_box(xn)))
-            })
-        });
+        // the default (the lagged instrument) and least squares (`rls_instrument: none`)
+        for instrument in [RlsInstrument::Lagged, RlsInstrument::None] {
+            let rls_settings = RlsSettings {
+                memory_s: cfg.koopman.rls_memory_s,
+                trace_max: cfg.koopman.rls_trace_max,
+                dt: cfg.controller.dt(),
+                instrument,
+            };
+            let mut rls = Rls::new(
+                basis.clone(),
+                &model,
+                &data,
+                cfg.koopman.ridge,
+                rls_settings,
+            )
+            .expect("rls");
+            let kind = match instrument {
+                RlsInstrument::Lagged => "",
+                RlsInstrument::None => "_least_squares",
+            };
+            let mut k = 0;
+            c.bench_function(&format!("recursive_update{kind}/{label}"), |b| {
+                b.iter(|| {
+                    let (x, u, xn) = &pairs[k % pairs.len()];
+                    k += 1;
+                    black_box(rls.update(black_box(x), black_box(u), black_box(xn)))
+                })
+            });
+            c.bench_function(&format!("recursive_solve{kind}/{label}"), |b| {
+                b.iter(|| black_box(rls.estimate().solve()))
+            });
+        }
         c.bench_function(&format!("window_refit_2000/{label}"), |b| {
             b.iter(|| koopman::fit(&basis, black_box(&data), 0.01, states, inputs, &settings))
-        });
-        c.bench_function(&format!("recursive_solve/{label}"), |b| {
-            b.iter(|| black_box(rls.estimate().solve()))
         });
     }
 }

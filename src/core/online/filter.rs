@@ -28,12 +28,14 @@
 //! A reset of the model (`~/reset_model`) drops the estimate with the model.
 //!
 //! **Bias states** (`controller.filter_bias_std` above 0, the default): the state is
-//! `[x, b]`, `x+ = f(x, u) + b`, `b+ = b + w_b`. A model fitted to noisy data is biased (the
-//! errors in its regressors, and in closed loop a command that depends on the noise: measured
-//! on Van der Pol, the one-step input gain of x1 4.7x the noise-free model's), and without
-//! them the filter would follow the model's offset wherever it trusts the model more than the
-//! measurement; the offset varies slowly, so a random walk of small std takes it up
-//! (`bias_states_find_a_constant_model_offset`). The law still gets `x` alone.
+//! `[x, b]`, `x+ = f(x, u) + b`, `b+ = b + w_b`. A model fitted to noisy data by least
+//! squares is biased (the errors in its regressors, and in closed loop a command that depends
+//! on the noise: measured on Van der Pol, the one-step input gain of x1 4.7x the noise-free
+//! model's), and any model errs by a slowly varying offset along the reference; without them
+//! the filter would follow that offset wherever it trusts the model more than the
+//! measurement, so a random walk of small std takes it up
+//! (`bias_states_find_a_constant_model_offset`; with the recursive learner's instrument,
+//! measured on Van der Pol: 2.5e-6 with them, 5.8e-6 without). The law still gets `x` alone.
 //!
 //! **The learner keeps the measurements.** The estimates carry the model that made them: a
 //! refit on them learns its predecessor (measured on Van der Pol: true MSE 6.3e-5 against
