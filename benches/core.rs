@@ -111,7 +111,7 @@ fn recursive(c: &mut Criterion) {
             .expect("rls");
             let kind = match instrument {
                 RlsInstrument::Lagged => "",
-                RlsInstrument::None => "_least_squares",
+                _ => "_least_squares",
             };
             let mut k = 0;
             c.bench_function(&format!("recursive_update{kind}/{label}"), |b| {

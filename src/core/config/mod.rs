@@ -401,11 +401,27 @@ pub enum LearnerKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RlsInstrument {
+    /// `lagged` when `controller.filter_measurement_std` (default `plant.noise_std`) declares
+    /// measurement noise on some state, else `none`; decided when the estimate starts.
+    Auto,
     /// Least squares: each pair's own regressor (biased by measurement noise).
     None,
     /// Instrumental variables: the previous pair's regressor (consistent under white
     /// measurement noise, also in closed loop).
     Lagged,
+}
+
+impl RlsInstrument {
+    /// `Auto` decided for measurement noise of std `measurement_std` (per state).
+    pub fn resolve(self, measurement_std: &[f64]) -> Self {
+        match self {
+            RlsInstrument::Auto if measurement_std.iter().any(|s| *s > 0.0) => {
+                RlsInstrument::Lagged
+            }
+            RlsInstrument::Auto => RlsInstrument::None,
+            other => other,
+        }
+    }
 }
 
 /// The change monitor's settings (`online::monitor`).

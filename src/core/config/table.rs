@@ -255,9 +255,9 @@ pub static PARAMS: &[ParamDef] = &[
         "recursive learner: period of rebuilding (and gating) the model in use"),
     def("koopman.rls_gate_margin", Kind::Float, Fallback::Float(1.2), "", Range::Positive, true,
         "recursive learner: accept a rebuilt model if its held-out error <= margin x the current's"),
-    def("koopman.rls_instrument", Kind::Choice(variants::<RlsInstrument>), Fallback::Text("lagged"),
+    def("koopman.rls_instrument", Kind::Choice(variants::<RlsInstrument>), Fallback::Text("auto"),
         "", Range::Any, false,
-        "recursive learner: none (least squares) or lagged (the previous pair's regressor as instrument)"),
+        "recursive learner: none (least squares), lagged (the previous pair's regressor as instrument) or auto (lagged if filter_measurement_std > 0)"),
     // ---- sim
     def("sim.tf_s", Kind::Float, Fallback::Float(20.0), "s", Range::Positive, false,
         "offline run length (`knr sim`)"),

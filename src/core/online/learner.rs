@@ -108,7 +108,10 @@ fn rls_settings(cfg: &Config, memory_s: f64) -> RlsSettings {
         memory_s,
         trace_max: cfg.koopman.rls_trace_max,
         dt: cfg.controller.dt(),
-        instrument: cfg.koopman.rls_instrument,
+        instrument: cfg
+            .koopman
+            .rls_instrument
+            .resolve(&cfg.controller.filter_measurement_std),
     }
 }
 

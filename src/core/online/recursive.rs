@@ -1,6 +1,6 @@
 //! The recursive learner: exponentially weighted least squares on the lifted model, updated
 //! sample by sample, with a floor under the information (a bound on the covariance's trace);
-//! by default with an instrument that keeps it consistent under measurement noise.
+//! or, under declared measurement noise, with an instrument that keeps it consistent.
 //!
 //! Why: a batch refit over a window that keeps the exploration data as an anchor cannot tell old
 //! data from new, so after a plant change the model never catches up (issue 11). Here every
@@ -30,7 +30,8 @@
 //!   Theta_ref` to `H`, with `f = p / trace_max`: the information never falls below `f I`
 //!   (so `trace(P) <= trace_max` once the start has aged out), and a direction without data
 //!   stays at `Theta_ref`, the model in use (stabilised forgetting), instead of drifting.
-//! - **Instrument** (`koopman.rls_instrument: lagged`, the default). With measurement noise
+//! - **Instrument** (`koopman.rls_instrument: lagged`; the default `auto` takes it when
+//!   `controller.filter_measurement_std` declares noise, see the README). With measurement noise
 //!   `e_k` in `x_k`, least squares is biased: `sum w w'` carries the noise's covariance
 //!   (errors in variables; at a fast rate `A` is near the identity and the bias shrinks
 //!   `A - I`), and in closed loop `u_k` is computed from the noisy `x_k` as well. The lagged
@@ -42,7 +43,9 @@
 //!   solves it by SVD. A pair whose predecessor is not the pair before in the data (a segment
 //!   start, a skipped pair: its `x` is not the last pair's `x+`) has no instrument and is
 //!   skipped. `none` keeps least squares (`zeta = w`), bit for bit the estimator before.
-//!   Measured: README "Measurement noise".
+//!   Why `auto` and not always `lagged`: the instrument trades bias for variance, and over DDS
+//!   noise-free it was the less robust of the two (README "Measurement noise", with the
+//!   figures).
 //! - **Cost.** One update is two lifts and `O(p^2 + N p)` flops on preallocated arrays, no
 //!   allocation (`p = N + m`). The model in use is rebuilt from a [`RlsSnapshot`] off the tick
 //!   (a fit job, see [`super::learner`]).
@@ -60,7 +63,8 @@ pub struct RlsSettings {
     pub trace_max: f64,
     /// Model step (s).
     pub dt: f64,
-    /// The instrument (`koopman.rls_instrument`; see the module docs).
+    /// The instrument (`koopman.rls_instrument` resolved, see the module docs; `Auto` counts
+    /// as `None`).
     pub instrument: RlsInstrument,
 }
 

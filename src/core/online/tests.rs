@@ -545,7 +545,12 @@ fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
     let n = cfg.plant.n();
     cfg.plant.noise_std = vec![noise; n];
     cfg.controller.state_filter = filter;
-    cfg.controller.filter_measurement_std = vec![noise.max(0.01); n];
+    // the filter's level, and what decides the learner's instrument (`auto`): the noise's
+    // (`plant.noise_std`, as over DDS), and with the filter at least 0.01
+    cfg.controller.filter_measurement_std = match filter {
+        StateFilter::Kalman => vec![noise.max(0.01); n],
+        StateFilter::None => vec![noise; n],
+    };
     match std::env::var("KNR_LEARNER").as_deref() {
         Ok("batch") => cfg.koopman.learner = crate::config::LearnerKind::Batch,
         Ok("recursive") => cfg.koopman.learner = crate::config::LearnerKind::Recursive,
@@ -638,12 +643,13 @@ fn noise_table() {
 }
 
 /// README "Measurement noise": Van der Pol with noise of std 0.01 on both states, the
-/// default learner (recursive, with the lagged instrument). The target: the true
+/// default learner (recursive; `rls_instrument: auto`, so the lagged instrument with the
+/// declared noise, least squares on the noise-free plant). The target: the true
 /// settled MSE (the plant's noise-free state against r) with the filter (the config's noise
 /// levels) within 10x of noise-free, here on average over noise seeds 1-4 (measured 2.53e-6,
-/// 1.69e-6, 2.92e-6, 2.45e-6 against 2.46e-7: 9.7x; least squares, `rls_instrument: none`,
-/// 5.48e-6, 4.65e-6, 8.34e-6, 7.00e-6 against 3.16e-7: 20x), and below 0.6x the figure
-/// without the filter seed by seed (measured 0.35x-0.48x). On a noise-free plant the filter
+/// 1.69e-6, 2.92e-6, 2.45e-6 against 3.16e-7: 7.6x, seed by seed 5.3x-9.2x; with least
+/// squares, `KNR_INSTRUMENT=none`, 5.48e-6, 4.65e-6, 8.34e-6, 7.00e-6: 20x), and below 0.6x
+/// the figure without the filter seed by seed (measured 0.35x-0.48x). On a noise-free plant the filter
 /// changes nothing with the default measurement std (`plant.noise_std`, 0 there: the
 /// measurement passes through), and costs at most 1.5x when it wrongly assumes noise of 0.01.
 #[test]
@@ -686,7 +692,7 @@ fn the_state_filter_keeps_measurement_noise_from_the_command() {
     assert!(oc.counters.fits_accepted > 5, "{:?}", oc.counters);
     assert_eq!(stats.initialisations, 1);
     assert!((passed / free - 1.0).abs() < 1e-6, "{passed:e} vs {free:e}");
-    // a filter that assumes noise of 0.01 where there is none: measured 1.58e-7 (0.64x)
+    // a filter that assumes noise of 0.01 where there is none: measured 1.58e-7 (0.50x; the instrument then is lagged)
     let (wrong, _) = run(0.0, StateFilter::Kalman, 1);
     eprintln!("vdp noise-free: {free:.3e}, filter assuming 0.01 {wrong:.3e}");
     assert!(wrong < 1.5 * free, "{wrong:e} vs {free:e}");
