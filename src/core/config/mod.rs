@@ -633,6 +633,30 @@ mod tests {
         assert_eq!(c.controller.state_filter, StateFilter::None);
     }
 
+    /// `auto`: the lagged instrument exactly when some state's measurement noise is declared.
+    #[test]
+    fn the_rls_instrument_follows_the_declared_noise() {
+        let text = "/**:\n  ros__parameters:\n    plant:\n      model: van_der_pol\n";
+        let c = load(text).unwrap();
+        assert_eq!(c.koopman.rls_instrument, RlsInstrument::Auto);
+        let resolve = |std: &[f64]| c.koopman.rls_instrument.resolve(std);
+        assert_eq!(
+            resolve(&c.controller.filter_measurement_std),
+            RlsInstrument::None
+        );
+        assert_eq!(resolve(&[0.0, 0.01]), RlsInstrument::Lagged);
+        let noisy = format!("{text}      noise_std: [0.01, 0.0]\n");
+        let c = load(&noisy).unwrap();
+        assert_eq!(
+            resolve(&c.controller.filter_measurement_std),
+            RlsInstrument::Lagged
+        );
+        for fixed in [RlsInstrument::None, RlsInstrument::Lagged] {
+            assert_eq!(fixed.resolve(&[0.01, 0.01]), fixed);
+            assert_eq!(fixed.resolve(&[0.0, 0.0]), fixed);
+        }
+    }
+
     #[test]
     fn the_filter_measurement_std_defaults_to_the_plant_noise() {
         let c = load(
