@@ -193,9 +193,17 @@ fn online_ticks(filter: knr::config::StateFilter) {
 /// The recursive learner (sample-by-sample update inside the tick) and the change monitor,
 /// across a detection and its reaction (the covariance inflation happens in the tick): the
 /// input gain of the plant drops to 0.4 ten seconds into tracking. Rebuild jobs run between
-/// ticks, as the node's worker does; they are not counted.
+/// ticks, as the node's worker does; they are not counted. With either estimator
+/// (`koopman.rls_instrument`: least squares, and the lagged instrument).
 #[test]
 fn recursive_learner_and_monitor_ticks_do_not_allocate() {
+    use knr::config::RlsInstrument;
+    for instrument in [RlsInstrument::None, RlsInstrument::Lagged] {
+        recursive_ticks_do_not_allocate(instrument);
+    }
+}
+
+fn recursive_ticks_do_not_allocate(instrument: knr::config::RlsInstrument) {
     use knr::config::{Config, LearnerKind};
     use knr::online::{run_fit_job, OnlineController, Phase};
     use knr::plant::Rk4;
@@ -203,6 +211,7 @@ fn recursive_learner_and_monitor_ticks_do_not_allocate() {
     let mut cfg = Config::load(std::path::Path::new(&path)).expect("config");
     cfg.koopman.explore_s = 10.0;
     cfg.koopman.learner = LearnerKind::Recursive;
+    cfg.koopman.rls_instrument = instrument;
     cfg.monitor.enabled = true;
     let plant = cfg.plant.build();
     let mut oc = OnlineController::new(&cfg, None).unwrap();
@@ -233,11 +242,15 @@ fn recursive_learner_and_monitor_ticks_do_not_allocate() {
         k += 1;
         assert!(k < 5000, "never reached track");
     }
-    assert_eq!(oc.changes_detected(), 1, "the change was not detected");
+    assert_eq!(
+        oc.changes_detected(),
+        1,
+        "{instrument:?}: the change was not detected"
+    );
     assert!(oc.counters.recursive_updates > 1900, "{:?}", oc.counters);
     assert_eq!(
         total, 0,
-        "allocations in 2000 ticks with the recursive learner"
+        "allocations in 2000 ticks with the recursive learner ({instrument:?})"
     );
 }
 
