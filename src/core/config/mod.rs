@@ -383,6 +383,8 @@ pub struct KoopmanConfig {
     pub rls_rebuild_s: f64,
     /// Recursive learner: the health gate's margin for a rebuilt model.
     pub rls_gate_margin: f64,
+    /// Recursive learner: the instrument of its estimate (`online::recursive`).
+    pub rls_instrument: RlsInstrument,
 }
 
 /// The online learner.
@@ -393,6 +395,33 @@ pub enum LearnerKind {
     Batch,
     /// Recursive least squares with forgetting, sample by sample (`online::recursive`).
     Recursive,
+}
+
+/// The instrument of the recursive learner's estimate (`online::recursive`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RlsInstrument {
+    /// `lagged` when `controller.filter_measurement_std` (default `plant.noise_std`) declares
+    /// measurement noise on some state, else `none`; decided when the estimate starts.
+    Auto,
+    /// Least squares: each pair's own regressor (biased by measurement noise).
+    None,
+    /// Instrumental variables: the previous pair's regressor (consistent under white
+    /// measurement noise, also in closed loop).
+    Lagged,
+}
+
+impl RlsInstrument {
+    /// `Auto` decided for measurement noise of std `measurement_std` (per state).
+    pub fn resolve(self, measurement_std: &[f64]) -> Self {
+        match self {
+            RlsInstrument::Auto if measurement_std.iter().any(|s| *s > 0.0) => {
+                RlsInstrument::Lagged
+            }
+            RlsInstrument::Auto => RlsInstrument::None,
+            other => other,
+        }
+    }
 }
 
 /// The change monitor's settings (`online::monitor`).
@@ -602,6 +631,30 @@ mod tests {
         assert_eq!(c.koopman.basis, vec!["x1", "x2"]);
         assert_eq!(c.sim.runs, 10);
         assert_eq!(c.controller.state_filter, StateFilter::None);
+    }
+
+    /// `auto`: the lagged instrument exactly when some state's measurement noise is declared.
+    #[test]
+    fn the_rls_instrument_follows_the_declared_noise() {
+        let text = "/**:\n  ros__parameters:\n    plant:\n      model: van_der_pol\n";
+        let c = load(text).unwrap();
+        assert_eq!(c.koopman.rls_instrument, RlsInstrument::Auto);
+        let resolve = |std: &[f64]| c.koopman.rls_instrument.resolve(std);
+        assert_eq!(
+            resolve(&c.controller.filter_measurement_std),
+            RlsInstrument::None
+        );
+        assert_eq!(resolve(&[0.0, 0.01]), RlsInstrument::Lagged);
+        let noisy = format!("{text}      noise_std: [0.01, 0.0]\n");
+        let c = load(&noisy).unwrap();
+        assert_eq!(
+            resolve(&c.controller.filter_measurement_std),
+            RlsInstrument::Lagged
+        );
+        for fixed in [RlsInstrument::None, RlsInstrument::Lagged] {
+            assert_eq!(fixed.resolve(&[0.01, 0.01]), fixed);
+            assert_eq!(fixed.resolve(&[0.0, 0.0]), fixed);
+        }
     }
 
     #[test]

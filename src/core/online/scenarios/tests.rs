@@ -204,6 +204,13 @@ fn with(name: &str, learner: LearnerKind, seed: u64) -> Config {
                 }
                 "hold_max" => cfg.koopman.explore_hold_max_s = v,
                 "hold_min" => cfg.koopman.explore_hold_min_s = v,
+                // 0: least squares, 1: the lagged instrument (`koopman.rls_instrument`)
+                "instrument" => {
+                    cfg.koopman.rls_instrument = match v > 0.0 {
+                        true => crate::config::RlsInstrument::Lagged,
+                        false => crate::config::RlsInstrument::None,
+                    }
+                }
                 _ => panic!("unknown {k}"),
             }
         }
