@@ -4,7 +4,9 @@
 //! Why one function: the same four figures are asked of `knr demo --change`, of the DDS
 //! scenario tests and of the in-process tests, and they must mean the same thing everywhere.
 //! The definitions (issue 11):
-//! - **before**: the MSE over the settled samples before the change, `[settled_from, change)`;
+//! - **before**: the MSE over the settled samples of the `before_s` seconds before the change,
+//!   `[max(settled_from, change - before_s), change)`: the level the loop had reached, not
+//!   its first seconds (the car's error still decays 25 s into its path);
 //! - **detection**: the first detection at or after the change, in seconds after it;
 //! - **recovery**: the rolling MSE (over the last `rolling_s` seconds, each window ending at a
 //!   sample) stays within `recover_factor` x its level before the change from this many
@@ -43,6 +45,8 @@ pub struct ScoreWindows {
     pub recover_factor: f64,
     /// The settled MSE after the change starts this long after it (s); 5 in the issue.
     pub after_s: f64,
+    /// The levels before the change are measured over at most this long before it (s): 10.
+    pub before_s: f64,
 }
 
 impl ScoreWindows {
@@ -54,21 +58,27 @@ impl ScoreWindows {
             rolling_s: 1.0,
             recover_factor: 2.0,
             after_s: 5.0,
+            before_s: 10.0,
         }
+    }
+
+    /// Where the stretch before the change that gives its levels starts.
+    fn before_from(&self) -> f64 {
+        self.settled_from.max(self.change_t - self.before_s)
     }
 }
 
 /// The score of a run (see the module docs); `None` where there is nothing to measure.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Score {
-    /// Settled MSE before the change.
+    /// Settled MSE over the stretch before the change (`before_s`).
     pub mse_before: Option<f64>,
     /// Seconds from the change to the first detection at or after it.
     pub detected_after_s: Option<f64>,
     /// Detections before the change (false alarms).
     pub detections_before: usize,
     /// The rolling MSE's level before the change: its largest value over the windows wholly
-    /// in `[settled_from, change_t)`.
+    /// of the stretch before the change.
     pub rolling_level_before: Option<f64>,
     /// Seconds from the change until the rolling MSE stays within the band.
     pub recovered_after_s: Option<f64>,
@@ -89,7 +99,7 @@ fn mean_sq(samples: &[ErrorSample], from: f64, to: f64) -> Option<f64> {
 /// Score `samples` (time-ordered) against the change in `w`, with the detection times
 /// `detections` (s, any order).
 pub fn score(samples: &[ErrorSample], detections: &[f64], w: &ScoreWindows) -> Score {
-    let mse_before = mean_sq(samples, w.settled_from, w.change_t);
+    let mse_before = mean_sq(samples, w.before_from(), w.change_t);
     let detected_after_s = detections
         .iter()
         .filter(|&&d| d >= w.change_t)
@@ -103,7 +113,7 @@ pub fn score(samples: &[ErrorSample], detections: &[f64], w: &ScoreWindows) -> S
     let rolling = rolling_mse(samples, w.rolling_s);
     let rolling_level_before = rolling
         .clone()
-        .filter(|(t, _)| *t >= w.settled_from + w.rolling_s && *t < w.change_t)
+        .filter(|(t, _)| *t >= w.before_from() + w.rolling_s && *t < w.change_t)
         .map(|(_, v)| v)
         .reduce(f64::max);
     let (recovered_after_s, peak_rolling_mse) = match rolling_level_before {
@@ -238,6 +248,32 @@ mod tests {
         // against 2x the mean it leaves the band once a period (6 s), to the last one
         let (mean_band, _) = recovery(rolling_mse(&s, 1.0), 20.0, 2.0 * mean);
         assert!(mean_band.is_none_or(|r| r > 20.0 - 6.0), "{mean_band:?}");
+    }
+
+    /// A loop whose error was large in its first seconds (the car's path) and then settled:
+    /// the levels before a change come from the `before_s` before it, so a change that makes
+    /// the settled loop 10x worse is not hidden behind the start's transient.
+    #[test]
+    fn the_first_seconds_of_tracking_do_not_set_the_level_before() {
+        let s = series(0.01, 50.0, |t| match t {
+            t if t < 10.0 => 1e-4,
+            t if t < 30.0 => 1e-6,
+            _ => 1e-5,
+        });
+        let w = ScoreWindows::new(30.0, 2.0);
+        let sc = score(&s, &[], &w);
+        assert!((sc.mse_before.unwrap() - 1e-6).abs() < 1e-12, "{sc:?}");
+        assert!(
+            (sc.rolling_level_before.unwrap() - 1e-6).abs() < 1e-12,
+            "{sc:?}"
+        );
+        assert_eq!(sc.recovered_after_s, None, "{sc:?}");
+        // measured from the settled start, the transient would hide the change
+        let from_start = ScoreWindows {
+            before_s: f64::INFINITY,
+            ..w
+        };
+        assert_eq!(score(&s, &[], &from_start).recovered_after_s, Some(0.0));
     }
 
     #[test]
