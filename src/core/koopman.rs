@@ -316,6 +316,10 @@ pub struct HorizonMaps {
     pub q: DMatrix<f64>,
 }
 
+/// Relative tolerance of the pseudo-inverses: an eigen- or singular value at most this times the
+/// largest counts as zero (the normalised Gram's rank rule, shared by the recursive learner).
+pub const PINV_TOLERANCE: f64 = 1e-13;
+
 /// Fit a model. `dt` is the data's sampling step.
 pub fn fit(
     basis: &Basis,
@@ -442,7 +446,7 @@ fn solve_normal_equations(
         .iter()
         .cloned()
         .fold(f64::INFINITY, f64::min);
-    let tol = 1e-13 * lmax;
+    let tol = PINV_TOLERANCE * lmax;
     let mut rank = 0;
     let inv: Vec<f64> = eig
         .eigenvalues

@@ -51,7 +51,7 @@
 //!   (a fit job, see [`super::learner`]).
 
 use crate::config::RlsInstrument;
-use crate::koopman::{Basis, Dataset, FitStats, KoopmanModel};
+use crate::koopman::{Basis, Dataset, FitStats, KoopmanModel, PINV_TOLERANCE};
 use nalgebra::DMatrix;
 
 /// Settings of the recursive estimator.
@@ -156,13 +156,7 @@ fn symmetric_pseudo_inverse(rn: DMatrix<f64>) -> Option<PseudoInverse> {
     if hi <= 0.0 {
         return None;
     }
-    let mut vd = eig.eigenvectors.clone();
-    let mut rank = 0;
-    for (j, &l) in eig.eigenvalues.iter().enumerate() {
-        rank += usize::from(l > 1e-13 * hi);
-        let inv = if l > 1e-13 * hi { 1.0 / l } else { 0.0 };
-        vd.column_mut(j).iter_mut().for_each(|v| *v *= inv);
-    }
+    let (vd, rank) = divide_columns(eig.eigenvectors.clone(), eig.eigenvalues.as_slice(), hi);
     let cond = if lo > 0.0 { hi / lo } else { f64::INFINITY };
     Some((vd * eig.eigenvectors.transpose(), cond, rank))
 }
@@ -177,15 +171,22 @@ fn pseudo_inverse(rn: DMatrix<f64>) -> Option<PseudoInverse> {
     if hi <= 0.0 {
         return None;
     }
-    let mut v = v_t.transpose();
-    let mut rank = 0;
-    for (j, &l) in s.iter().enumerate() {
-        rank += usize::from(l > 1e-13 * hi);
-        let inv = if l > 1e-13 * hi { 1.0 / l } else { 0.0 };
-        v.column_mut(j).iter_mut().for_each(|x| *x *= inv);
-    }
+    let (v, rank) = divide_columns(v_t.transpose(), s.as_slice(), hi);
     let cond = if lo > 0.0 { hi / lo } else { f64::INFINITY };
     Some((v * u.transpose(), cond, rank))
+}
+
+/// Column `j` of `m` divided by `values[j]`, or zeroed where that is at most
+/// [`PINV_TOLERANCE`] `* hi` (the batch fit's rank rule); and the count of columns kept.
+fn divide_columns(mut m: DMatrix<f64>, values: &[f64], hi: f64) -> (DMatrix<f64>, usize) {
+    let mut rank = 0;
+    for (j, &l) in values.iter().enumerate() {
+        let keep = l > PINV_TOLERANCE * hi;
+        rank += usize::from(keep);
+        let inv = if keep { 1.0 / l } else { 0.0 };
+        m.column_mut(j).iter_mut().for_each(|x| *x *= inv);
+    }
+    (m, rank)
 }
 
 /// The recursive estimator (see the module docs).
