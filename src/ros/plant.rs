@@ -221,7 +221,12 @@ impl PlantNode {
         let speed = pl.speed;
         let rt = cfg.controller.rt_priority;
         let period = Duration::from_secs_f64(pl.period_s);
-        let mut ticker = Ticker::start(start, period.div_f64(speed), rt);
+        let tick_period = period.div_f64(speed);
+        if pl.out.clock_pub.is_none() {
+            // wall time: the ticker's deadlines are the sampling grid
+            pl.sim.grid = Some((start, tick_period));
+        }
+        let mut ticker = Ticker::start(start, tick_period, rt);
         if rt > 0 {
             if let Err(e) = crate::rt::set_realtime(rt) {
                 warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");
@@ -388,6 +393,9 @@ impl PlantLoop {
                 u: vec![0.0; m],
                 t_last: start,
                 h_max: period_s / cfg.plant.substeps as f64,
+                grid: None,
+                sample_x: cfg.plant.initial_state.clone(),
+                sampled_at: None,
             },
             noise: SensorNoise {
                 dists,
@@ -424,7 +432,7 @@ impl PlantLoop {
             // with its own clock, whatever the wake-up latency
             let at = deadline.min(Instant::now());
             self.apply_due(par, (at - self.start).as_secs_f64());
-            self.sim.advance_to(at);
+            self.sim.sample(at);
             self.publish_state();
             return Flow::Continue;
         }
@@ -552,7 +560,7 @@ impl PlantLoop {
     fn publish_state(&mut self) {
         self.publish_state_only();
         let out = &mut self.out;
-        out.true_msg.data.copy_from_slice(&self.sim.x);
+        out.true_msg.data.copy_from_slice(&self.sim.sample_x);
         if let Some(r) = out.recorder.as_mut() {
             let (now, publish) = self.clock.record_times(Sent::Now);
             r.record(REC_TRUE_STATE, now, publish, &out.true_msg);
@@ -567,7 +575,7 @@ impl PlantLoop {
         let out = &mut self.out;
         for (i, v) in out.msg.data.iter_mut().enumerate() {
             let noise = self.noise.dists[i].map(|d| d.sample(&mut self.noise.rng));
-            *v = self.sim.x[i] + noise.unwrap_or(0.0);
+            *v = self.sim.sample_x[i] + noise.unwrap_or(0.0);
         }
         if let Some(r) = out.recorder.as_mut() {
             let (now, publish) = self.clock.record_times(Sent::Now);
@@ -624,8 +632,7 @@ impl PlantLoop {
         } else {
             // the next state goes out on the regular tick grid (integrated from here), so
             // every sampling interval stays one period
-            self.sim.x.copy_from_slice(&req.state);
-            self.sim.t_last = Instant::now();
+            self.sim.reset(&req.state, Instant::now());
             self.counts.resets += 1;
             reply(true, "ok".into())
         }
@@ -650,6 +657,16 @@ impl PlantLoop {
     }
 }
 
+/// The simulation on wall time or simulated time.
+///
+/// On wall time the state is sampled on the ticker's grid (`start + k period`), but a command
+/// or a parameter change handled after a grid instant and before that instant's tick (the
+/// loop or its ticker thread woke late; the controller's command lands just before the
+/// sampling instant whenever the two nodes' periods are in that phase) integrates past it.
+/// So an integration that crosses a grid instant keeps the state at that instant, and the
+/// tick publishes it: the sample is taken where a sensor with its own clock would take it,
+/// not up to a wake-up latency late (measured under load before this: samples a few tenths
+/// of a millisecond late, one-step residuals of the kinematic state 2000x their level).
 struct Sim {
     plant: Arc<dyn Plant>,
     rk: Rk4,
@@ -657,6 +674,12 @@ struct Sim {
     u: Vec<f64>,
     t_last: Instant,
     h_max: f64,
+    /// Wall time: the sampling grid (its origin and period).
+    grid: Option<(Instant, Duration)>,
+    /// The state to publish: at the newest grid instant integrated past ([`Self::sample`]).
+    sample_x: Vec<f64>,
+    /// The instant `sample_x` is at, if an integration went past it.
+    sampled_at: Option<Instant>,
 }
 
 impl Sim {
@@ -664,9 +687,32 @@ impl Sim {
         let steps = ((period_s / self.h_max).round() as usize).max(1);
         self.rk
             .advance(self.plant.as_ref(), &mut self.x, &self.u, period_s, steps);
+        self.sample_x.copy_from_slice(&self.x);
     }
 
+    /// Integrate with the input held up to `now`, keeping the state at the last grid instant
+    /// on the way.
     fn advance_to(&mut self, now: Instant) {
+        if let Some(at) = self.grid_point_before(now) {
+            self.integrate_to(at);
+            self.sample_x.copy_from_slice(&self.x);
+            self.sampled_at = Some(at);
+        }
+        self.integrate_to(now);
+    }
+
+    /// The newest grid instant strictly between the last integrated time and `now`.
+    fn grid_point_before(&self, now: Instant) -> Option<Instant> {
+        let (origin, period) = self.grid?;
+        if now <= self.t_last || now <= origin || period.is_zero() {
+            return None;
+        }
+        let k = ((now - origin).as_nanos() - 1) / period.as_nanos();
+        let at = origin + period * u32::try_from(k).ok()?;
+        (at > self.t_last).then_some(at)
+    }
+
+    fn integrate_to(&mut self, now: Instant) {
         if now <= self.t_last {
             return;
         }
@@ -675,5 +721,91 @@ impl Sim {
         self.rk
             .advance(self.plant.as_ref(), &mut self.x, &self.u, d, steps);
         self.t_last = now;
+    }
+
+    /// Make `sample_x` the state at `at` (a grid instant): the state kept when an
+    /// integration went past it, else the state integrated up to it. Returns whether it
+    /// was kept from before (the simulation is then already past `at`).
+    fn sample(&mut self, at: Instant) -> bool {
+        if self.sampled_at == Some(at) && self.t_last > at {
+            return true;
+        }
+        self.integrate_to(at);
+        self.sample_x.copy_from_slice(&self.x);
+        self.sampled_at = None;
+        false
+    }
+
+    /// Set the state now (a reset): the next sample is integrated from it.
+    fn reset(&mut self, x: &[f64], now: Instant) {
+        self.x.copy_from_slice(x);
+        self.sample_x.copy_from_slice(x);
+        self.t_last = now;
+        self.sampled_at = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::VanDerPol;
+
+    fn sim(start: Instant, period: Duration) -> Sim {
+        Sim {
+            plant: Arc::new(VanDerPol::default()),
+            rk: Rk4::new(2),
+            x: vec![0.5, 0.4],
+            u: vec![0.8],
+            t_last: start,
+            h_max: 0.0025,
+            grid: Some((start, period)),
+            sample_x: vec![0.5, 0.4],
+            sampled_at: None,
+        }
+    }
+
+    /// A command handled 0.3 ms after a sampling instant, before that instant's tick: the
+    /// tick publishes the state at the instant, the same as with the command before it.
+    #[test]
+    fn a_late_command_does_not_move_the_sample_off_the_grid() {
+        let (t0, p) = (Instant::now(), Duration::from_millis(10));
+        let late = Duration::from_micros(300);
+        let mut on_time = sim(t0, p);
+        assert!(!on_time.sample(t0 + p));
+        let expected = on_time.sample_x.clone();
+
+        let mut s = sim(t0, p);
+        s.advance_to(t0 + p + late); // the command
+        s.u[0] = -3.0;
+        assert!(s.sample(t0 + p), "the state at the instant was kept");
+        assert_eq!(s.sample_x, expected);
+        // and the next sample integrates on from where the command left it
+        assert!(!s.sample(t0 + 2 * p));
+        let mut direct = sim(t0, p);
+        direct.integrate_to(t0 + p + late);
+        direct.u[0] = -3.0;
+        direct.integrate_to(t0 + 2 * p);
+        // (RK4 over other sub-steps: equal to rounding)
+        for (a, b) in s.sample_x.iter().zip(&direct.x) {
+            assert!((a - b).abs() < 1e-12, "{:?} vs {:?}", s.sample_x, direct.x);
+        }
+    }
+
+    /// Without the kept state the sample is the late one (what the test above would see):
+    /// the instant's state differs from the state 0.3 ms later by about x2 * 0.3 ms.
+    #[test]
+    fn commands_before_the_instant_and_grid_free_runs_keep_nothing() {
+        let (t0, p) = (Instant::now(), Duration::from_millis(10));
+        let mut s = sim(t0, p);
+        s.advance_to(t0 + p - Duration::from_micros(300));
+        assert_eq!(s.sampled_at, None);
+        assert!(!s.sample(t0 + p));
+        let mut free = sim(t0, p);
+        free.grid = None;
+        free.advance_to(t0 + p + Duration::from_micros(300));
+        assert_eq!(free.sampled_at, None);
+        assert!(!free.sample(t0 + p));
+        let moved = (free.sample_x[0] - s.sample_x[0]).abs();
+        assert!(moved > 0.5 * 0.4 * 3e-4, "{moved}");
     }
 }
