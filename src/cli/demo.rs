@@ -193,8 +193,8 @@ fn print_mse(summary: &Path) -> Result<()> {
 
 /// DIR/scenario.json: the score (`knr::scenario`) of the true output of the controller's
 /// recording `bag` against the first plant change, at `change_t` (s, the recording's clock:
-/// both nodes log on the system clock of this host), with the detections, model swaps and
-/// commands outside the box.
+/// both nodes log on the system clock of this host), with the detections, model swaps, loop
+/// stalls and commands outside the box.
 fn write_score(
     bag: &knr::record::Bag,
     cfg: &knr::config::Config,
@@ -217,6 +217,7 @@ fn write_score(
         "commands_outside": series.commands_outside,
         "detections_after_change_s": rel(&series.detections),
         "swaps_after_change_s": rel(&series.swaps),
+        "stalls_after_change_s": rel(&series.stalls),
         "true_samples": series.errors.len(),
     });
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3e}"));

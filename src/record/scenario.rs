@@ -19,6 +19,11 @@ use crate::reference::Reference;
 use crate::scenario::ErrorSample;
 use crate::wire::{ControllerStatus, Float64MultiArray};
 
+/// A loop away this many periods is a stall: the plant ran open loop on a command for at
+/// least two periods more than it should. (One late period is common on this 2-core VM: 16-28
+/// ms holes in the plant's samples come a few times a minute with nothing else running.)
+pub const STALL_PERIODS: u64 = 3;
+
 /// What a controller's recording says about a run.
 #[derive(Clone, Debug, Default)]
 pub struct RunSeries {
@@ -34,6 +39,11 @@ pub struct RunSeries {
     pub commands_outside: u64,
     /// Status rows read.
     pub rows: u64,
+    /// Times the loop stalled, away for [`STALL_PERIODS`] periods or more: the controller's
+    /// status `missed_ticks` went up by that less one from a row to the next, or the plant's
+    /// `true_state` came that many of its periods after the one before. A stall is the
+    /// machine's, not the plant's: the scenario reports it beside the score.
+    pub stalls: Vec<f64>,
 }
 
 fn secs(stamp: &crate::wire::Time) -> f64 {
@@ -44,7 +54,7 @@ fn secs(stamp: &crate::wire::Time) -> f64 {
 pub fn series(bag: &Bag, cfg: &Config) -> Result<RunSeries, RecordError> {
     let ch = bag.find("knr_msgs/msg/ControllerStatus", "status")?;
     let mut out = RunSeries::default();
-    let (mut detected, mut version) = (0u32, 0u32);
+    let (mut detected, mut version, mut missed) = (0u32, 0u32, 0u64);
     // (time, setpoint) of each tracking row, for runs without a configured reference
     let mut setpoints: Vec<(f64, Vec<f64>)> = Vec::new();
     let c = &cfg.controller;
@@ -58,6 +68,10 @@ pub fn series(bag: &Bag, cfg: &Config) -> Result<RunSeries, RecordError> {
         if s.model_version > version && version > 0 {
             out.swaps.push(t);
         }
+        if s.missed_ticks >= missed + STALL_PERIODS - 1 && out.rows > 1 {
+            out.stalls.push(t);
+        }
+        missed = missed.max(s.missed_ticks);
         detected = detected.max(s.changes_detected);
         version = version.max(s.model_version);
         let outside = s.command.iter().enumerate().any(|(i, &u)| {
@@ -74,6 +88,10 @@ pub fn series(bag: &Bag, cfg: &Config) -> Result<RunSeries, RecordError> {
         bag.find("std_msgs/msg/Float64MultiArray", "true_state"),
     ) {
         out.errors = true_errors(bag, ch, cfg, t0, &setpoints)?;
+        let late = (STALL_PERIODS as f64 - 0.5) / cfg.plant.rate_hz;
+        let gaps = out.errors.windows(2).filter(|w| w[1].t - w[0].t > late);
+        out.stalls.extend(gaps.map(|w| w[1].t));
+        out.stalls.sort_by(f64::total_cmp);
     }
     Ok(out)
 }
@@ -151,7 +169,9 @@ mod tests {
     }
 
     /// A Van der Pol run: tracking from t = 10 (x1 = r + err(t)), a detection at 30.2, model
-    /// versions 1 -> 2 at 31, one command outside the box.
+    /// versions 1 -> 2 at 31, one command outside the box, stalls at 33 (3 ticks missed) and
+    /// 34.04 (no true state from 34.00 to 34.03), below the stall level at 35 (one tick
+    /// missed) and 36.01 (the true state at 36.00 missing).
     fn write_bag(path: &std::path::Path, cfg: &Config, err: impl Fn(f64) -> f64) {
         let channels = vec![
             spec("/knr/status", MsgType::ControllerStatus),
@@ -173,10 +193,14 @@ mod tests {
                 t_track: if tracking { t - 10.0 } else { 0.0 },
                 changes_detected: u32::from(t >= 30.2),
                 model_version: 1 + u32::from(t >= 31.0),
+                missed_ticks: u64::from(t >= 33.0) * 3 + u64::from(t >= 35.0),
                 command: vec![if k == 500 { 1e3 } else { 0.5 }],
                 ..Default::default()
             };
             assert!(rec.record(ChannelId(0), ns, ns, &status));
+            if (3400..3404).contains(&k) || k == 3600 {
+                continue; // the plant stalled at 34.00-34.03; one late sample at 36
+            }
             r.eval((t - 10.0).max(0.0), &mut rv);
             let x = Float64MultiArray {
                 layout: Default::default(),
@@ -188,7 +212,7 @@ mod tests {
     }
 
     #[test]
-    fn the_series_of_a_recorded_run_marks_true_errors_detections_and_swaps() {
+    fn the_series_of_a_recorded_run_marks_true_errors_detections_swaps_and_stalls() {
         let dir = std::env::temp_dir().join(format!("knr_scenario_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("run.mcap");
@@ -202,7 +226,7 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(s.rows, 4000);
         assert!((s.track_start.unwrap() - 10.0).abs() < 1e-6);
-        assert_eq!(s.errors.len(), 3000, "one sample per true state from t0 on");
+        assert_eq!(s.errors.len(), 2995, "one sample per true state from t0 on");
         let at = |t: f64| s.errors.iter().find(|e| (e.t - t).abs() < 1e-6).unwrap().sq;
         assert!((at(20.0) - 1e-6).abs() < 1e-12, "{}", at(20.0));
         assert!((at(35.0) - 1e-4).abs() < 1e-10, "{}", at(35.0));
@@ -211,5 +235,7 @@ mod tests {
         assert_eq!(s.swaps.len(), 1);
         assert!((s.swaps[0] - 31.0).abs() < 1e-6);
         assert_eq!(s.commands_outside, 1);
+        assert_eq!(s.stalls.len(), 2, "{:?}", s.stalls);
+        assert!((s.stalls[0] - 33.0).abs() < 1e-6 && (s.stalls[1] - 34.04).abs() < 1e-6);
     }
 }
