@@ -53,11 +53,16 @@ pub(crate) struct NodeClock {
     sim_true: SimState,
 }
 
+/// A state's own latency from this on is not a late state but a writer on another clock.
+const MAX_OWN_LATENCY_S: f64 = 1.0;
+
 /// Smoothed state transport latency (same host clock for writer and reader).
 #[derive(Debug, Default)]
 struct Latency {
     /// Exponential average (s).
     estimate_s: f64,
+    /// Whether a usual latency was seen (the writer stamps on this host's clock).
+    seen: bool,
     /// The DDS source timestamp (ns) of the state the core took last.
     state_source_ns: Option<i64>,
 }
@@ -147,19 +152,28 @@ impl NodeClock {
     }
 
     /// A state received at `now` on wall time, written at `source_ns` (DDS source timestamp):
-    /// the transport latency updates the estimate, and the sample time is the receive time
-    /// minus the estimate (the command is assumed to take as long back).
+    /// a usual transport latency (under 50 ms) updates the estimate (the command is assumed to
+    /// take as long back), and the sample time is the receive time minus the state's own
+    /// latency, once the stamps have shown the writer on this clock (a usual latency seen).
+    ///
+    /// Its own latency, not the estimate: after a stall of the reader the states queued in it
+    /// arrive together, each as late as it waited (measured: a 69 ms stall delivered a state
+    /// 42 ms late, 2 ms before its successor). Stamped with the estimate they all had the
+    /// receive time, the pairing kept the oldest as the newest, and the next pair spanned five
+    /// periods as one; the recursive learner took it, and tracking was 100x-1000x worse for
+    /// 8 s. A latency of [`MAX_OWN_LATENCY_S`] or more is another clock's, not a late state.
     pub fn wall_state_time(&mut self, now: Instant, source_ns: Option<i64>) -> StateTime {
-        let latency = source_ns
-            .map(|ns| (super::system_time_ns() - ns) as f64 * 1e-9)
-            .filter(|l| (0.0..0.05).contains(l));
-        if let Some(l) = latency {
+        let own = source_ns.map(|ns| (super::system_time_ns() - ns) as f64 * 1e-9);
+        let usual = own.filter(|l| (0.0..0.05).contains(l));
+        if let Some(l) = usual {
             self.latency.estimate_s = 0.95 * self.latency.estimate_s + 0.05 * l;
+            self.latency.seen = true;
         }
-        let est = latency.map(|_| self.latency.estimate_s);
+        let est = usual.map(|_| self.latency.estimate_s);
+        let late = own.filter(|l| self.latency.seen && (0.0..MAX_OWN_LATENCY_S).contains(l));
         let t = match self.ros_now {
             Some(ts) => ts,
-            None => self.steady_s(now) - est.unwrap_or(0.0),
+            None => self.steady_s(now) - late.or(est).unwrap_or(0.0),
         };
         StateTime { t, latency_s: est }
     }
@@ -285,7 +299,7 @@ mod tests {
     }
 
     #[test]
-    fn wall_time_states_lose_the_latency_estimate() {
+    fn wall_time_states_lose_their_own_latency() {
         let start = Instant::now();
         let mut c = NodeClock::new(start, false);
         let now = start + std::time::Duration::from_secs(2);
@@ -295,7 +309,20 @@ mod tests {
         let st = c.wall_state_time(now, Some(src));
         let l = st.latency_s.expect("a usable stamp");
         assert!(l > 0.0 && l < 0.05 * 0.06, "{l}");
-        assert!((st.t - (2.0 - l)).abs() < 1e-12);
+        // its own latency, 10 ms and some (the estimate is 5% of it)
+        assert!(st.t < 2.0 - 0.0099 && st.t > 2.0 - 0.011, "{}", st.t);
+        // a state held up 300 ms (a stall): its own time; the estimate stays
+        let src = super::super::system_time_ns() - 300_000_000;
+        let st = c.wall_state_time(now, Some(src));
+        assert!(st.latency_s.is_none());
+        assert!(st.t < 2.0 - 0.299 && st.t > 2.0 - 0.31, "{}", st.t);
+        // 5 s: another clock's stamp, the receive time
+        let src = super::super::system_time_ns() - 5_000_000_000;
+        assert_eq!(c.wall_state_time(now, Some(src)).t, 2.0);
+        // before a usual latency is seen, a late stamp is not trusted either
+        let mut fresh = NodeClock::new(start, false);
+        let src = super::super::system_time_ns() - 300_000_000;
+        assert_eq!(fresh.wall_state_time(now, Some(src)).t, 2.0);
         assert_eq!(c.record_times(Sent::Source(Some(7))).1, 7);
         assert_eq!(c.record_times(Sent::Stamp(9)).1, 9);
     }
