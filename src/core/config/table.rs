@@ -269,11 +269,13 @@ pub static PARAMS: &[ParamDef] = &[
     def("monitor.enabled", Kind::Bool, Fallback::Bool(true), "", Range::Any, true,
         "change monitor: CUSUM on the normalised one-step residual of the model in use"),
     def("monitor.threshold", Kind::Float, Fallback::Float(20.0), "", Range::Positive, true,
-        "change monitor: alarm level of the CUSUM of ln(residual / baseline mean square)"),
+        "change monitor: alarm level of the CUSUM of ln(deviation from the residual's level / \
+        its spread)"),
     def("monitor.drift", Kind::Float, Fallback::Float(2.3), "", Range::NonNegative, true,
-        "change monitor: subtracted per sample (2.3: a residual 3x its baseline RMS)"),
+        "change monitor: subtracted per sample (2.3: a deviation 3x its baseline spread)"),
     def("monitor.warmup_s", Kind::Float, Fallback::Float(3.0), "s", Range::Positive, true,
-        "change monitor: baseline learned over this long once tracking settled"),
+        "change monitor: baseline (level, trend, spread) learned over this long once tracking \
+        settled; its memory"),
     def("monitor.react_s", Kind::Float, Fallback::Float(1.0), "s", Range::Positive, true,
         "change monitor: after a detection, the batch refit on post-change data waits this long"),
     def("monitor.inflation", Kind::Float, Fallback::Float(1e6), "", Range::Positive, true,

@@ -1,26 +1,53 @@
 //! The change monitor: a CUSUM on the model's normalised one-step prediction residual.
 //!
 //! Why this statistic: every closed snapshot pair gives the residual `r = x+ - C (A phi + B u)`
-//! of the model in use. After tracking settles, its per-state mean square over `warmup_s`
-//! seconds is the baseline `sigma_i^2`; from then on each pair gives
-//! `s = mean_i (r_i / sigma_i)^2` (about 1 on the plant the baseline was learned on) and the
-//! CUSUM `S <- max(0, S + ln s - drift)` alarms when `S > threshold`.
+//! of the judge (below). A plant change adds a step to it that lasts; the judge's own model
+//! error does not vanish on an unchanged plant, it drifts as the operating point moves. So
+//! each state's baseline is the residual's level and trend (Holt's linear smoothing, memory
+//! `warmup_s`) and the mean square `sigma_i^2` of its deviation from them, learned over
+//! `warmup_s` once tracking settled; each pair then gives
+//! `s = mean_i ((r_i - level_i - trend_i (t - t_base)) / sigma_i)^2` (about 1 on the plant
+//! the baseline was learned on) and the CUSUM `S <- max(0, S + ln s - drift)` alarms when
+//! `S > threshold`.
+//!
+//! Why the level and not the mean square (the first version): over DDS on the noise-free crane
+//! the judge's residual is mostly its own error, smooth along the trajectory: measured (payload
+//! x2, README) the velocity residuals sat at 2e-3 and 3.6e-3 and moved by 3e-5 per 0.1 s, and
+//! the payload stepped them by 1.4e-3 and 1.8e-3 within one sample. Against the mean square
+//! that step is `s` 1.3x its level before (`ln s` 0.3 above it, far below `drift`: never
+//! detected); against the level and its spread, `ln s` was 3.3 in the half second after it
+//! (2.7 in another run; before it, 99% of the samples below 0.9 and 3.1). The trend
+//! keeps a residual that drifts (the crane's trolley runs to -1400 m) from lagging a level
+//! with memory `warmup_s` by its slope times `warmup_s`, on the crane the size of the step.
+//!
+//! A spread about a smooth trend is small, so this baseline sees off-grid samples that the
+//! mean square hides. Its first version was reverted for false alarms (one in about nine 120 s
+//! unchanged Van der Pol runs over DDS, a second detection after the gain drop in a CI run),
+//! and they came from the plant node, not the plant: it published a state up to a wake-up
+//! late whenever a command was handled after a sampling instant but before its tick (the
+//! controller's command lands about 0.3 ms before the plant's sampling instant in the demo),
+//! which put the kinematic state's one-step residual 2000x above its level. With the plant
+//! sampling on its grid (`knr::ros::plant`), measured again: no false alarm in 10 unchanged
+//! 120 s runs (6 Van der Pol, 2 crane, 2 car), the crane's payload x2 detected after 0.12 and
+//! 0.21 s (README "When the plant changes").
 //!
 //! The logarithm makes it robust in the way a plant change needs: a change multiplies the
 //! residual for as long as it lasts, so `ln s` stays above `drift` sample after sample, while
 //! a single outlier (a state sample that arrives late, a kick in the reference) adds only its
 //! logarithm once, and at most a fifth of the threshold: a detection takes five suspicious
 //! samples in a row at least (0.05 s at 100 Hz). Pairs whose spacing is off by more than a
-//! tenth of `dt` (a late state over DDS) are not judged at all. `drift` is the log of the mean-square ratio that counts as "changed" (2.3:
-//! a residual about 3x its baseline RMS), `threshold` how much evidence it takes.
+//! tenth of `dt` (a late state over DDS) are not judged at all. `drift` is the log of the
+//! mean-square ratio that counts as "changed" (2.3: a deviation about 3x its baseline RMS),
+//! `threshold` how much evidence it takes.
 //!
 //! Over DDS the plant switches its input when a command arrives, which the pairing can only
 //! estimate (tick time plus the measured latency): an input switch off by a fraction `f` of
 //! `dt` leaves the pair's input average off by `f (u - u_prev)` and the residual by `B` times
-//! that. On a noise-free plant that is the largest residual there is, far above the model's
-//! own error the baseline learns, and it comes in bursts whenever the command's arrival drifts
-//! across the plant's sampling instant (measured: CUSUM rises of 0.2-0.3 s on the crane and
-//! the car, false alarms at a residual 4x-17x the baseline RMS). So each state's baseline is
+//! that. On a noise-free plant that is far above the sample-to-sample spread of the model's
+//! own error (crane: 5e-5 on the trolley speed against a spread of 2e-6), and it comes in
+//! bursts whenever the command's arrival drifts across the plant's sampling instant
+//! (measured: CUSUM rises of 0.2-0.3 s on the crane and the car, false alarms at a residual
+//! 4x-17x the baseline RMS). So each state's spread is
 //! widened by that term, with `f = monitor.switch_uncertainty` (0.5: anywhere in the period);
 //! a plant change shows in `B u` and in the drift term, not only in `B (u - u_prev)`.
 //!
@@ -151,17 +178,48 @@ enum Stage {
     Armed,
 }
 
+/// The baseline of one state's residual: its level and trend (Holt's linear smoothing with
+/// memory `warmup_s`) and the mean square of its deviation from them (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Baseline {
+    level: f64,
+    trend: f64,
+    spread2: f64,
+}
+
+impl Baseline {
+    /// What the baseline expects `dt` seconds after its last update.
+    fn predict(&self, dt: f64) -> f64 {
+        self.level + self.trend * dt
+    }
+
+    /// Take the residual `r`, `dt` seconds after the last update, with weight `a` (in (0, 1]).
+    fn update(&mut self, r: f64, dt: f64, a: f64) {
+        let pred = self.predict(dt);
+        let e = r - pred;
+        let level = pred + a * e;
+        if dt > 0.0 {
+            self.trend += a * ((level - self.level) / dt - self.trend);
+        }
+        self.level = level;
+        self.spread2 += a * (e * e - self.spread2);
+    }
+}
+
 /// The change monitor (see the module docs). Never allocates after construction.
 #[derive(Clone, Debug)]
 pub struct ChangeMonitor {
     settings: MonitorSettings,
     stage: Option<Stage>,
+    /// Per state, the residual's mean square over the warmup (for the spread's floor).
     sum: Vec<f64>,
     count: u64,
-    sigma2: Vec<f64>,
+    base: Vec<Baseline>,
+    /// Smallest spread a state's baseline may have (from the warmup's mean squares).
+    floor: f64,
+    /// Time of the baseline's last update.
+    t_base: f64,
     cusum: f64,
-    /// Time of the last residual (the baseline's update step).
-    t_last: f64,
     /// Largest CUSUM value since the baseline was first learned.
     pub peak: f64,
     /// Changes detected.
@@ -178,9 +236,10 @@ impl ChangeMonitor {
             stage: None,
             sum: vec![0.0; n],
             count: 0,
-            sigma2: vec![0.0; n],
+            base: vec![Baseline::default(); n],
+            floor: f64::MIN_POSITIVE,
+            t_base: 0.0,
             cusum: 0.0,
-            t_last: 0.0,
             peak: 0.0,
             detections: 0,
             last_detection: None,
@@ -221,32 +280,38 @@ impl ChangeMonitor {
     }
 
     /// The residual `r` (n values) of a pair closed at `now`, and the squared residual per
-    /// state its input switch's timing could explain (`timing2`, added to the baseline when
-    /// the residual is judged). Returns true on a detection.
+    /// state its input switch's timing could explain (`timing2`, added to the baseline's
+    /// spread when the residual is judged). Returns true on a detection.
     pub fn on_residual(&mut self, now: f64, r: &[f64], timing2: &[f64]) -> bool {
         if !self.settings.enabled || !r.iter().all(|v| v.is_finite()) {
             return false;
         }
-        let fired = match self.stage {
+        match self.stage {
             None => false,
             Some(Stage::Wait(until)) => {
                 if now >= until {
                     self.sum.iter_mut().for_each(|v| *v = 0.0);
                     self.count = 0;
+                    self.floor = f64::MIN_POSITIVE;
                     self.stage = Some(Stage::Warmup(now + self.settings.warmup_s));
                 }
                 false
             }
             Some(Stage::Warmup(until)) => {
+                match self.count {
+                    0 => self.begin_baseline(now, r),
+                    _ => self.learn(now, r),
+                }
                 for (s, v) in self.sum.iter_mut().zip(r) {
                     *s += v * v;
                 }
                 self.count += 1;
-                if now >= until && self.count > 0 {
+                if now >= until {
                     let c = self.count as f64;
-                    let floor = self.sum.iter().fold(0.0, |a: f64, s| a.max(*s)) / c * 1e-6;
-                    for (g, s) in self.sigma2.iter_mut().zip(&self.sum) {
-                        *g = (s / c).max(floor).max(f64::MIN_POSITIVE);
+                    let top = self.sum.iter().fold(0.0, |a: f64, s| a.max(*s));
+                    self.floor = (top / c * 1e-6).max(f64::MIN_POSITIVE);
+                    for b in &mut self.base {
+                        b.spread2 = b.spread2.max(self.floor);
                     }
                     self.cusum = 0.0;
                     self.stage = Some(Stage::Armed);
@@ -254,18 +319,40 @@ impl ChangeMonitor {
                 false
             }
             Some(Stage::Armed) => self.watch(now, r, timing2),
-        };
-        self.t_last = now;
-        fired
+        }
+    }
+
+    /// The baseline starts at `now` from the residual `r`: its level, no trend, no spread.
+    fn begin_baseline(&mut self, now: f64, r: &[f64]) {
+        for (b, v) in self.base.iter_mut().zip(r) {
+            *b = Baseline {
+                level: *v,
+                trend: 0.0,
+                spread2: f64::MIN_POSITIVE,
+            };
+        }
+        self.t_base = now;
+    }
+
+    /// The baseline takes the residual `r` at `now` (memory `warmup_s`).
+    fn learn(&mut self, now: f64, r: &[f64]) {
+        let dt = (now - self.t_base).max(0.0);
+        let a = 1.0 - (-dt / self.settings.warmup_s).exp();
+        for (b, v) in self.base.iter_mut().zip(r) {
+            b.update(*v, dt, a);
+            b.spread2 = b.spread2.max(self.floor);
+        }
+        self.t_base = now;
     }
 
     fn watch(&mut self, now: f64, r: &[f64], timing2: &[f64]) -> bool {
         let n = r.len().max(1) as f64;
+        let dt = (now - self.t_base).max(0.0);
         let s: f64 = r
             .iter()
-            .zip(&self.sigma2)
+            .zip(&self.base)
             .zip(timing2)
-            .map(|((v, g), t)| v * v / (g + t))
+            .map(|((v, b), t)| (v - b.predict(dt)).powi(2) / (b.spread2 + t))
             .sum::<f64>()
             / n;
         let ln = s.max(1e-300).ln();
@@ -275,13 +362,9 @@ impl ChangeMonitor {
         self.cusum = (self.cusum + step).max(0.0);
         self.peak = self.peak.max(self.cusum);
         if ln < self.settings.drift {
-            // an unsuspicious sample keeps the baseline current (memory warmup_s), so a slow
-            // move of the operating point along the reference is not a change
-            let beta = 1.0 - (-(now - self.t_last).max(0.0) / self.settings.warmup_s).exp();
-            for (g, v) in self.sigma2.iter_mut().zip(r) {
-                *g += beta * (v * v - *g);
-                *g = g.max(f64::MIN_POSITIVE);
-            }
+            // an unsuspicious sample keeps the baseline current, so a move of the operating
+            // point along the reference (the judge's own error drifting) is not a change
+            self.learn(now, r);
         }
         if self.cusum > self.settings.threshold {
             self.detections += 1;
@@ -351,5 +434,54 @@ mod tests {
         }
         assert_eq!(m.detections, 1);
         assert!(!m.armed(), "waits for the reaction");
+    }
+
+    /// A deterministic jitter in [-1, 1) (a seeded linear congruential generator).
+    fn jitter(state: &mut u64) -> f64 {
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*state >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    /// Over DDS on a noise-free plant the judge's residual is mostly its own model error, far
+    /// above the step a plant change adds and drifting as the operating point moves; the input
+    /// switch's timing adds a jitter (measured on the crane's payload x2, README: velocity
+    /// residuals of 2e-3 moving 3e-5 per 0.1 s, a step of 1.4e-3; against the residual's mean
+    /// square `ln s` rose by 0.3 and it was never detected). Here: model errors that drift by
+    /// 2e-3 per second and swing by 1e-3, a jitter of 1e-4 within what the timing term (1e-4)
+    /// explains, and after 100 s a step of 1e-3 (0.5% of the first state's error then). The
+    /// mean-square baseline misses it; the level baseline finds it in a few samples.
+    #[test]
+    fn finds_a_step_on_a_drifting_model_error_with_timing_jitter_and_no_alarm_without_it() {
+        let run = |step: f64| {
+            let mut m = monitor();
+            m.start(0.0);
+            let mut seed = 7u64;
+            let mut detected = None;
+            for k in 1..=12_000 {
+                let t = k as f64 * 0.01;
+                // the judge's own error, drifting, plus a jitter of a tenth of the step
+                let error = [2e-2 + 2e-3 * t, -1e-2 + 1e-3 * (0.05 * t).sin()];
+                let change = if t >= 100.0 { step } else { 0.0 };
+                let r = [
+                    error[0] + change + 1e-4 * jitter(&mut seed),
+                    error[1] - change + 1e-4 * jitter(&mut seed),
+                ];
+                if m.on_residual(t, &r, &[1e-8, 1e-8]) && detected.is_none() {
+                    detected = Some(t - 100.0);
+                }
+            }
+            (detected, m.detections)
+        };
+        // unchanged: 120 s of drift and jitter, no alarm
+        assert_eq!(run(0.0), (None, 0));
+        // the step is found within 0.1 s (ten samples), once
+        let (detected, count) = run(1e-3);
+        assert!(
+            detected.is_some_and(|d| (0.0..=0.1).contains(&d)),
+            "{detected:?}"
+        );
+        assert_eq!(count, 1);
     }
 }
