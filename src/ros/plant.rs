@@ -97,6 +97,8 @@ pub struct PlantRun {
     pub resets: u64,
     /// Parameter changes applied (runtime sets and scheduled ones).
     pub parameter_changes: u64,
+    /// Samples not sent: the loop took their tick too late ([`in_time`]).
+    pub late_samples: u64,
     /// Final state.
     pub state: Vec<f64>,
 }
@@ -430,9 +432,18 @@ impl PlantLoop {
         if self.out.clock_pub.is_none() {
             // the state at the tick's own time: samples on an exact grid, as from a sensor
             // with its own clock, whatever the wake-up latency
-            let at = deadline.min(Instant::now());
+            let now = Instant::now();
+            let at = deadline.min(now);
             self.apply_due(par, (at - self.start).as_secs_f64());
             self.sim.sample(at);
+            if self
+                .sim
+                .grid
+                .is_some_and(|(_, p)| !in_time(deadline, now, p))
+            {
+                self.counts.late_samples += 1;
+                return Flow::Continue;
+            }
             self.publish_state();
             return Flow::Continue;
         }
@@ -652,9 +663,22 @@ impl PlantLoop {
             }
         }
         let out = &self.counts;
-        info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, "plant stopped");
+        info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, late_samples = out.late_samples, "plant stopped");
         self.counts
     }
+}
+
+/// Whether a sample due at `deadline` and handled at `now` still goes out: at most a quarter
+/// of the period late. A state carries no stamp of its own (`Float64MultiArray`): its sample
+/// time is its DDS source timestamp, its send time. After a stall of the plant's loop the
+/// ticker hands over the newest deadline, handled late, and the next one on time, so two
+/// states went out a millisecond or two apart, one period apart in truth; the controller's
+/// pairing took them as one sample (closer than half a period) and paired the late one with
+/// the next as one period, two in truth (seen after a 48 ms stall: the two 1.8 ms apart, and
+/// tracking 100x worse for the 7 s after it). Not sending a late sample makes it a hole, which the pairing
+/// handles, as a sensor driver drops a reading it missed the deadline of.
+fn in_time(deadline: Instant, now: Instant, period: Duration) -> bool {
+    now.saturating_duration_since(deadline) <= period / 4
 }
 
 /// The simulation on wall time or simulated time.
@@ -789,6 +813,16 @@ mod tests {
         for (a, b) in s.sample_x.iter().zip(&direct.x) {
             assert!((a - b).abs() < 1e-12, "{:?} vs {:?}", s.sample_x, direct.x);
         }
+    }
+
+    #[test]
+    fn a_sample_more_than_a_quarter_period_late_is_not_sent() {
+        let (t0, p) = (Instant::now(), Duration::from_millis(10));
+        assert!(in_time(t0, t0, p));
+        assert!(in_time(t0, t0 + Duration::from_micros(2500), p));
+        assert!(!in_time(t0, t0 + Duration::from_micros(2600), p));
+        // a tick taken early (never, from the ticker) is in time
+        assert!(in_time(t0 + p, t0, p));
     }
 
     /// Without the kept state the sample is the late one (what the test above would see):
