@@ -27,9 +27,9 @@
 //! late whenever a command was handled after a sampling instant but before its tick (the
 //! controller's command lands about 0.3 ms before the plant's sampling instant in the demo),
 //! which put the kinematic state's one-step residual 2000x above its level. With the plant
-//! sampling on its grid (`knr::ros::plant`), measured again: no false alarm in 10 unchanged
-//! 120 s runs (6 Van der Pol, 2 crane, 2 car), the crane's payload x2 detected after 0.12 and
-//! 0.21 s (README "When the plant changes").
+//! sampling on its grid (`knr::ros::plant`), measured again: no false alarm in 13 unchanged
+//! 120 s runs (9 Van der Pol, 2 crane, 2 car), the crane's payload x2 detected after 0.12,
+//! 0.21 and 0.17 s (README "When the plant changes").
 //!
 //! The logarithm makes it robust in the way a plant change needs: a change multiplies the
 //! residual for as long as it lasts, so `ln s` stays above `drift` sample after sample, while
