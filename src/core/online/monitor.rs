@@ -28,7 +28,7 @@
 //! controller's command lands about 0.3 ms before the plant's sampling instant in the demo),
 //! which put the kinematic state's one-step residual 2000x above its level. With the plant
 //! sampling on its grid (`knr::ros::plant`), measured again: no false alarm in 13 unchanged
-//! 120 s runs (9 Van der Pol, 2 crane, 2 car), the crane's payload x2 detected after 0.12,
+//! 120 s runs (7 Van der Pol, 3 crane, 3 car), the crane's payload x2 detected after 0.12,
 //! 0.21 and 0.17 s (README "When the plant changes").
 //!
 //! The logarithm makes it robust in the way a plant change needs: a change multiplies the
