@@ -173,7 +173,8 @@ impl NodeClock {
         let late = own.filter(|l| self.latency.seen && (0.0..MAX_OWN_LATENCY_S).contains(l));
         let t = match self.ros_now {
             Some(ts) => ts,
-            None => self.steady_s(now) - late.or(est).unwrap_or(0.0),
+            // (a usual latency is a late one too: `seen` is set by it)
+            None => self.steady_s(now) - late.unwrap_or(0.0),
         };
         StateTime { t, latency_s: est }
     }
