@@ -21,6 +21,11 @@
       # and the two couplings of the trolley acceleration: gravity sin*cos and centripetal thetadot^2 sin
       basis: ["x", "xdot", "theta", "thetadot", "sin(theta)", "cos(theta)", "F*cos(theta)", "sin(theta)*cos(theta)", "thetadot^2*sin(theta)"]
       ridge: 1.0e-8
+      # the recursive learner's memory: short, so the lifted model is a local one, fitted to
+      # where the plant is now; for this noise-free plant (with measurement noise keep the
+      # default 20 s: README "When the plant changes", "Memory")
+      rls_memory_s: 0.5
+      rls_trace_max: 1.0e5      # a weak floor: 0.5 s of data must outweigh it
       explore_mode: trials
       explore_u_min: [-150.0]
       explore_u_max: [50.0]

@@ -24,6 +24,11 @@
     koopman:
       basis: ["x1", "x2", "x1^2", "x1^2*x2"]   # the paper's basis
       ridge: 1.0e-8
+      # the recursive learner's memory: short, so the lifted model is a local one, fitted to
+      # where the plant is now; for this noise-free plant (with measurement noise keep the
+      # default 20 s: README "When the plant changes", "Memory")
+      rls_memory_s: 0.5
+      rls_trace_max: 1.0e5      # a weak floor: 0.5 s of data must outweigh it
       window_s: 20.0
       refit_period_s: 1.0
       explore_mode: free

@@ -47,6 +47,30 @@ pub struct DemoArgs {
     /// Do not record DIR/run.mcap (the figure then comes from a per-tick trace).
     #[arg(long)]
     no_record: bool,
+    /// Score the change against the run in REF_DIR: the same command with the changed plant
+    /// from the start (e.g. `--ros-args -p plant.input_gain:=[0.4]`) and the same `--change`,
+    /// a no-op there; its REF_DIR/scenario.json gives what the new plant allows
+    /// (`knr::scenario`, "Against a reference").
+    #[arg(long, value_name = "REF_DIR", requires = "changes")]
+    reference: Option<PathBuf>,
+}
+
+/// The reference levels of the run in `dir` (its scenario.json).
+fn read_reference(dir: &Path) -> Result<knr::scenario::Reference> {
+    let path = dir.join("scenario.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let get = |k: &str| {
+        v["score"][k]
+            .as_f64()
+            .with_context(|| format!("{}: no score.{k}", path.display()))
+    };
+    Ok(knr::scenario::Reference {
+        mse_after: get("mse_after")?,
+        rolling_level_after: get("rolling_level_after")?,
+    })
 }
 
 /// The shipped example configs the demo can run, bundled so it runs from any directory.
@@ -123,6 +147,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         bail!("--duration must be positive, got {dur}");
     }
     let record = !a.no_record;
+    let reference = a.reference.as_deref().map(read_reference).transpose()?;
+    if reference.is_some() && !record {
+        bail!("--reference needs the recording (drop --no-record)");
+    }
     let out = &a.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let files = DemoFiles::in_dir(out);
@@ -155,7 +183,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         let extra = plant_changes(&files.plant_bag, !a.changes.is_empty());
         if let Some(first) = extra.first().and_then(|m| m.log_times_ns.first()) {
             let cfg = node.setup("controller")?.cfg;
-            write_score(&b, &cfg, *first as f64 * 1e-9, &files.scenario)?;
+            write_score(&b, &cfg, *first as f64 * 1e-9, reference, &files.scenario)?;
         }
         knr::record::figure::figure_with(&b, &files.png, &title, &extra)?;
         println!(
@@ -199,6 +227,7 @@ fn write_score(
     bag: &knr::record::Bag,
     cfg: &knr::config::Config,
     change_t: f64,
+    reference: Option<knr::scenario::Reference>,
     path: &Path,
 ) -> Result<()> {
     use knr::scenario::{score, ScoreWindows};
@@ -207,13 +236,17 @@ fn write_score(
         eprintln!("knr demo: never tracked; no {}", path.display());
         return Ok(());
     };
-    let w = ScoreWindows::new(change_t, track_start + cfg.controller.settle_s);
+    let w = ScoreWindows {
+        reference,
+        ..ScoreWindows::new(change_t, track_start + cfg.controller.settle_s)
+    };
     let sc = score(&series.errors, &series.detections, &w);
     let rel = |v: &[f64]| v.iter().map(|t| t - change_t).collect::<Vec<_>>();
     let json = serde_json::json!({
         "change_t": change_t,
         "track_start": track_start,
         "score": sc,
+        "reference": reference,
         "commands_outside": series.commands_outside,
         "detections_after_change_s": rel(&series.detections),
         "swaps_after_change_s": rel(&series.swaps),
@@ -222,12 +255,20 @@ fn write_score(
     });
     let f = |v: Option<f64>| v.map_or("-".into(), |x| format!("{x:.3e}"));
     println!(
-        "change at {:.2} s of tracking: settled MSE before {}, after {}; detected after {} s, recovered after {} s; {} commands outside the box",
+        "change at {:.2} s of tracking: settled MSE before {}, after {} (bound {}); detected after {} s, recovered after {} s{}; {} commands outside the box",
         change_t - track_start,
         f(sc.mse_before),
         f(sc.mse_after),
+        f(sc.mse_after_bound),
         f(sc.detected_after_s),
         f(sc.recovered_after_s),
+        match reference {
+            Some(_) => format!(
+                " against the reference ({} s against the level before)",
+                f(sc.recovered_vs_before_s)
+            ),
+            None => String::new(),
+        },
         series.commands_outside
     );
     std::fs::write(path, serde_json::to_string_pretty(&json)? + "\n")

@@ -19,6 +19,18 @@
 //!   before the change in four runs, so a band of 2x the mean is left by an unchanged loop);
 //! - **after**: the MSE from `after_s` seconds after the change to the end.
 //!
+//! **Against a reference.** "Back within 2x of the level before" assumes the changed plant can
+//! be tracked as well as the old one, and that the reference is as hard to follow after the
+//! change as before it. Neither holds in general: Van der Pol with mu = 3 is harder to track
+//! than with mu = 1 (in process, a learner that had mu = 3 from the start settles at about 10x
+//! the mu = 1 level), and the crane's reference `sin(0.1 t)` is steeper after the change than
+//! in the 10 s before it (an unchanged run's MSE over the two windows differs 4.8x). A
+//! [`Reference`], the same command run with the changed plant from the start (its own change a
+//! no-op, so its windows are the same), gives what the new plant allows over the same stretch:
+//! recovery is then judged against the larger of the two levels (before, and the reference's
+//! after the change), and the settled MSE after against the larger of the two MSEs. Without a
+//! reference, and whenever the reference is the easier one, these are the definitions.
+//!
 //! Samples are squared tracking errors (summed over the outputs) on one clock in seconds,
 //! in time order.
 
@@ -47,6 +59,18 @@ pub struct ScoreWindows {
     pub after_s: f64,
     /// The levels before the change are measured over at most this long before it (s): 10.
     pub before_s: f64,
+    /// What the changed plant allows (see the module docs); None: the definitions.
+    pub reference: Option<Reference>,
+}
+
+/// The changed plant's levels over the stretch after the change, from a run that had it from
+/// the start ([`Score::mse_after`] and [`Score::rolling_level_after`] of that run).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Reference {
+    /// Its settled MSE from `after_s` after the change to the end.
+    pub mse_after: f64,
+    /// Its rolling MSE's level after the change.
+    pub rolling_level_after: f64,
 }
 
 impl ScoreWindows {
@@ -59,6 +83,7 @@ impl ScoreWindows {
             recover_factor: 2.0,
             after_s: 5.0,
             before_s: 10.0,
+            reference: None,
         }
     }
 
@@ -80,8 +105,17 @@ pub struct Score {
     /// The rolling MSE's level before the change: its largest value over the windows wholly
     /// of the stretch before the change.
     pub rolling_level_before: Option<f64>,
-    /// Seconds from the change until the rolling MSE stays within the band.
+    /// Seconds from the change until the rolling MSE stays within the band: `recover_factor` x
+    /// the larger of [`Score::rolling_level_before`] and the reference's level after.
     pub recovered_after_s: Option<f64>,
+    /// The same against the level before alone (the issue's; equal without a reference).
+    pub recovered_vs_before_s: Option<f64>,
+    /// The rolling MSE's level after the change: its largest value over the windows wholly
+    /// after it. Of a run whose change is a no-op, the level of the plant over that stretch.
+    pub rolling_level_after: Option<f64>,
+    /// The bound of [`Score::mse_after`]: `recover_factor` x the larger of
+    /// [`Score::mse_before`] and the reference's MSE after.
+    pub mse_after_bound: Option<f64>,
     /// The largest rolling MSE after the change.
     pub peak_rolling_mse: Option<f64>,
     /// MSE from `after_s` after the change to the end.
@@ -116,9 +150,23 @@ pub fn score(samples: &[ErrorSample], detections: &[f64], w: &ScoreWindows) -> S
         .filter(|(t, _)| *t >= w.before_from() + w.rolling_s && *t < w.change_t)
         .map(|(_, v)| v)
         .reduce(f64::max);
-    let (recovered_after_s, peak_rolling_mse) = match rolling_level_before {
-        Some(level) => recovery(rolling, w.change_t, level * w.recover_factor),
+    let rolling_level_after = rolling
+        .clone()
+        .filter(|(t, _)| *t >= w.change_t + w.rolling_s)
+        .map(|(_, v)| v)
+        .reduce(f64::max);
+    let f = w.recover_factor;
+    let (recovered_vs_before_s, peak_rolling_mse) = match rolling_level_before {
+        Some(level) => recovery(rolling.clone(), w.change_t, level * f),
         None => (None, None),
+    };
+    let (recovered_after_s, mse_after_bound) = match w.reference {
+        Some(r) => (
+            rolling_level_before
+                .and_then(|l| recovery(rolling, w.change_t, l.max(r.rolling_level_after) * f).0),
+            mse_before.map(|b| b.max(r.mse_after) * f),
+        ),
+        None => (recovered_vs_before_s, mse_before.map(|b| b * f)),
     };
     Score {
         mse_before,
@@ -126,6 +174,9 @@ pub fn score(samples: &[ErrorSample], detections: &[f64], w: &ScoreWindows) -> S
         detections_before,
         rolling_level_before,
         recovered_after_s,
+        recovered_vs_before_s,
+        rolling_level_after,
+        mse_after_bound,
         peak_rolling_mse,
         mse_after,
     }
@@ -274,6 +325,59 @@ mod tests {
             ..w
         };
         assert_eq!(score(&s, &[], &from_start).recovered_after_s, Some(0.0));
+    }
+
+    /// A change to a plant that is harder to track (10x the error, for good): against the
+    /// level before it never recovers; against a reference run of the new plant that settles
+    /// at that level, it recovered once its transient was over, and its MSE after is within
+    /// the bound. A reference that is easier than the level before changes nothing.
+    #[test]
+    fn a_reference_run_of_the_changed_plant_sets_what_recovery_means() {
+        let harder = series(0.01, 30.0, |t| match t {
+            t if t < 10.0 => 1e-6,
+            t if t < 11.0 => 1e-3,
+            _ => 1e-5,
+        });
+        let plain = ScoreWindows::new(10.0, 2.0);
+        let sc = score(&harder, &[], &plain);
+        assert_eq!(sc.recovered_after_s, None);
+        assert!(sc.mse_after.unwrap() > sc.mse_after_bound.unwrap());
+        // the reference: the new plant from the start, its (no-op) change at the same time
+        let reference = score(&series(0.01, 30.0, |_| 1e-5), &[], &plain);
+        let level = reference.rolling_level_after.unwrap();
+        assert!((level - 1e-5).abs() < 1e-12, "{reference:?}");
+        let r = Reference {
+            mse_after: reference.mse_after.unwrap(),
+            rolling_level_after: level,
+        };
+        let against = ScoreWindows {
+            reference: Some(r),
+            ..plain.clone()
+        };
+        let sc = score(&harder, &[], &against);
+        assert_eq!(sc.recovered_vs_before_s, None, "{sc:?}");
+        let back = sc.recovered_after_s.unwrap();
+        assert!((back - 1.98).abs() < 0.011, "{sc:?}");
+        assert!(
+            sc.mse_after.unwrap() <= sc.mse_after_bound.unwrap(),
+            "{sc:?}"
+        );
+        // an easier reference: the definitions
+        let easy = ScoreWindows {
+            reference: Some(Reference {
+                mse_after: 1e-9,
+                rolling_level_after: 1e-9,
+            }),
+            ..plain.clone()
+        };
+        let flat = series(0.01, 30.0, |t| {
+            if (10.0..11.0).contains(&t) {
+                1e-3
+            } else {
+                1e-6
+            }
+        });
+        assert_eq!(score(&flat, &[], &easy), score(&flat, &[], &plain));
     }
 
     #[test]

@@ -415,7 +415,8 @@ fn freeze_and_reset_model() {
 
 #[test]
 fn true_state_scores_the_noise_free_output_and_never_controls() {
-    let cfg = config("van_der_pol", "");
+    // a noisy plant: the learner's default memory (README "Memory")
+    let cfg = noisy_config("van_der_pol", 0.0, StateFilter::None);
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut noise = |_: usize, msg: &mut Vec<f64>| {
         for v in msg.iter_mut() {
@@ -535,12 +536,30 @@ fn run_noisy(
     (score.mse(), oc)
 }
 
+/// The default of the number parameter `key` (`config::table`).
+fn default_of(key: &str) -> f64 {
+    match crate::config::table::find(key).map(|d| &d.default) {
+        Some(crate::config::table::Fallback::Float(v)) => *v,
+        _ => panic!("{key} has no number default"),
+    }
+}
+
 /// `name`'s config with measurement noise `noise` on every state and the filter `filter`
 /// (its measurement std the noise's, as `controller.filter_measurement_std` defaults to).
 fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
     let mut cfg = config(name, "");
+    // the learner's default memory: the shipped examples' short one is for a noise-free plant
+    // (README "Memory"); on the noise-free rows too, so that the rows differ in the noise alone
+    cfg.koopman.rls_memory_s = default_of("koopman.rls_memory_s");
+    cfg.koopman.rls_trace_max = default_of("koopman.rls_trace_max");
     if let Ok(v) = std::env::var("KNR_REFIT_PERIOD") {
         cfg.koopman.refit_period_s = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("KNR_MEMORY") {
+        cfg.koopman.rls_memory_s = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("KNR_TRACE") {
+        cfg.koopman.rls_trace_max = v.parse().unwrap();
     }
     let n = cfg.plant.n();
     cfg.plant.noise_std = vec![noise; n];
@@ -591,6 +610,7 @@ fn noise_table() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(1);
+    let level: f64 = std::env::var("KNR_NOISE").map_or(0.01, |v| v.parse().unwrap());
     // KNR_FROZEN: every run starts from the model of a noise-free run and keeps it
     let start = std::env::var("KNR_FROZEN").is_ok().then(|| {
         let (_, oc) = run_noisy(&noisy_config(&name, 0.0, StateFilter::None), None, secs, 1);
@@ -599,7 +619,7 @@ fn noise_table() {
     for seed in 1..=seeds {
         for (label, noise, filter) in [
             ("noise-free, none", 0.0, StateFilter::None),
-            ("noise 0.01, none", 0.01, StateFilter::None),
+            ("noise, none", level, StateFilter::None),
         ] {
             let (mse, oc) = run_noisy(
                 &noisy_config(&name, noise, filter),
@@ -613,7 +633,7 @@ fn noise_table() {
             );
         }
         for q in &qs {
-            for noise in [0.0, 0.01] {
+            for noise in [0.0, level] {
                 let mut cfg = noisy_config(&name, noise, StateFilter::Kalman);
                 let n = cfg.plant.n();
                 cfg.controller.filter_process_std = match q.len() {
