@@ -215,11 +215,15 @@ struct Run {
 /// A lockstep plant with noise and a scheduled change, set over DDS while it waits, then a
 /// controller on its simulated time for 30 s; both recording.
 fn run(d: &std::path::Path, domain: u16) -> Run {
+    // a noisy plant: the learner's default memory (README "Memory"), not the example's short one
     let text = insert_after(
         &config_text("van_der_pol"),
         "plant",
         "noise_std: [0.01, 0.01]",
-    );
+    )
+    .replace("rls_memory_s: 0.5", "rls_memory_s: 20.0")
+    .replace("rls_trace_max: 1.0e5", "rls_trace_max: 1000.0");
+    assert!(text.contains("rls_memory_s: 20.0") && text.contains("rls_trace_max: 1000.0"));
     let cfg = write(d, "vdp.yaml", &text);
     let plant_bag = d.join("plant.mcap");
     let plant = Node::spawn(

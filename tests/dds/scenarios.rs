@@ -76,6 +76,9 @@ pub enum Learning {
     Frozen,
     /// The batch refit over the window without the monitor (the learner before issue 11).
     Window,
+    /// The shipped config on the changed plant from the start (`-p KEY:=VALUE`), its change a
+    /// no-op: the reference of the others (`knr::scenario`, "Against a reference").
+    Reference,
 }
 
 impl Learning {
@@ -84,26 +87,50 @@ impl Learning {
             Learning::Adaptive => "recursive + monitor",
             Learning::Frozen => "frozen",
             Learning::Window => "window refit",
+            Learning::Reference => "reference: the new plant from the start",
         }
     }
 }
 
-/// Start `knr demo` for `sc` on `domain` into `out`; `extra` goes after the demo's own args.
-fn start(sc: &Scenario, learning: Learning, domain: u16, out: &Path, extra: &[&str]) -> Node {
+impl Scenario {
+    /// The change as a parameter override from the start (`-p KEY:=VALUE`).
+    fn from_start(&self) -> String {
+        let (key, value) = self.change.split_once('=').unwrap();
+        format!("{key}:={value}")
+    }
+}
+
+/// Start `knr demo` for `sc` on `domain` into `out`, scored against the reference run in
+/// `reference` if any.
+fn start(
+    sc: &Scenario,
+    learning: Learning,
+    domain: u16,
+    out: &Path,
+    reference: Option<&Path>,
+) -> Node {
     let mut cmd = Command::new(KNR);
     cmd.args(["demo", sc.example, "--duration", &sc.duration.to_string()])
         .arg("--out")
         .arg(out)
-        .args(["--change", &format!("{}:{}", sc.at_s, sc.change)])
-        .args(extra);
-    if learning == Learning::Window {
-        cmd.args([
-            "--ros-args",
-            "-p",
-            "koopman.learner:=batch",
-            "-p",
-            "monitor.enabled:=false",
-        ]);
+        .args(["--change", &format!("{}:{}", sc.at_s, sc.change)]);
+    if let Some(r) = reference {
+        cmd.arg("--reference").arg(r);
+    }
+    match learning {
+        Learning::Window => {
+            cmd.args([
+                "--ros-args",
+                "-p",
+                "koopman.learner:=batch",
+                "-p",
+                "monitor.enabled:=false",
+            ]);
+        }
+        Learning::Reference => {
+            cmd.args(["--ros-args", "-p", &sc.from_start()]);
+        }
+        Learning::Adaptive | Learning::Frozen => {}
     }
     std::fs::create_dir_all(out).unwrap();
     Node::spawn("knr demo", domain, &mut cmd, &out.join("demo.log"))
@@ -124,27 +151,28 @@ fn freeze_at(domain: u16, t0: Instant, at_s: f64) {
     assert!(r.success, "freeze_learning: {}", r.message);
 }
 
-/// Run the scenarios in `runs` at once (each on its own domain); their scenario.json.
-pub fn run_batch(
-    runs: &[(Scenario, Learning)],
-    first_domain: u16,
-    dir: &Path,
-) -> Vec<serde_json::Value> {
+/// A run of a batch: the scenario, how it learns, and the reference run's directory to score
+/// it against (None: the issue's definitions).
+pub type Run<'a> = (Scenario, Learning, Option<&'a Path>);
+
+/// Run the scenarios in `runs` at once (each on its own domain) into `dir/EXAMPLE_I`; their
+/// scenario.json.
+pub fn run_batch(runs: &[Run], first_domain: u16, dir: &Path) -> Vec<serde_json::Value> {
     let t0 = Instant::now();
     let nodes: Vec<(Node, std::path::PathBuf)> = runs
         .iter()
         .enumerate()
-        .map(|(i, (sc, learning))| {
+        .map(|(i, (sc, learning, reference))| {
             let out = dir.join(format!("{}_{i}", sc.example));
-            let node = start(sc, *learning, first_domain + i as u16, &out, &[]);
+            let node = start(sc, *learning, first_domain + i as u16, &out, *reference);
             (node, out)
         })
         .collect();
     let freezers: Vec<_> = runs
         .iter()
         .enumerate()
-        .filter(|(_, (_, l))| *l == Learning::Frozen)
-        .map(|(i, (sc, _))| {
+        .filter(|(_, (_, l, _))| *l == Learning::Frozen)
+        .map(|(i, (sc, _, _))| {
             let (domain, at) = (first_domain + i as u16, sc.at_s - 5.0);
             std::thread::spawn(move || freeze_at(domain, t0, at))
         })
@@ -155,7 +183,7 @@ pub fn run_batch(
     nodes
         .into_iter()
         .zip(runs)
-        .map(|((node, out), (sc, _))| {
+        .map(|((node, out), (sc, _, _))| {
             let ok = node.wait(Duration::from_secs_f64(sc.duration + 90.0));
             assert!(
                 ok,
@@ -178,20 +206,23 @@ fn row(sc: &Scenario, learning: Learning, v: &serde_json::Value) -> String {
     let e = |k: &str| num(v, k).map_or("-".into(), |x| format!("{x:.2e}"));
     let s = |k: &str| num(v, k).map_or("never".into(), |x| format!("{x:.2}"));
     format!(
-        "| {} | {} | {} | {} | {} | {} | {} |",
+        "| {} | {} | {} | {} | {} ({} against the level before) | {} (bound {}) | {} |",
         sc.name,
         learning.label(),
         e("mse_before"),
         s("detected_after_s"),
         s("recovered_after_s"),
+        s("recovered_vs_before_s"),
         e("mse_after"),
+        e("mse_after_bound"),
         v["commands_outside"],
     )
 }
 
 /// The issue's targets a scored run misses (empty: all met): detection within 0.5 s and
-/// recovery within 3 s of the change, the settled MSE from 5 s after the change within 2x of
-/// the level before it, no command outside the box and no detection before the change.
+/// recovery within 3 s of the change, the settled MSE from 5 s after the change within its
+/// bound (2x the level before it, or with a reference 2x the larger of that and the
+/// reference's), no command outside the box and no detection before the change.
 fn targets_missed(v: &serde_json::Value) -> Vec<String> {
     let get = |k: &str| num(v, k).unwrap_or(f64::INFINITY);
     let checks = [
@@ -209,8 +240,8 @@ fn targets_missed(v: &serde_json::Value) -> Vec<String> {
             "recovered after more than 3 s",
         ),
         (
-            get("mse_after") <= 2.0 * get("mse_before"),
-            "settled MSE above 2x",
+            get("mse_after") <= num(v, "mse_after_bound").unwrap_or(f64::NEG_INFINITY),
+            "settled MSE above its bound",
         ),
     ];
     checks
@@ -240,7 +271,7 @@ fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
     let sc = SCENARIOS[0];
     for attempt in 0..2u16 {
         let out = dir.path().join(format!("run{attempt}"));
-        let v = &run_batch(&[(sc, Learning::Adaptive)], 110 + attempt, &out)[0];
+        let v = &run_batch(&[(sc, Learning::Adaptive, None)], 110 + attempt, &out)[0];
         eprintln!("{}\n{v}", row(&sc, Learning::Adaptive, v));
         let missed = targets_missed(v);
         if missed.is_empty() {
@@ -266,24 +297,41 @@ fn num_at(v: &serde_json::Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("no {key} in {v}"))
 }
 
-/// The scenario table of the README: every scenario with the recursive learner, frozen
-/// learning and the window refit (three runs at once, one scenario per batch).
+/// The scenario table of the README: every scenario's reference run (the changed plant from
+/// the start; three at a time), then the scenario with the recursive learner, frozen learning
+/// and the window refit, scored against it (three runs at once, one scenario per batch).
 /// `KNR_SCENARIOS=TEXT` runs only the scenarios whose name contains TEXT (e.g. `crane`).
 #[test]
-#[ignore = "about 8 minutes; run for the README's scenario table"]
+#[ignore = "about 11 minutes; run for the README's scenario table"]
 fn scenario_table() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
     let only = std::env::var("KNR_SCENARIOS").unwrap_or_default();
+    let chosen: Vec<Scenario> = SCENARIOS
+        .into_iter()
+        .filter(|sc| sc.name.contains(only.as_str()))
+        .collect();
     let mut rows = Vec::new();
-    let chosen = SCENARIOS.iter().enumerate();
-    for (i, sc) in chosen.filter(|(_, sc)| sc.name.contains(only.as_str())) {
-        let runs: Vec<_> = [Learning::Adaptive, Learning::Frozen, Learning::Window]
-            .into_iter()
-            .map(|l| (*sc, l))
+    let mut refs = Vec::new();
+    for (k, batch) in chosen.chunks(3).enumerate() {
+        let runs: Vec<Run> = batch
+            .iter()
+            .map(|sc| (*sc, Learning::Reference, None))
             .collect();
-        let out = run_batch(&runs, 120 + 3 * i as u16, &dir.path().join(format!("s{i}")));
-        for ((sc, l), v) in runs.iter().zip(&out) {
+        let at = dir.path().join(format!("r{k}"));
+        let out = run_batch(&runs, 120 + 3 * k as u16, &at);
+        for (i, ((sc, l, _), v)) in runs.iter().zip(&out).enumerate() {
+            rows.push(row(sc, *l, v));
+            refs.push(at.join(format!("{}_{i}", sc.example)));
+        }
+    }
+    for (i, (sc, r)) in chosen.iter().zip(&refs).enumerate() {
+        let runs: Vec<Run> = [Learning::Adaptive, Learning::Frozen, Learning::Window]
+            .into_iter()
+            .map(|l| (*sc, l, Some(r.as_path())))
+            .collect();
+        let out = run_batch(&runs, 140 + 3 * i as u16, &dir.path().join(format!("s{i}")));
+        for ((sc, l, _), v) in runs.iter().zip(&out) {
             rows.push(row(sc, *l, v));
         }
     }
