@@ -94,7 +94,7 @@ impl Learning {
 
 impl Scenario {
     /// The change as a parameter override from the start (`-p KEY:=VALUE`).
-    fn from_start(&self) -> String {
+    fn override_from_start(&self) -> String {
         let (key, value) = self.change.split_once('=').unwrap();
         format!("{key}:={value}")
     }
@@ -128,7 +128,7 @@ fn start(
             ]);
         }
         Learning::Reference => {
-            cmd.args(["--ros-args", "-p", &sc.from_start()]);
+            cmd.args(["--ros-args", "-p", &sc.override_from_start()]);
         }
         Learning::Adaptive | Learning::Frozen => {}
     }

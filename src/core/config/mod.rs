@@ -523,7 +523,32 @@ impl PlantModel {
     }
 }
 
+/// The shortest recursive-learner memory that is not flagged under declared measurement noise
+/// (s): with noise of std 0.01 on Van der Pol (README "Memory") 2 s lost the reference in one
+/// noise seed of two, 5 s tracked as 20 s did.
+pub const NOISY_MEMORY_MIN_S: f64 = 5.0;
+
 impl Config {
+    /// Settings that are valid but likely wrong together, one line each naming the keys (the
+    /// controller logs them at start).
+    pub fn advisories(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let noisy = self
+            .controller
+            .filter_measurement_std
+            .iter()
+            .any(|s| *s > 0.0);
+        let m = self.koopman.rls_memory_s;
+        if noisy && self.koopman.learner == LearnerKind::Recursive && m < NOISY_MEMORY_MIN_S {
+            out.push(format!(
+                "koopman.rls_memory_s is {m} s with measurement noise declared \
+                 (controller.filter_measurement_std, by default plant.noise_std): a memory under \
+                 {NOISY_MEMORY_MIN_S} s fits the noise; keep about 20 s (README \"Memory\")"
+            ));
+        }
+        out
+    }
+
     /// Every parameter with its effective value (defaults included), as the nested
     /// `ros__parameters` mapping of a params file, in table order: `Config::from_params` of it
     /// gives this config back, so it is also what `ros2 param dump` should print.
@@ -655,6 +680,21 @@ mod tests {
             assert_eq!(fixed.resolve(&[0.01, 0.01]), fixed);
             assert_eq!(fixed.resolve(&[0.0, 0.0]), fixed);
         }
+    }
+
+    #[test]
+    fn a_short_memory_under_declared_noise_is_flagged() {
+        let text = "/**:\n  ros__parameters:\n    koopman: {rls_memory_s: 0.5}\n";
+        assert!(load(text).unwrap().advisories().is_empty(), "noise-free");
+        let noisy = format!("{text}    plant: {{noise_std: [0.01, 0.0]}}\n");
+        let a = load(&noisy).unwrap().advisories();
+        assert_eq!(a.len(), 1, "{a:?}");
+        assert!(
+            a[0].contains("koopman.rls_memory_s") && a[0].contains("noise"),
+            "{a:?}"
+        );
+        let long = noisy.replace("0.5", "20.0");
+        assert!(load(&long).unwrap().advisories().is_empty(), "{long}");
     }
 
     #[test]

@@ -589,7 +589,9 @@ fn noisy_config(name: &str, noise: f64, filter: StateFilter) -> Config {
 /// `KNR_INSTRUMENT` (none|lagged: `koopman.rls_instrument`), `KNR_DELAY` (s from the state to
 /// its tick); `KNR_PROCESS_STD` (comma-separated
 /// sets) and `KNR_BIAS_STD` override the config's filter levels, `KNR_FROZEN` starts every
-/// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period;
+/// run from a noise-free run's model and keeps it, `KNR_REFIT_PERIOD` sets the refit period,
+/// `KNR_MEMORY` / `KNR_TRACE` the recursive learner's memory and bound (default: the
+/// parameters' defaults, README "Memory"), `KNR_NOISE` the noise std (0.01);
 /// `cargo test --release --offline --lib online::tests::noise_table -- --ignored --nocapture`).
 #[test]
 #[ignore]

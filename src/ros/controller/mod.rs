@@ -425,6 +425,9 @@ fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
             }
         }
     }
+    for advice in cfg.advisories() {
+        warn!(node = %name, "{advice}");
+    }
     info!(node = %name, trigger = ?cfg.controller.trigger, rate_hz = cfg.controller.rate_hz, "controller running");
     if cfg.use_sim_time {
         info!(node = %name, "use_sim_time: waiting for /clock");
