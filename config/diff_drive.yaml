@@ -21,11 +21,9 @@
     koopman:
       basis: ["x", "y", "theta", "wL*sin(theta)", "wL*cos(theta)", "wR*sin(theta)", "wR*cos(theta)"]
       ridge: 1.0e-8
-      # the recursive learner's memory: short, so the lifted model is a local one, fitted to
-      # where the plant is now; for this noise-free plant (with measurement noise keep the
-      # default 20 s: README "When the plant changes", "Memory")
-      rls_memory_s: 0.5
-      rls_trace_max: 1.0e5      # a weak floor: 0.5 s of data must outweigh it
+      # the recursive learner's memory stays at its default (20 s), unlike the other examples:
+      # a 0.5 s memory gained 10% here in process and, over DDS with four pairs at once, put
+      # two of eight seeds above the offline figure (README "Memory")
       explore_mode: trials
       # forward-biased wheel speeds: a symmetric box gives a model with no steering authority
       # (closed-loop speeds are 0-5 rad/s after the first seconds; [-2, 8] gives 5.8e-5, [0, 6] 2.9e-5)
