@@ -162,9 +162,20 @@ impl NodeClock {
     /// receive time, the pairing kept the oldest as the newest, and the next pair spanned five
     /// periods as one; the recursive learner took it, and tracking was 100x-1000x worse for
     /// 8 s. A latency of [`MAX_OWN_LATENCY_S`] or more is another clock's, not a late state.
-    pub fn wall_state_time(&mut self, now: Instant, source_ns: Option<i64>) -> StateTime {
-        let own = source_ns.map(|ns| (super::system_time_ns() - ns) as f64 * 1e-9);
-        let usual = own.filter(|l| (0.0..0.05).contains(l));
+    ///
+    /// A header stamp (`stamp_ns`, from a message type that has one) is the sample time in
+    /// place of the source timestamp, by the same rules: the writer's clock must have shown
+    /// itself as this host's, and the age must be under [`MAX_OWN_LATENCY_S`]. The transport
+    /// latency estimate stays the source timestamp's.
+    pub fn wall_state_time(
+        &mut self,
+        now: Instant,
+        source_ns: Option<i64>,
+        stamp_ns: Option<i64>,
+    ) -> StateTime {
+        let age = |ns: i64| (super::system_time_ns() - ns) as f64 * 1e-9;
+        let usual = source_ns.map(age).filter(|l| (0.0..0.05).contains(l));
+        let own = stamp_ns.or(source_ns).map(age);
         if let Some(l) = usual {
             self.latency.estimate_s = 0.95 * self.latency.estimate_s + 0.05 * l;
             self.latency.seen = true;
@@ -177,6 +188,15 @@ impl NodeClock {
             None => self.steady_s(now) - late.unwrap_or(0.0),
         };
         StateTime { t, latency_s: est }
+    }
+
+    /// A ROS time stamp (ns) in the controller's time: `/clock` seconds with simulated time,
+    /// else steady seconds, placed by its distance from the system clock now.
+    pub fn ros_to_core(&self, now: Instant, stamp_ns: i64) -> f64 {
+        if self.use_sim_time {
+            return stamp_ns as f64 * 1e-9;
+        }
+        self.steady_s(now) - (super::system_time_ns() - stamp_ns) as f64 * 1e-9
     }
 
     /// The core took the state written at `source_ns`.
@@ -304,27 +324,43 @@ mod tests {
         let start = Instant::now();
         let mut c = NodeClock::new(start, false);
         let now = start + std::time::Duration::from_secs(2);
-        let st = c.wall_state_time(now, None);
+        let st = c.wall_state_time(now, None, None);
         assert!(st.t == 2.0 && st.latency_s.is_none());
         let src = super::super::system_time_ns() - 10_000_000;
-        let st = c.wall_state_time(now, Some(src));
+        let st = c.wall_state_time(now, Some(src), None);
         let l = st.latency_s.expect("a usable stamp");
         assert!(l > 0.0 && l < 0.05 * 0.06, "{l}");
         // its own latency, 10 ms and some (the estimate is 5% of it)
         assert!(st.t < 2.0 - 0.0099 && st.t > 2.0 - 0.011, "{}", st.t);
         // a state held up 300 ms (a stall): its own time; the estimate stays
         let src = super::super::system_time_ns() - 300_000_000;
-        let st = c.wall_state_time(now, Some(src));
+        let st = c.wall_state_time(now, Some(src), None);
         assert!(st.latency_s.is_none());
         assert!(st.t < 2.0 - 0.299 && st.t > 2.0 - 0.31, "{}", st.t);
         // 5 s: another clock's stamp, the receive time
         let src = super::super::system_time_ns() - 5_000_000_000;
-        assert_eq!(c.wall_state_time(now, Some(src)).t, 2.0);
+        assert_eq!(c.wall_state_time(now, Some(src), None).t, 2.0);
         // before a usual latency is seen, a late stamp is not trusted either
         let mut fresh = NodeClock::new(start, false);
         let src = super::super::system_time_ns() - 300_000_000;
-        assert_eq!(fresh.wall_state_time(now, Some(src)).t, 2.0);
+        assert_eq!(fresh.wall_state_time(now, Some(src), None).t, 2.0);
         assert_eq!(c.record_times(Sent::Source(Some(7))).1, 7);
         assert_eq!(c.record_times(Sent::Stamp(9)).1, 9);
+    }
+
+    #[test]
+    fn a_header_stamp_is_the_sample_time() {
+        let start = Instant::now();
+        let mut c = NodeClock::new(start, false);
+        let now = start + std::time::Duration::from_secs(2);
+        let src = super::super::system_time_ns() - 1_000_000;
+        c.wall_state_time(now, Some(src), None);
+        // measured 20 ms before it was written: the stamp, not the source timestamp
+        let stamp = super::super::system_time_ns() - 20_000_000;
+        let st = c.wall_state_time(now, Some(src), Some(stamp));
+        assert!(st.t < 2.0 - 0.0199 && st.t > 2.0 - 0.021, "{}", st.t);
+        assert!(st.latency_s.expect("the transport's") < 0.005);
+        let t = c.ros_to_core(now, super::super::system_time_ns() + 1_000_000_000);
+        assert!((t - 3.0).abs() < 0.01, "a stamp 1 s ahead is 1 s after now: {t}");
     }
 }

@@ -10,6 +10,7 @@ pub mod changes;
 pub(crate) mod clock;
 pub mod controller;
 pub mod convert;
+pub(crate) mod io;
 pub mod lifecycle;
 pub mod msgs;
 pub mod params;

@@ -23,8 +23,11 @@ use super::clock::{clock_msg, NodeClock, Sent};
 use super::msgs::{self, *};
 use super::params::{ParamServices, Params};
 use super::qos;
+use super::io::{CommandSub, StatePub};
 use super::RosError;
 use crate::config::Config;
+use crate::wire::adapt::{CommandCodec, CommandMsg, StateCodec, StateMsg};
+use crate::wire::ArrayView;
 use crate::plant::{Plant, Rk4};
 use crate::record::{ChannelId, Recorder};
 use crate::rt::Ticker;
@@ -32,7 +35,7 @@ use futures::StreamExt;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use ros2_client::{Context, MessageInfo, Node, Publisher, Server, Subscription};
+use ros2_client::{Context, MessageInfo, Node, Publisher, Server};
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
@@ -109,7 +112,8 @@ pub struct PlantNode {
     plant: Arc<dyn Plant>,
     cfg: Config,
     opts: PlantOptions,
-    command_sub: Subscription<Float64MultiArray>,
+    /// `io.command`: of the configured type.
+    command_sub: CommandSub,
     reset_server: Server<ResetStateRequest, ResetStateResponse>,
     param_srv: super::params::ParamServices,
     schedule: Schedule,
@@ -118,14 +122,18 @@ pub struct PlantNode {
 
 /// What the plant sends: its state, `/clock` (with `clock`), and the recording.
 struct PlantOutputs {
-    state_pub: Publisher<Float64MultiArray>,
+    /// `io.state`: of the configured type.
+    state_pub: StatePub,
     /// The noise-free state, at the instant of each `state`.
     true_pub: Publisher<Float64MultiArray>,
     clock_pub: Option<Publisher<Clock>>,
     /// `--record`: `state` (published) and `command` (received).
     recorder: Option<Recorder>,
-    /// The state message, refilled each time.
-    msg: Float64MultiArray,
+    /// The state with sensor noise, refilled each time.
+    x: Vec<f64>,
+    /// Its `io.state` encoder and message.
+    codec: StateCodec,
+    msg: StateMsg,
     /// The true state message, refilled each time.
     true_msg: Float64MultiArray,
 }
@@ -143,14 +151,14 @@ impl PlantNode {
             super::new_node(ctx, &opts.namespace, &opts.node_name, &opts.remaps)?;
         let arr = msgs::types::float64_multi_array();
         let sq = qos::state_publisher(&cfg.qos.state);
-        let t = node.create_topic(&names.name("state")?, arr.clone(), &sq)?;
-        let state_pub = node.create_publisher(&t, Some(sq.clone()))?;
+        let io = &cfg.io;
+        let state_pub = StatePub::new(&mut node, io.state.r#type, &names.name(&io.state.topic)?, &sq)?;
         let t = node.create_topic(&names.name("true_state")?, arr.clone(), &sq)?;
         let true_pub = node.create_publisher(&t, Some(sq.clone()))?;
         let schedule = Schedule::new(cfg, opts.changes.clone()).map_err(RosError::Setup)?;
         let cq = qos::command_subscription(&cfg.qos.command);
-        let t = node.create_topic(&names.name("command")?, arr, &cq)?;
-        let command_sub = node.create_subscription(&t, Some(cq))?;
+        let command_sub =
+            CommandSub::new(&mut node, io.command.r#type, &names.name(&io.command.topic)?, &cq)?;
         let mapping = super::controller::mapping(cfg.controller.service_mapping);
         let reset_server = node.create_server(
             mapping,
@@ -175,12 +183,15 @@ impl PlantNode {
             layout: Default::default(),
             data: vec![0.0; cfg.plant.n()],
         };
+        let codec = StateCodec::new(&io.state, cfg.plant.n());
         let out = PlantOutputs {
             state_pub,
             true_pub,
             clock_pub,
             recorder,
-            msg: array(),
+            x: vec![0.0; cfg.plant.n()],
+            msg: codec.message(),
+            codec,
             true_msg: array(),
         };
         Ok(Self {
@@ -240,7 +251,8 @@ impl PlantNode {
                 .map(|d| d.div_f64(speed))
                 .unwrap_or(Duration::from_secs(u32::MAX as u64));
         let end_sleep = tokio::time::sleep_until(tokio::time::Instant::from_std(end));
-        let commands = command_sub.async_stream();
+        let commands = command_sub.stream();
+        let mut command_codec = CommandCodec::new(&cfg.io.command, cfg.plant.m());
         let requests = reset_server.receive_request_stream();
         futures::pin_mut!(commands, requests, stop, end_sleep);
         info!(node = %name, model = ?cfg.plant.model, rate_hz = cfg.plant.rate_hz, "plant running");
@@ -257,7 +269,7 @@ impl PlantNode {
                         break;
                     }
                 }
-                Some(r) = commands.next() => pl.on_command(r),
+                Some(r) = commands.next() => pl.on_command(r, &mut command_codec),
                 Some(r) = requests.next() => match r {
                     Ok((id, req)) => {
                         let resp = pl.on_reset(&req);
@@ -353,8 +365,6 @@ struct PlantLoop {
     lockstep: bool,
     /// Stop after this much simulated time (with `clock`).
     sim_duration: Option<f64>,
-    /// Commands must have this many values.
-    m: usize,
 }
 
 /// Independent Gaussian noise per state, from a seeded generator (reproducible runs).
@@ -416,7 +426,6 @@ impl PlantLoop {
             },
             lockstep: opts.lockstep,
             sim_duration: opts.duration.map(|d| d.as_secs_f64()),
-            m,
         }
     }
 
@@ -581,53 +590,69 @@ impl PlantLoop {
         }
     }
 
-    /// Publish (and record) the state with sensor noise.
+    /// Publish (and record) the state with sensor noise, as the `io.state` message stamped
+    /// with the node's time.
     fn publish_state_only(&mut self) {
         let out = &mut self.out;
-        for (i, v) in out.msg.data.iter_mut().enumerate() {
+        for (i, v) in out.x.iter_mut().enumerate() {
             let noise = self.noise.dists[i].map(|d| d.sample(&mut self.noise.rng));
             *v = self.sim.sample_x[i] + noise.unwrap_or(0.0);
         }
+        let stamp = crate::wire::convert::stamp(self.clock.stamp_ns());
+        out.codec.encode(&out.x, stamp, &mut out.msg);
         if let Some(r) = out.recorder.as_mut() {
             let (now, publish) = self.clock.record_times(Sent::Now);
-            r.record(REC_STATE, now, publish, &out.msg);
+            r.record(REC_STATE, now, publish, &ArrayView::new(&out.x));
         }
-        if let Err(e) = out.state_pub.publish(out.msg.clone()) {
-            warn!(node = %self.name, error = ?e, "state publish failed");
+        if let Err(e) = out.state_pub.publish(&out.msg) {
+            warn!(node = %self.name, error = %e, "state publish failed");
         } else {
             self.counts.published += 1;
         }
     }
 
-    /// A command (or an undecodable one): on wall time the state is integrated with the old
-    /// input up to now and the input switches here; refused commands leave the old input.
-    fn on_command<E: std::fmt::Debug>(&mut self, r: Result<(Float64MultiArray, MessageInfo), E>) {
+    /// A command (or an undecodable one), read by the `io.command` adapter: on wall time the
+    /// state is integrated with the old input up to now and the input switches here; refused
+    /// commands leave the old input.
+    fn on_command<E: std::fmt::Debug>(
+        &mut self,
+        r: Result<(CommandMsg, MessageInfo), E>,
+        codec: &mut CommandCodec,
+    ) {
         let now = Instant::now();
-        if let (Some(rc), Ok((c, info))) = (self.out.recorder.as_mut(), &r) {
+        let (msg, info) = match r {
+            Ok(ok) => ok,
+            Err(e) => {
+                self.counts.rejected_commands += 1;
+                warn!(node = %self.name, error = ?e, "undecodable command");
+                return;
+            }
+        };
+        let decoded = codec.decode(&msg);
+        if let Some(rc) = self.out.recorder.as_mut() {
             let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
             let (t, sent) = self.clock.record_times(Sent::Source(source_ns));
-            rc.record(REC_COMMAND, t, sent, c);
+            match (&msg, &decoded) {
+                (CommandMsg::Array(a), _) => rc.record(REC_COMMAND, t, sent, a),
+                (_, Ok(u)) => rc.record(REC_COMMAND, t, sent, &ArrayView::new(u)),
+                _ => false,
+            };
         }
-        let m = self.m;
-        match r {
-            Ok((c, _)) if c.data.len() == m && c.data.iter().all(|v| v.is_finite()) => {
+        match decoded {
+            Ok(u) => {
                 if self.out.clock_pub.is_none() {
                     self.sim.advance_to(now);
                 }
                 self.awaiting = None;
-                self.sim.u.copy_from_slice(&c.data);
+                self.sim.u.copy_from_slice(u);
                 self.counts.commands += 1;
-            }
-            Ok((c, _)) => {
-                self.counts.rejected_commands += 1;
-                self.warned += 1;
-                if self.warned <= 10 || self.warned.is_multiple_of(100) {
-                    warn!(node = %self.name, data = ?c.data, "command refused: needs {m} finite values; the old input is held");
-                }
             }
             Err(e) => {
                 self.counts.rejected_commands += 1;
-                warn!(node = %self.name, error = ?e, "undecodable command");
+                self.warned += 1;
+                if self.warned <= 10 || self.warned.is_multiple_of(100) {
+                    warn!(node = %self.name, "{e}; the old input is held");
+                }
             }
         }
     }

@@ -56,6 +56,26 @@ pub struct Float64MultiArray {
     pub data: Vec<f64>,
 }
 
+/// A `std_msgs/msg/Float64MultiArray` over borrowed values (empty layout): the same CDR bytes,
+/// for recording a decoded vector without copying it.
+#[derive(Clone, Debug, Serialize)]
+pub struct ArrayView<'a> {
+    /// Layout (empty).
+    pub layout: MultiArrayLayout,
+    /// Values.
+    pub data: &'a [f64],
+}
+
+impl<'a> ArrayView<'a> {
+    /// A view of `data`.
+    pub fn new(data: &'a [f64]) -> Self {
+        Self {
+            layout: MultiArrayLayout::default(),
+            data,
+        }
+    }
+}
+
 /// `diagnostic_msgs/msg/KeyValue`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct KeyValue {
@@ -228,7 +248,9 @@ pub struct Clock {
     pub clock: Time,
 }
 
+pub mod adapt;
 pub mod convert;
+pub mod robot;
 
 /// `rcl_interfaces/msg/ParameterValue` (for reading recorded parameter events; the nodes
 /// publish ros2-client's own type, which has the same fields in the same order).

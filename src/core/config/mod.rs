@@ -15,6 +15,7 @@
 //! Every error names the file, the key and the reason. Settings are validated once, here; the
 //! numeric core trusts them afterwards.
 
+pub mod io;
 mod layers;
 #[cfg(test)]
 mod readme;
@@ -474,6 +475,8 @@ pub struct Config {
     pub monitor: MonitorConfig,
     /// QoS overrides.
     pub qos: QosConfig,
+    /// Message adapters of the state, command and reference.
+    pub io: io::IoConfig,
     /// ROS's `use_sim_time`: the controller runs on the time of `/clock`.
     pub use_sim_time: bool,
 }
@@ -601,6 +604,7 @@ impl Config {
             value(serde_yaml_ng::to_value(&self.monitor)),
         );
         all.insert("qos".into(), value(serde_yaml_ng::to_value(self.qos)));
+        all.insert("io".into(), value(serde_yaml_ng::to_value(&self.io)));
         all.insert("use_sim_time".into(), Value::Bool(self.use_sim_time));
         all
     }

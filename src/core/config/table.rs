@@ -13,6 +13,7 @@
 //! from serde's own variant list ([`variants`]), so no name is spelled twice. The built-in
 //! plants' parameters, names and units live beside their dynamics in [`crate::plant::BUILTINS`].
 
+use super::io::{CommandType, ReferenceType, StateType};
 use super::{Durability, Reliability};
 use super::{
     ExploreMode, LearnerKind, QosConfig, QosOverride, RlsInstrument, SafeCommand, ServiceMapping,
@@ -293,6 +294,28 @@ pub static PARAMS: &[ParamDef] = &[
     def("qos.<topic>.depth", Kind::Int, Fallback::Unset("the topic's built-in QoS"), "",
         Range::IntIn(1, 10_000), false, "QoS override of a topic: keep-last depth"),
     // ---- ROS
+    // ---- io (message adapters: `config::io`)
+    def("io.state.type", Kind::Choice(variants::<StateType>),
+        Fallback::Text("std_msgs/msg/Float64MultiArray"), "", Range::Any, false,
+        "message type of the state (controller in, plant out)"),
+    def("io.state.topic", Kind::Text, Fallback::Text("state"), "", Range::ServiceName, false,
+        "topic of the state, relative to the namespace or absolute"),
+    def("io.state.fields", Kind::Texts, Fallback::Unset("`data[i]` for state i"), "", Range::Any,
+        false, "one field path per state (`position[joint]`, `yaw(pose.pose.orientation)`, ...)"),
+    def("io.command.type", Kind::Choice(variants::<CommandType>),
+        Fallback::Text("std_msgs/msg/Float64MultiArray"), "", Range::Any, false,
+        "message type of the command (controller out, plant in)"),
+    def("io.command.topic", Kind::Text, Fallback::Text("command"), "", Range::ServiceName, false,
+        "topic of the command, relative to the namespace or absolute"),
+    def("io.command.fields", Kind::Texts, Fallback::Unset("`data[i]` for input i"), "",
+        Range::Any, false, "one field path per input (`data[0]`, `linear.x`, `angular.z`, ...)"),
+    def("io.reference.type", Kind::Choice(variants::<ReferenceType>),
+        Fallback::Text("std_msgs/msg/Float64MultiArray"), "", Range::Any, false,
+        "message type of the reference: a held setpoint, or a timed trajectory (interpolated)"),
+    def("io.reference.topic", Kind::Text, Fallback::Text("reference"), "", Range::ServiceName,
+        false, "topic of the reference, relative to the namespace or absolute"),
+    def("io.reference.fields", Kind::Texts, Fallback::Unset("`data[i]` for output i"), "",
+        Range::Any, false, "one field path per output (`positions[joint]`, `pose.position.x`, ...)"),
     def("use_sim_time", Kind::Bool, Fallback::Bool(false), "", Range::Any, false,
         "run on the time of `/clock` (rosgraph_msgs/Clock)"),
 ];

@@ -496,6 +496,7 @@ fn cross_checks(values: &Values, plant: &Shape) -> VResult<()> {
         true,
     )?;
     ordered_box(values, "koopman.trial_x_min", "koopman.trial_x_max", false)?;
+    io_ports(values, plant, outputs.len())?;
     let hold_min = number(values, "koopman.explore_hold_min_s");
     let hold_max = number(values, "koopman.explore_hold_max_s");
     if hold_max < hold_min {
@@ -505,6 +506,25 @@ fn cross_checks(values: &Values, plant: &Shape) -> VResult<()> {
         );
     }
     Ok(())
+}
+
+/// The message adapters: each port's fields against its type and count.
+fn io_ports(values: &Values, plant: &Shape, outputs: usize) -> VResult<()> {
+    use super::io::{Port, PortType};
+    fn one<T: PortType + DeserializeOwned>(
+        values: &Values,
+        port: &str,
+        len: usize,
+        what: &str,
+    ) -> VResult<()> {
+        let p: Port<T> = serde_yaml_ng::from_value(section(values, &format!("io.{port}")))
+            .map_err(|e| (format!("io.{port}"), e.to_string()))?;
+        p.check(len, what)
+            .map_err(|(k, reason)| (format!("io.{port}.{k}"), reason))
+    }
+    one::<super::io::StateType>(values, "state", plant.n(), "state")?;
+    one::<super::io::CommandType>(values, "command", plant.m(), "input")?;
+    one::<super::io::ReferenceType>(values, "reference", outputs, "output")
 }
 
 fn ordered_box(values: &Values, lo_key: &str, hi_key: &str, strict: bool) -> VResult<()> {
@@ -570,6 +590,7 @@ fn build(values: Values, plant: Shape) -> VResult<Config> {
         sim: typed(&values, "sim")?,
         monitor: typed(&values, "monitor")?,
         qos: typed(&values, "qos")?,
+        io: typed(&values, "io")?,
         use_sim_time: values["use_sim_time"].as_bool().expect("filled"),
     })
 }

@@ -91,6 +91,9 @@ pub enum InputError {
         /// The value.
         value: f64,
     },
+    /// A reference trajectory that cannot be followed.
+    #[error("reference: {0}")]
+    Trajectory(String),
 }
 
 fn check(topic: &'static str, data: &[f64], expected: usize) -> Result<(), InputError> {
@@ -502,6 +505,24 @@ impl OnlineController {
             return Err(e);
         }
         self.tracker.set_setpoint(&self.cfg, data);
+        Ok(())
+    }
+
+    /// A reference trajectory: sample `times` (s, in the controller's time, strictly
+    /// increasing) with one value per output each (row-major `values`), followed with linear
+    /// interpolation and its end values held; a setpoint message ends it.
+    pub fn on_trajectory(&mut self, times: Vec<f64>, values: Vec<f64>) -> Result<(), InputError> {
+        let k = self.report.reference.len();
+        if let Err(e) = crate::reference::Reference::trajectory(
+            times.clone(),
+            values.clone(),
+            k,
+            crate::reference::Interpolation::Linear,
+        ) {
+            self.counters.rejected_messages += 1;
+            return Err(InputError::Trajectory(e.to_string()));
+        }
+        self.tracker.set_trajectory(&self.cfg, times, values);
         Ok(())
     }
 

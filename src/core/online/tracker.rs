@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::expr::Program;
 use crate::koopman::{Basis, KoopmanModel};
 use crate::newton::{KoopmanPredictor, NrController, NrSettings, StepStatus};
-use crate::reference::Reference;
+use crate::reference::{Interpolation, Reference};
 
 /// The tick's view of the controller state the tracker reads.
 #[derive(Clone, Copy, Debug)]
@@ -50,6 +50,9 @@ pub(super) struct Tracker {
     /// The setpoint of the `reference` topic, and whether one arrived.
     setpoint: Vec<f64>,
     have_setpoint: bool,
+    /// A trajectory of the `reference` topic: sample times in the controller's time (s, not
+    /// relative to the track start) and row-major values; replaces the setpoint.
+    trajectory: Option<(Vec<f64>, Vec<f64>)>,
     /// Steady time tracking began.
     start: f64,
     /// The lifting of the model in use (delay compensation), with scratch.
@@ -70,6 +73,7 @@ impl Tracker {
             outputs,
             setpoint: vec![0.0; k],
             have_setpoint: false,
+            trajectory: None,
             start: 0.0,
             lift: None,
             xu: vec![0.0; n + m],
@@ -113,8 +117,10 @@ impl Tracker {
         }
         let reference = match &cfg.controller.reference {
             Some(srcs) => Reference::from_exprs(srcs).expect("validated expressions"),
-            // set by `set_setpoint`, or by `begin` until a reference arrives
-            None => Reference::Setpoint(self.setpoint.clone()),
+            None => self
+                .topic_trajectory()
+                // set by `set_setpoint`, or by `begin` until a reference arrives
+                .unwrap_or_else(|| Reference::Setpoint(self.setpoint.clone())),
         };
         let nr = NrController::new(pred, reference, self.settings.clone())
             .expect("settings validated with the config");
@@ -130,14 +136,44 @@ impl Tracker {
         self.settings = s;
     }
 
-    /// A setpoint from the `reference` topic (ignored with a configured reference).
+    /// A setpoint from the `reference` topic (ignored with a configured reference); it ends a
+    /// trajectory.
     pub(super) fn set_setpoint(&mut self, cfg: &Config, data: &[f64]) {
         self.setpoint.copy_from_slice(data);
         self.have_setpoint = true;
+        self.trajectory = None;
         if cfg.controller.reference.is_none() {
-            if let Some(Reference::Setpoint(v)) = self.nr.as_mut().map(|nr| nr.reference_mut()) {
-                v.copy_from_slice(data);
+            match self.nr.as_mut().map(|nr| nr.reference_mut()) {
+                Some(Reference::Setpoint(v)) => v.copy_from_slice(data),
+                Some(other) => *other = Reference::Setpoint(data.to_vec()),
+                None => {}
             }
+        }
+    }
+
+    /// A trajectory from the `reference` topic (checked by the caller: increasing `times` in
+    /// the controller's time, k finite values per time); followed from now on, its ends held.
+    pub(super) fn set_trajectory(&mut self, cfg: &Config, times: Vec<f64>, values: Vec<f64>) {
+        self.have_setpoint = true;
+        self.trajectory = Some((times, values));
+        self.sync_trajectory(cfg);
+    }
+
+    /// The topic's trajectory on the track-time axis (`t` since tracking began), if any.
+    fn topic_trajectory(&self) -> Option<Reference> {
+        let (times, values) = self.trajectory.as_ref()?;
+        let shifted: Vec<f64> = times.iter().map(|t| t - self.start).collect();
+        Reference::trajectory(shifted, values.clone(), self.setpoint.len(), Interpolation::Linear)
+            .ok()
+    }
+
+    /// Give the law the topic's trajectory, shifted to the track start in force.
+    fn sync_trajectory(&mut self, cfg: &Config) {
+        if cfg.controller.reference.is_some() {
+            return;
+        }
+        if let (Some(r), Some(nr)) = (self.topic_trajectory(), self.nr.as_mut()) {
+            *nr.reference_mut() = r;
         }
     }
 
@@ -149,6 +185,7 @@ impl Tracker {
     /// Tracking begins at `now` from state `x`.
     pub(super) fn begin(&mut self, cfg: &Config, now: f64, x: &[f64]) {
         self.start = now;
+        self.sync_trajectory(cfg);
         if self.holding(cfg) {
             // no reference yet: hold the output where tracking begins
             self.outputs.eval(x, &mut self.y);

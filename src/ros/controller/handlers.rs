@@ -14,6 +14,8 @@ use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::ros::clock::{NodeClock, Sent};
 use crate::ros::lifecycle::{self as lc, Lifecycle, Primary};
 use crate::ros::msgs::{Clock, Float64MultiArray, TriggerResponse};
+use crate::wire::adapt::{ReferenceCodec, ReferenceMsg, RefUpdate, StateCodec, StateMsg, TimedSamples};
+use crate::wire::ArrayView;
 use crate::ros::summary::Summary;
 use crate::stats::LoopStats;
 use ros2_client::MessageInfo;
@@ -43,6 +45,14 @@ pub(super) struct ControllerLoop {
     warn: WarnBudget,
     life: Lifecycle,
     fits: FitWorker,
+    /// The message adapters of the state and the reference (`io.*`).
+    codecs: Codecs,
+}
+
+/// The decoders of the ports the controller reads.
+struct Codecs {
+    state: StateCodec,
+    reference: ReferenceCodec,
 }
 
 /// When the loop ticked, in steady and controller time.
@@ -138,6 +148,10 @@ impl ControllerLoop {
                 .min(10_000_000);
             trace.reserve(rows);
         }
+        let codecs = Codecs {
+            state: StateCodec::new(&cfg.io.state, cfg.plant.n()),
+            reference: ReferenceCodec::new(&cfg.io.reference, cfg.controller.outputs.len()),
+        };
         Self {
             name,
             core,
@@ -163,6 +177,7 @@ impl ControllerLoop {
             warn: WarnBudget::default(),
             life: Lifecycle::new(),
             fits,
+            codecs,
         }
     }
 
@@ -281,16 +296,37 @@ impl ControllerLoop {
         }
     }
 
-    /// A state message (or an undecodable one).
+    /// A state message (or an undecodable one): decoded by the `io.state` adapter; a message
+    /// without a configured field is counted and refused like any bad state.
     pub(super) fn on_state<E: std::fmt::Display>(
         &mut self,
-        r: Result<(Float64MultiArray, MessageInfo), E>,
+        r: Result<(StateMsg, MessageInfo), E>,
     ) {
         let now = Instant::now();
         match r {
             Ok(_) if !self.active() => {}
-            Ok((msg, _)) if self.cfg.use_sim_time => self.on_sim_state(msg.data),
-            Ok((msg, info)) => self.on_wall_state(now, msg, &info),
+            Ok((msg, info)) => match self.codecs.state.decode(&msg) {
+                Ok((x, _)) if self.cfg.use_sim_time => {
+                    let x = x.to_vec();
+                    self.on_sim_state(x)
+                }
+                Ok((x, stamp)) => {
+                    let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                    let view = ArrayView::new(x);
+                    self.out
+                        .record(&self.clock, REC_STATE, Sent::Source(source_ns), &view);
+                    let st = self.clock.wall_state_time(now, source_ns, stamp);
+                    if let Some(l) = st.latency_s {
+                        self.core.set_actuation_latency(l);
+                    }
+                    let result = self.core.on_state(st.t, x);
+                    self.after_wall_state(now, source_ns, result);
+                }
+                Err(e) => {
+                    self.core.count_rejected();
+                    self.warn.warn(&self.name, &e.to_string());
+                }
+            },
             Err(e) => {
                 self.core.count_rejected();
                 let what = format!("state: undecodable message: {e}");
@@ -332,18 +368,16 @@ impl ControllerLoop {
         }
     }
 
-    /// Wall time: the state's sample time is its receive time less the transport latency
-    /// (from the writer's source timestamp); with the state trigger it ticks, at most at
-    /// twice the rate.
-    fn on_wall_state(&mut self, now: Instant, msg: Float64MultiArray, info: &MessageInfo) {
-        let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
-        self.out
-            .record(&self.clock, REC_STATE, Sent::Source(source_ns), &msg);
-        let st = self.clock.wall_state_time(now, source_ns);
-        if let Some(l) = st.latency_s {
-            self.core.set_actuation_latency(l);
-        }
-        match self.core.on_state(st.t, &msg.data) {
+    /// Wall time, after the core took (or refused) a state: its sample time was its header
+    /// stamp, else its receive time less the transport latency (from the writer's source
+    /// timestamp); with the state trigger it ticks, at most at twice the rate.
+    fn after_wall_state(
+        &mut self,
+        now: Instant,
+        source_ns: Option<i64>,
+        result: Result<(), crate::online::InputError>,
+    ) {
+        match result {
             Ok(()) => {
                 self.clock.state_taken(source_ns);
                 let rate_ok = self
@@ -404,25 +438,39 @@ impl ControllerLoop {
         }
     }
 
-    /// A reference message: a new setpoint, unless the config fixes the reference.
+    /// A reference message: a new setpoint or trajectory (the `io.reference` adapter), unless
+    /// the config fixes the reference.
     pub(super) fn on_reference<E: std::fmt::Display>(
         &mut self,
-        r: Result<(Float64MultiArray, MessageInfo), E>,
+        r: Result<(ReferenceMsg, MessageInfo), E>,
     ) {
         match r {
             Ok((msg, info)) => {
-                let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
-                self.out
-                    .record(&self.clock, REC_REFERENCE, Sent::Source(source_ns), &msg);
+                if let ReferenceMsg::Array(a) = &msg {
+                    let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                    self.out
+                        .record(&self.clock, REC_REFERENCE, Sent::Source(source_ns), a);
+                }
                 if self.cfg.controller.reference.is_some() {
                     self.warn.warn(
                         &self.name,
                         "reference topic ignored: the config sets controller.reference",
                     );
-                } else if let Err(e) = self.core.on_reference(&msg.data) {
+                    return;
+                }
+                let result = match self.codecs.reference.decode(&msg) {
+                    Ok(RefUpdate::Setpoint(v)) => self.core.on_reference(&v).map(|_| {
+                        info!(node = %self.name, reference = ?v, "new setpoint");
+                    }),
+                    Ok(RefUpdate::Trajectory(s)) => self.take_trajectory(s),
+                    Err(e) => {
+                        self.core.count_rejected();
+                        self.warn.warn(&self.name, &e.to_string());
+                        return;
+                    }
+                };
+                if let Err(e) = result {
                     self.warn.warn(&self.name, &e.to_string());
-                } else {
-                    info!(node = %self.name, reference = ?msg.data, "new setpoint");
                 }
             }
             Err(e) => {
@@ -431,6 +479,21 @@ impl ControllerLoop {
                 self.warn.warn(&self.name, &what);
             }
         }
+    }
+
+    /// A trajectory: its times moved onto the controller's clock (a start stamp of 0 is now).
+    fn take_trajectory(&mut self, s: TimedSamples) -> Result<(), crate::online::InputError> {
+        let now = Instant::now();
+        let t0 = match s.start_ns {
+            Some(ns) => self.clock.ros_to_core(now, ns),
+            None => self.clock.core_time(now),
+        };
+        let (n, span) = (s.times_s.len(), s.times_s.last().copied().unwrap_or(0.0));
+        let times = s.times_s.iter().map(|t| t0 + t).collect();
+        self.core.on_trajectory(times, s.values)?;
+        let starts_in = t0 - self.clock.core_time(now);
+        info!(node = %self.name, points = n, span_s = span, starts_in_s = starts_in, "new trajectory");
+        Ok(())
     }
 
     /// A fit came back from the worker: swap the model in if the gates accept it.
@@ -511,7 +574,7 @@ impl ControllerLoop {
         }
         self.timing.last_tick = Some(now);
         let u = &self.core.tick(t).u;
-        self.out.cmd.data.copy_from_slice(u);
+        self.out.cmd.copy_from_slice(u);
         // publish first: the command is the latency-critical part
         let published = self.out.send_command(&self.clock);
         let compute = now.elapsed().as_secs_f64();

@@ -21,6 +21,7 @@ use super::lifecycle::LifecycleServices;
 use super::msgs::{self, *};
 use super::params::{ParamServices, Params};
 use super::summary::Summary;
+use super::io::{ReferenceSub, StateSub};
 use super::{qos, RosError};
 use crate::config::Config;
 use crate::koopman::KoopmanModel;
@@ -129,10 +130,12 @@ pub struct ControllerNode {
 
 /// The subscriptions.
 struct Inputs {
-    state: Subscription<Float64MultiArray>,
+    /// `io.state`: of the configured type.
+    state: StateSub,
     /// The plant's noise-free state (evaluation only; no publisher is fine).
     true_state: Subscription<Float64MultiArray>,
-    reference: Subscription<Float64MultiArray>,
+    /// `io.reference`: of the configured type.
+    reference: ReferenceSub,
     /// `/clock`, with `use_sim_time`.
     clock: Option<Subscription<Clock>>,
 }
@@ -157,14 +160,18 @@ pub(crate) fn mapping(m: crate::config::ServiceMapping) -> ServiceMapping {
 impl Inputs {
     fn new(node: &mut Node, names: &super::args::Names, cfg: &Config) -> Result<Self, RosError> {
         let arr = msgs::types::float64_multi_array();
+        let io = &cfg.io;
         let state_qos = qos::state_subscription(&cfg.qos.state);
-        let t = node.create_topic(&names.name("state")?, arr.clone(), &state_qos)?;
-        let state = node.create_subscription(&t, Some(state_qos.clone()))?;
-        let t = node.create_topic(&names.name("true_state")?, arr.clone(), &state_qos)?;
+        let state = StateSub::new(node, io.state.r#type, &names.name(&io.state.topic)?, &state_qos)?;
+        let t = node.create_topic(&names.name("true_state")?, arr, &state_qos)?;
         let true_state = node.create_subscription(&t, Some(state_qos))?;
         let ref_qos = qos::reference_subscription(&cfg.qos.reference);
-        let t = node.create_topic(&names.name("reference")?, arr, &ref_qos)?;
-        let reference = node.create_subscription(&t, Some(ref_qos))?;
+        let reference = ReferenceSub::new(
+            node,
+            io.reference.r#type,
+            &names.name(&io.reference.topic)?,
+            &ref_qos,
+        )?;
         let clock = if cfg.use_sim_time {
             // ROS 2 publishes rosgraph_msgs/msg/Clock; ros2-client's own sim time subscribes
             // builtin_interfaces/Time, which DDS would not match
@@ -309,9 +316,9 @@ async fn serve(
     } = wake;
     let end = *end;
     let clock = futures::stream::iter(inputs.clock.iter()).flat_map(|s| s.async_stream());
-    let states = inputs.state.async_stream();
+    let states = inputs.state.stream();
     let true_states = inputs.true_state.async_stream();
-    let refs = inputs.reference.async_stream();
+    let refs = inputs.reference.stream();
     let lc_changes = srv.lifecycle.changes();
     let lc_queries = srv.lifecycle.queries();
     let model_requests = srv.model.requests();

@@ -15,12 +15,16 @@ use crate::online::{OnlineController, Phase};
 use crate::record::{ChannelId, Recorder};
 use crate::ros::summary::Published;
 use crate::stats::LoopStats;
+use crate::ros::io::CommandPub;
+use crate::wire::adapt::{CommandCodec, CommandMsg};
+use crate::wire::ArrayView;
 use ros2_client::{Node, Publisher, QosProfile};
 use tracing::{debug, warn};
 
 /// The controller's publishers, its recording, and the messages it refills.
 pub(super) struct Outputs {
-    command_pub: Publisher<Float64MultiArray>,
+    /// `io.command`: of the configured type.
+    command_pub: CommandPub,
     status_pub: Publisher<ControllerStatus>,
     model_pub: Publisher<KoopmanModelMsg>,
     diagnostics_pub: Publisher<DiagnosticArray>,
@@ -28,8 +32,11 @@ pub(super) struct Outputs {
     recorder: Option<Recorder>,
     /// Messages published per topic.
     pub published: Published,
-    /// The command, refilled each tick.
-    pub cmd: Float64MultiArray,
+    /// The command vector, refilled each tick.
+    pub cmd: Vec<f64>,
+    /// Its `io.command` encoder and message.
+    cmd_codec: CommandCodec,
+    cmd_msg: CommandMsg,
     /// The status, refilled each time it is sent.
     status: ControllerStatus,
 }
@@ -51,12 +58,9 @@ impl Outputs {
     ) -> Result<(Self, OfferedQos), RosError> {
         let q = &cfg.qos;
         let cmd_qos = qos::command_publisher(&q.command);
-        let t = node.create_topic(
-            &names.name("command")?,
-            msgs::types::float64_multi_array(),
-            &cmd_qos,
-        )?;
-        let command_pub = node.create_publisher(&t, Some(cmd_qos.clone()))?;
+        let io = &cfg.io.command;
+        let command_pub = CommandPub::new(node, io.r#type, &names.name(&io.topic)?, &cmd_qos)?;
+        let cmd_codec = CommandCodec::new(io, cfg.plant.m());
         let sq = qos::status_publisher(&q.status);
         let t = node.create_topic(
             &names.name("status")?,
@@ -81,10 +85,9 @@ impl Outputs {
             diagnostics_pub,
             recorder: None,
             published: Published::default(),
-            cmd: Float64MultiArray {
-                layout: Default::default(),
-                data: vec![0.0; cfg.plant.m()],
-            },
+            cmd: vec![0.0; cfg.plant.m()],
+            cmd_msg: cmd_codec.message(),
+            cmd_codec,
             status: ControllerStatus::default(),
         };
         let offered = OfferedQos {
@@ -166,22 +169,25 @@ impl Outputs {
         }
     }
 
-    /// Publish the command held in [`Self::cmd`] (and record it).
+    /// Publish the command held in [`Self::cmd`] as the `io.command` message (and record the
+    /// vector).
     pub(super) fn send_command(&mut self, clock: &NodeClock) -> Result<(), String> {
-        let r = self.command_pub.publish(self.cmd.clone());
+        let stamp = convert::stamp(clock.stamp_ns());
+        self.cmd_codec.encode(&self.cmd, stamp, &mut self.cmd_msg);
+        let r = self.command_pub.publish(&self.cmd_msg);
         if r.is_ok() {
             self.published.command += 1;
         }
         if let Some(rec) = self.recorder.as_mut() {
             let (now, publish) = clock.record_times(Sent::Now);
-            rec.record(REC_COMMAND, now, publish, &self.cmd);
+            rec.record(REC_COMMAND, now, publish, &ArrayView::new(&self.cmd));
         }
-        r.map_err(|e| format!("{e:?}"))
+        r
     }
 
     /// Publish the safe command (the controller's: zero clipped into the input box in force).
     pub(super) fn send_safe(&mut self, clock: &NodeClock, safe: &[f64]) -> Result<(), String> {
-        self.cmd.data.copy_from_slice(safe);
+        self.cmd.copy_from_slice(safe);
         self.send_command(clock)
     }
 
