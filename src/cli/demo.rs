@@ -24,7 +24,7 @@ use std::time::Duration;
 
 #[derive(Args)]
 pub struct DemoArgs {
-    /// van_der_pol (default), overhead_crane or diff_drive.
+    /// van_der_pol (default), overhead_crane, diff_drive, or unicycle (Odometry in, Twist out).
     #[arg(conflicts_with = "config")]
     example: Option<String>,
     /// The config (params file) of both nodes, instead of a shipped example; with
@@ -81,6 +81,7 @@ const DEMO_EXAMPLES: &[(&str, &str)] = &[
         include_str!("../../config/overhead_crane.yaml"),
     ),
     ("diff_drive", include_str!("../../config/diff_drive.yaml")),
+    ("unicycle", include_str!("../../config/unicycle.yaml")),
 ];
 
 /// How long the plant may take to shut down after SIGTERM before it is killed.
