@@ -23,4 +23,4 @@ RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --
 launch_scripts/isolated.sh cargo test --release --offline --doc
 echo "== Python peer self-test and syntax of the ROS 2 scripts"
 launch_scripts/isolated.sh python3 tests/peers/selftest.py
-python3 -m py_compile launch_scripts/plant_rclpy.py launch_scripts/knr.launch.py
+python3 -m py_compile launch_scripts/plant_rclpy.py launch_scripts/knr.launch.py launch_scripts/robot_cyclonedds.py launch_scripts/trajectory_cyclonedds.py launch_scripts/robot_msgs_dds.py

@@ -361,6 +361,9 @@ mod tests {
         assert!(st.t < 2.0 - 0.0199 && st.t > 2.0 - 0.021, "{}", st.t);
         assert!(st.latency_s.expect("the transport's") < 0.005);
         let t = c.ros_to_core(now, super::super::system_time_ns() + 1_000_000_000);
-        assert!((t - 3.0).abs() < 0.01, "a stamp 1 s ahead is 1 s after now: {t}");
+        assert!(
+            (t - 3.0).abs() < 0.01,
+            "a stamp 1 s ahead is 1 s after now: {t}"
+        );
     }
 }

@@ -10,9 +10,13 @@ use super::msgs::Float64MultiArray;
 use super::RosError;
 use crate::config::io::{CommandType, ReferenceType, StateType};
 use crate::wire::adapt::{CommandMsg, ReferenceMsg, StateMsg};
-use crate::wire::robot::{JointState, JointTrajectory, Odometry, Path, PoseStamped, Twist, TwistStamped};
+use crate::wire::robot::{
+    JointState, JointTrajectory, Odometry, Path, PoseStamped, Twist, TwistStamped,
+};
 use futures::stream::{LocalBoxStream, StreamExt};
-use ros2_client::{Message, MessageInfo, MessageTypeName, Name, Node, Publisher, QosProfile, Subscription};
+use ros2_client::{
+    Message, MessageInfo, MessageTypeName, Name, Node, Publisher, QosProfile, Subscription,
+};
 
 impl Message for JointState {}
 impl Message for Odometry {}
@@ -70,7 +74,12 @@ pub(crate) enum StateSub {
 }
 
 impl StateSub {
-    pub fn new(node: &mut Node, ty: StateType, topic: &Name, q: &QosProfile) -> Result<Self, RosError> {
+    pub fn new(
+        node: &mut Node,
+        ty: StateType,
+        topic: &Name,
+        q: &QosProfile,
+    ) -> Result<Self, RosError> {
         use crate::config::io::PortType;
         let r = ty.kind().ros_name();
         Ok(match ty {
@@ -100,7 +109,12 @@ pub(crate) enum StatePub {
 }
 
 impl StatePub {
-    pub fn new(node: &mut Node, ty: StateType, topic: &Name, q: &QosProfile) -> Result<Self, RosError> {
+    pub fn new(
+        node: &mut Node,
+        ty: StateType,
+        topic: &Name,
+        q: &QosProfile,
+    ) -> Result<Self, RosError> {
         use crate::config::io::PortType;
         let r = ty.kind().ros_name();
         Ok(match ty {
@@ -114,10 +128,18 @@ impl StatePub {
     /// Publish `msg` (of the publisher's type).
     pub fn publish(&self, msg: &StateMsg) -> Result<(), String> {
         let r = match (self, msg) {
-            (Self::Array(p), StateMsg::Array(m)) => p.publish(m.clone()).map_err(|e| format!("{e:?}")),
-            (Self::Joints(p), StateMsg::Joints(m)) => p.publish(m.clone()).map_err(|e| format!("{e:?}")),
-            (Self::Odometry(p), StateMsg::Odometry(m)) => p.publish(m.clone()).map_err(|e| format!("{e:?}")),
-            (Self::Pose(p), StateMsg::Pose(m)) => p.publish(m.clone()).map_err(|e| format!("{e:?}")),
+            (Self::Array(p), StateMsg::Array(m)) => {
+                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            }
+            (Self::Joints(p), StateMsg::Joints(m)) => {
+                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            }
+            (Self::Odometry(p), StateMsg::Odometry(m)) => {
+                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            }
+            (Self::Pose(p), StateMsg::Pose(m)) => {
+                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            }
             _ => return Err("state message of another type than the publisher's".into()),
         };
         r
@@ -132,7 +154,12 @@ pub(crate) enum CommandPub {
 }
 
 impl CommandPub {
-    pub fn new(node: &mut Node, ty: CommandType, topic: &Name, q: &QosProfile) -> Result<Self, RosError> {
+    pub fn new(
+        node: &mut Node,
+        ty: CommandType,
+        topic: &Name,
+        q: &QosProfile,
+    ) -> Result<Self, RosError> {
         use crate::config::io::PortType;
         let r = ty.kind().ros_name();
         Ok(match ty {
@@ -145,9 +172,13 @@ impl CommandPub {
     /// Publish `msg` (of the publisher's type).
     pub fn publish(&self, msg: &CommandMsg) -> Result<(), String> {
         let r = match (self, msg) {
-            (Self::Array(p), CommandMsg::Array(m)) => p.publish(m.clone()).map_err(|e| format!("{e:?}")),
+            (Self::Array(p), CommandMsg::Array(m)) => {
+                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            }
             (Self::Twist(p), CommandMsg::Twist(m)) => p.publish(*m).map_err(|e| format!("{e:?}")),
-            (Self::TwistStamped(p), CommandMsg::TwistStamped(m)) => p.publish(m.clone()).map_err(|e| format!("{e:?}")),
+            (Self::TwistStamped(p), CommandMsg::TwistStamped(m)) => {
+                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            }
             _ => return Err("command message of another type than the publisher's".into()),
         };
         r
@@ -162,7 +193,12 @@ pub(crate) enum CommandSub {
 }
 
 impl CommandSub {
-    pub fn new(node: &mut Node, ty: CommandType, topic: &Name, q: &QosProfile) -> Result<Self, RosError> {
+    pub fn new(
+        node: &mut Node,
+        ty: CommandType,
+        topic: &Name,
+        q: &QosProfile,
+    ) -> Result<Self, RosError> {
         use crate::config::io::PortType;
         let r = ty.kind().ros_name();
         Ok(match ty {
@@ -189,7 +225,12 @@ pub(crate) enum ReferenceSub {
 }
 
 impl ReferenceSub {
-    pub fn new(node: &mut Node, ty: ReferenceType, topic: &Name, q: &QosProfile) -> Result<Self, RosError> {
+    pub fn new(
+        node: &mut Node,
+        ty: ReferenceType,
+        topic: &Name,
+        q: &QosProfile,
+    ) -> Result<Self, RosError> {
         use crate::config::io::PortType;
         let r = ty.kind().ros_name();
         Ok(match ty {

@@ -20,17 +20,17 @@
 
 use super::changes::{PlantChange, Schedule};
 use super::clock::{clock_msg, NodeClock, Sent};
+use super::io::{CommandSub, StatePub};
 use super::msgs::{self, *};
 use super::params::{ParamServices, Params};
 use super::qos;
-use super::io::{CommandSub, StatePub};
 use super::RosError;
 use crate::config::Config;
-use crate::wire::adapt::{CommandCodec, CommandMsg, StateCodec, StateMsg};
-use crate::wire::ArrayView;
 use crate::plant::{Plant, Rk4};
 use crate::record::{ChannelId, Recorder};
 use crate::rt::Ticker;
+use crate::wire::adapt::{CommandCodec, CommandMsg, StateCodec, StateMsg};
+use crate::wire::ArrayView;
 use futures::StreamExt;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -152,13 +152,22 @@ impl PlantNode {
         let arr = msgs::types::float64_multi_array();
         let sq = qos::state_publisher(&cfg.qos.state);
         let io = &cfg.io;
-        let state_pub = StatePub::new(&mut node, io.state.r#type, &names.name(&io.state.topic)?, &sq)?;
+        let state_pub = StatePub::new(
+            &mut node,
+            io.state.r#type,
+            &names.name(&io.state.topic)?,
+            &sq,
+        )?;
         let t = node.create_topic(&names.name("true_state")?, arr.clone(), &sq)?;
         let true_pub = node.create_publisher(&t, Some(sq.clone()))?;
         let schedule = Schedule::new(cfg, opts.changes.clone()).map_err(RosError::Setup)?;
         let cq = qos::command_subscription(&cfg.qos.command);
-        let command_sub =
-            CommandSub::new(&mut node, io.command.r#type, &names.name(&io.command.topic)?, &cq)?;
+        let command_sub = CommandSub::new(
+            &mut node,
+            io.command.r#type,
+            &names.name(&io.command.topic)?,
+            &cq,
+        )?;
         let mapping = super::controller::mapping(cfg.controller.service_mapping);
         let reset_server = node.create_server(
             mapping,

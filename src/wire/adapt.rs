@@ -228,10 +228,7 @@ fn joint_index(names: &[String], name: &str, hint: usize) -> Option<usize> {
 
 /// Whether the fields are `data[0..len]` in order (the Float64MultiArray default).
 fn is_identity(fields: &[Field]) -> bool {
-    fields
-        .iter()
-        .enumerate()
-        .all(|(i, f)| *f == Field::Data(i))
+    fields.iter().enumerate().all(|(i, f)| *f == Field::Data(i))
 }
 
 /// The length of a Float64MultiArray the fields address (largest index + 1).
@@ -290,7 +287,13 @@ impl StateCodec {
                         used[(*a as usize).min(2)] = true;
                     }
                 }
-                let sized = |u: bool| if u { vec![0.0; names.len()] } else { Vec::new() };
+                let sized = |u: bool| {
+                    if u {
+                        vec![0.0; names.len()]
+                    } else {
+                        Vec::new()
+                    }
+                };
                 StateMsg::Joints(JointState {
                     header: Header::default(),
                     position: sized(used[0]),
@@ -319,7 +322,10 @@ impl StateCodec {
 
     /// The state in `msg` and its header stamp (ns; `None` without one). A Float64MultiArray
     /// with the default fields passes its data through unchecked (the core checks its length).
-    pub fn decode<'a>(&'a mut self, msg: &'a StateMsg) -> Result<(&'a [f64], Option<i64>), AdaptError> {
+    pub fn decode<'a>(
+        &'a mut self,
+        msg: &'a StateMsg,
+    ) -> Result<(&'a [f64], Option<i64>), AdaptError> {
         let stamp = match msg {
             StateMsg::Array(a) if is_identity(&self.fields) => return Ok((&a.data, None)),
             StateMsg::Array(_) => None,
@@ -344,11 +350,20 @@ impl StateCodec {
         match (&self.fields[i], msg) {
             (Field::Data(k), StateMsg::Array(a)) => match a.data.get(*k) {
                 Some(v) => Ok(*v),
-                None => err("state", format!("{ty} has {} values, no data[{k}]", a.data.len())),
+                None => err(
+                    "state",
+                    format!("{ty} has {} values, no data[{k}]", a.data.len()),
+                ),
             },
             (Field::Joint(arr, name), StateMsg::Joints(j)) => {
                 let Some(idx) = joint_index(&j.name, name, self.hints[i]) else {
-                    return err("state", format!("{ty} has no joint \"{name}\" (joints: {})", j.name.join(", ")));
+                    return err(
+                        "state",
+                        format!(
+                            "{ty} has no joint \"{name}\" (joints: {})",
+                            j.name.join(", ")
+                        ),
+                    );
                 };
                 self.hints[i] = idx;
                 let values = match arr {
@@ -358,7 +373,13 @@ impl StateCodec {
                 };
                 match values.get(idx) {
                     Some(v) => Ok(*v),
-                    None => err("state", format!("{ty} has no {} for joint \"{name}\"", array_name(PortName::Joints, *arr))),
+                    None => err(
+                        "state",
+                        format!(
+                            "{ty} has no {} for joint \"{name}\"",
+                            array_name(PortName::Joints, *arr)
+                        ),
+                    ),
                 }
             }
             (Field::Pose(f), StateMsg::Odometry(o)) => Ok(pose_get(&o.pose.pose, *f)),
@@ -382,7 +403,11 @@ impl StateCodec {
                 j.header.stamp = stamp;
                 for (f, &v) in self.fields.iter().zip(x) {
                     if let Field::Joint(arr, name) = f {
-                        let idx = j.name.iter().position(|n| n == name).expect("named by message()");
+                        let idx = j
+                            .name
+                            .iter()
+                            .position(|n| n == name)
+                            .expect("named by message()");
                         let values = match arr {
                             JointArray::Position => &mut j.position,
                             JointArray::Velocity => &mut j.velocity,
@@ -468,7 +493,10 @@ impl CommandCodec {
         if let CommandMsg::Array(a) = msg {
             let len = array_len(&self.fields);
             if a.data.len() != len {
-                return err("command", format!("needs {len} finite values, got {:?}", a.data));
+                return err(
+                    "command",
+                    format!("needs {len} finite values, got {:?}", a.data),
+                );
             }
         }
         for (i, f) in self.fields.iter().enumerate() {
@@ -480,7 +508,10 @@ impl CommandCodec {
             };
         }
         if let Some(i) = self.values.iter().position(|v| !v.is_finite()) {
-            return err("command", format!("value {i} is not finite ({})", self.values[i]));
+            return err(
+                "command",
+                format!("value {i} is not finite ({})", self.values[i]),
+            );
         }
         Ok(&self.values)
     }
@@ -508,13 +539,20 @@ impl ReferenceCodec {
     pub fn decode(&self, msg: &ReferenceMsg) -> Result<RefUpdate, AdaptError> {
         let ty = self.ty.kind().ros_name();
         match msg {
-            ReferenceMsg::Array(a) if is_identity(&self.fields) => Ok(RefUpdate::Setpoint(a.data.clone())),
+            ReferenceMsg::Array(a) if is_identity(&self.fields) => {
+                Ok(RefUpdate::Setpoint(a.data.clone()))
+            }
             ReferenceMsg::Array(a) => {
                 let mut out = Vec::with_capacity(self.fields.len());
                 for f in &self.fields {
                     match f {
                         Field::Data(k) if *k < a.data.len() => out.push(a.data[*k]),
-                        Field::Data(k) => return err("reference", format!("{ty} has {} values, no data[{k}]", a.data.len())),
+                        Field::Data(k) => {
+                            return err(
+                                "reference",
+                                format!("{ty} has {} values, no data[{k}]", a.data.len()),
+                            )
+                        }
                         _ => unreachable!("validated for Float64MultiArray"),
                     }
                 }
@@ -537,7 +575,15 @@ impl ReferenceCodec {
             };
             match t.joint_names.iter().position(|n| n == name) {
                 Some(i) => idx.push((*arr, i)),
-                None => return err("reference", format!("{ty} has no joint \"{name}\" (joints: {})", t.joint_names.join(", "))),
+                None => {
+                    return err(
+                        "reference",
+                        format!(
+                            "{ty} has no joint \"{name}\" (joints: {})",
+                            t.joint_names.join(", ")
+                        ),
+                    )
+                }
             }
         }
         let mut times = Vec::with_capacity(t.points.len());
@@ -553,7 +599,16 @@ impl ReferenceCodec {
                 };
                 match a.get(*i) {
                     Some(v) => values.push(*v),
-                    None => return err("reference", format!("{ty} point {p_i} has no {} for joint \"{}\"", array_name(PortName::Trajectory, *arr), t.joint_names[*i])),
+                    None => {
+                        return err(
+                            "reference",
+                            format!(
+                                "{ty} point {p_i} has no {} for joint \"{}\"",
+                                array_name(PortName::Trajectory, *arr),
+                                t.joint_names[*i]
+                            ),
+                        )
+                    }
                 }
             }
         }
@@ -567,7 +622,10 @@ impl ReferenceCodec {
         };
         let t0 = time_ns(&first.header.stamp);
         if p.poses.len() > 1 && p.poses.iter().all(|q| time_ns(&q.header.stamp) == t0) {
-            return err("reference", format!("{ty}: the poses' header stamps are their times, and all are equal"));
+            return err(
+                "reference",
+                format!("{ty}: the poses' header stamps are their times, and all are equal"),
+            );
         }
         let mut times = Vec::with_capacity(p.poses.len());
         let mut values = Vec::with_capacity(p.poses.len() * self.fields.len());
@@ -592,14 +650,33 @@ impl ReferenceCodec {
 }
 
 /// Checked trajectory samples.
-fn samples(start_ns: Option<i64>, times_s: Vec<f64>, values: Vec<f64>) -> Result<RefUpdate, AdaptError> {
+fn samples(
+    start_ns: Option<i64>,
+    times_s: Vec<f64>,
+    values: Vec<f64>,
+) -> Result<RefUpdate, AdaptError> {
     if let Some(i) = times_s.windows(2).position(|w| w[1] <= w[0]) {
-        return err("reference", format!("trajectory times must increase (point {} at {} s, after {} s)", i + 1, times_s[i + 1], times_s[i]));
+        return err(
+            "reference",
+            format!(
+                "trajectory times must increase (point {} at {} s, after {} s)",
+                i + 1,
+                times_s[i + 1],
+                times_s[i]
+            ),
+        );
     }
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-        return err("reference", format!("trajectory value {i} is not finite ({})", values[i]));
+        return err(
+            "reference",
+            format!("trajectory value {i} is not finite ({})", values[i]),
+        );
     }
-    Ok(RefUpdate::Trajectory(TimedSamples { start_ns, times_s, values }))
+    Ok(RefUpdate::Trajectory(TimedSamples {
+        start_ns,
+        times_s,
+        values,
+    }))
 }
 
 #[cfg(test)]
@@ -618,7 +695,12 @@ mod tests {
     fn odometry_round_trips_and_unwraps_yaw() {
         let p = port(
             StateType::Odometry,
-            &["pose.pose.position.x", "pose.pose.position.y", "yaw(pose.pose.orientation)", "twist.twist.linear.x"],
+            &[
+                "pose.pose.position.x",
+                "pose.pose.position.y",
+                "yaw(pose.pose.orientation)",
+                "twist.twist.linear.x",
+            ],
         );
         let mut c = StateCodec::new(&p, 4);
         let mut msg = c.message();
@@ -640,7 +722,10 @@ mod tests {
 
     #[test]
     fn joint_states_by_name_in_any_order_and_missing_joints_refused() {
-        let p = port(StateType::JointState, &["position[elbow]", "velocity[elbow]", "position[shoulder]"]);
+        let p = port(
+            StateType::JointState,
+            &["position[elbow]", "velocity[elbow]", "position[shoulder]"],
+        );
         let mut c = StateCodec::new(&p, 3);
         let msg = StateMsg::Joints(JointState {
             name: vec!["shoulder".into(), "wrist".into(), "elbow".into()],
@@ -650,7 +735,9 @@ mod tests {
         });
         let (x, s) = c.decode(&msg).unwrap();
         assert_eq!((x.to_vec(), s), (vec![0.3, 1.3, 0.1], None));
-        let StateMsg::Joints(mut j) = msg.clone() else { unreachable!() };
+        let StateMsg::Joints(mut j) = msg.clone() else {
+            unreachable!()
+        };
         j.name[2] = "hand".into();
         let e = c.decode(&StateMsg::Joints(j.clone())).unwrap_err();
         assert!(e.reason.contains("no joint \"elbow\""), "{e}");
@@ -659,9 +746,14 @@ mod tests {
         let e = c.decode(&StateMsg::Joints(j)).unwrap_err();
         assert!(e.reason.contains("no velocity"), "{e}");
         // encoding names each joint once, sizes only the arrays used
-        let StateMsg::Joints(m) = c.message() else { unreachable!() };
+        let StateMsg::Joints(m) = c.message() else {
+            unreachable!()
+        };
         assert_eq!(m.name, ["elbow", "shoulder"]);
-        assert_eq!((m.position.len(), m.velocity.len(), m.effort.len()), (2, 2, 0));
+        assert_eq!(
+            (m.position.len(), m.velocity.len(), m.effort.len()),
+            (2, 2, 0)
+        );
     }
 
     #[test]
@@ -670,16 +762,28 @@ mod tests {
         let mut c = CommandCodec::new(&p, 2);
         let mut msg = c.message();
         c.encode(&[0.4, -0.2], Time::default(), &mut msg);
-        let CommandMsg::Twist(t) = &msg else { unreachable!() };
+        let CommandMsg::Twist(t) = &msg else {
+            unreachable!()
+        };
         assert_eq!((t.linear.x, t.angular.z, t.linear.y), (0.4, -0.2, 0.0));
         assert_eq!(c.decode(&msg).unwrap(), [0.4, -0.2]);
         let p = port(CommandType::Float64MultiArray, &["data[1]", "data[0]"]);
         let mut c = CommandCodec::new(&p, 2);
         let mut msg = c.message();
         c.encode(&[1.0, 2.0], Time::default(), &mut msg);
-        assert_eq!(msg, CommandMsg::Array(crate::wire::convert::array(&[2.0, 1.0])));
-        assert!(c.decode(&CommandMsg::Array(crate::wire::convert::array(&[1.0]))).is_err());
-        assert!(c.decode(&CommandMsg::Array(crate::wire::convert::array(&[1.0, f64::NAN]))).is_err());
+        assert_eq!(
+            msg,
+            CommandMsg::Array(crate::wire::convert::array(&[2.0, 1.0]))
+        );
+        assert!(c
+            .decode(&CommandMsg::Array(crate::wire::convert::array(&[1.0])))
+            .is_err());
+        assert!(c
+            .decode(&CommandMsg::Array(crate::wire::convert::array(&[
+                1.0,
+                f64::NAN
+            ])))
+            .is_err());
     }
 
     #[test]
@@ -696,21 +800,63 @@ mod tests {
             ..Default::default()
         };
         let got = c.decode(&ReferenceMsg::Trajectory(t.clone())).unwrap();
-        assert_eq!(got, RefUpdate::Trajectory(TimedSamples { start_ns: None, times_s: vec![0.0, 2.0], values: vec![1.0, 3.0] }));
+        assert_eq!(
+            got,
+            RefUpdate::Trajectory(TimedSamples {
+                start_ns: None,
+                times_s: vec![0.0, 2.0],
+                values: vec![1.0, 3.0]
+            })
+        );
         t.points.swap(0, 1);
-        assert!(c.decode(&ReferenceMsg::Trajectory(t.clone())).unwrap_err().reason.contains("increase"));
+        assert!(c
+            .decode(&ReferenceMsg::Trajectory(t.clone()))
+            .unwrap_err()
+            .reason
+            .contains("increase"));
         t.points.clear();
-        assert!(c.decode(&ReferenceMsg::Trajectory(t)).unwrap_err().reason.contains("empty"));
-        let c = ReferenceCodec::new(&port(ReferenceType::Path, &["pose.position.x", "yaw(pose.orientation)"]), 2);
+        assert!(c
+            .decode(&ReferenceMsg::Trajectory(t))
+            .unwrap_err()
+            .reason
+            .contains("empty"));
+        let c = ReferenceCodec::new(
+            &port(
+                ReferenceType::Path,
+                &["pose.position.x", "yaw(pose.orientation)"],
+            ),
+            2,
+        );
         let pose = |s: i32, x: f64, yaw: f64| PoseStamped {
-            header: Header { stamp: Time { sec: s, nanosec: 0 }, frame_id: String::new() },
-            pose: Pose { position: Vector3 { x, y: 0.0, z: 0.0 }, orientation: from_rpy(0.0, 0.0, yaw) },
+            header: Header {
+                stamp: Time { sec: s, nanosec: 0 },
+                frame_id: String::new(),
+            },
+            pose: Pose {
+                position: Vector3 { x, y: 0.0, z: 0.0 },
+                orientation: from_rpy(0.0, 0.0, yaw),
+            },
         };
-        let p = Path { header: Header::default(), poses: vec![pose(10, 0.0, 3.0), pose(11, 1.0, 3.4)] };
-        let RefUpdate::Trajectory(s) = c.decode(&ReferenceMsg::Path(p)).unwrap() else { panic!() };
-        assert_eq!((s.start_ns, s.times_s.clone()), (Some(10_000_000_000), vec![0.0, 1.0]));
-        assert!((s.values[3] - 3.4).abs() < 1e-12, "yaw unwrapped along the path: {:?}", s.values);
-        let flat = Path { header: Header::default(), poses: vec![pose(0, 0.0, 0.0), pose(0, 1.0, 0.0)] };
+        let p = Path {
+            header: Header::default(),
+            poses: vec![pose(10, 0.0, 3.0), pose(11, 1.0, 3.4)],
+        };
+        let RefUpdate::Trajectory(s) = c.decode(&ReferenceMsg::Path(p)).unwrap() else {
+            panic!()
+        };
+        assert_eq!(
+            (s.start_ns, s.times_s.clone()),
+            (Some(10_000_000_000), vec![0.0, 1.0])
+        );
+        assert!(
+            (s.values[3] - 3.4).abs() < 1e-12,
+            "yaw unwrapped along the path: {:?}",
+            s.values
+        );
+        let flat = Path {
+            header: Header::default(),
+            poses: vec![pose(0, 0.0, 0.0), pose(0, 1.0, 0.0)],
+        };
         assert!(c.decode(&ReferenceMsg::Path(flat)).is_err());
     }
 }

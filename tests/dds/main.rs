@@ -17,6 +17,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod adapters;
 mod e2e;
 mod faults;
 mod fleet;

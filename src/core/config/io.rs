@@ -396,7 +396,10 @@ impl<T: PortType> Port<T> {
         if fields.len() != len {
             return Err((
                 "fields".into(),
-                format!("needs {len} field paths (one per {what}), has {}", fields.len()),
+                format!(
+                    "needs {len} field paths (one per {what}), has {}",
+                    fields.len()
+                ),
             ));
         }
         let mut seen: Vec<Field> = Vec::with_capacity(len);
@@ -448,7 +451,10 @@ mod tests {
         );
         assert!(MsgKind::Twist.parse("twist.linear.x").is_err());
         assert!(MsgKind::TwistStamped.parse("twist.linear.x").is_ok());
-        assert_eq!(MsgKind::Float64MultiArray.parse("data[3]"), Ok(Field::Data(3)));
+        assert_eq!(
+            MsgKind::Float64MultiArray.parse("data[3]"),
+            Ok(Field::Data(3))
+        );
         assert!(MsgKind::Float64MultiArray.parse("data[-1]").is_err());
         assert!(MsgKind::Path.parse("yaw(pose.orientation)").is_ok());
         let e = k.parse("pose.pose.position.q").unwrap_err();
@@ -462,8 +468,12 @@ mod tests {
             topic: "state".into(),
             fields: f.map(|f| f.iter().map(|s| s.to_string()).collect()),
         };
-        assert!(port(StateType::Float64MultiArray, None).check(2, "state").is_ok());
-        let e = port(StateType::JointState, None).check(2, "state").unwrap_err();
+        assert!(port(StateType::Float64MultiArray, None)
+            .check(2, "state")
+            .is_ok());
+        let e = port(StateType::JointState, None)
+            .check(2, "state")
+            .unwrap_err();
         assert_eq!(e.0, "fields");
         let e = port(StateType::JointState, Some(&["position[a]"]))
             .check(2, "state")

@@ -163,8 +163,13 @@ impl Tracker {
     fn topic_trajectory(&self) -> Option<Reference> {
         let (times, values) = self.trajectory.as_ref()?;
         let shifted: Vec<f64> = times.iter().map(|t| t - self.start).collect();
-        Reference::trajectory(shifted, values.clone(), self.setpoint.len(), Interpolation::Linear)
-            .ok()
+        Reference::trajectory(
+            shifted,
+            values.clone(),
+            self.setpoint.len(),
+            Interpolation::Linear,
+        )
+        .ok()
     }
 
     /// Give the law the topic's trajectory, shifted to the track start in force.

@@ -14,10 +14,12 @@ use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::ros::clock::{NodeClock, Sent};
 use crate::ros::lifecycle::{self as lc, Lifecycle, Primary};
 use crate::ros::msgs::{Clock, Float64MultiArray, TriggerResponse};
-use crate::wire::adapt::{ReferenceCodec, ReferenceMsg, RefUpdate, StateCodec, StateMsg, TimedSamples};
-use crate::wire::ArrayView;
 use crate::ros::summary::Summary;
 use crate::stats::LoopStats;
+use crate::wire::adapt::{
+    RefUpdate, ReferenceCodec, ReferenceMsg, StateCodec, StateMsg, TimedSamples,
+};
+use crate::wire::ArrayView;
 use ros2_client::MessageInfo;
 use std::time::Instant;
 use tracing::{debug, info, warn};
@@ -298,10 +300,7 @@ impl ControllerLoop {
 
     /// A state message (or an undecodable one): decoded by the `io.state` adapter; a message
     /// without a configured field is counted and refused like any bad state.
-    pub(super) fn on_state<E: std::fmt::Display>(
-        &mut self,
-        r: Result<(StateMsg, MessageInfo), E>,
-    ) {
+    pub(super) fn on_state<E: std::fmt::Display>(&mut self, r: Result<(StateMsg, MessageInfo), E>) {
         let now = Instant::now();
         match r {
             Ok(_) if !self.active() => {}

@@ -17,11 +17,11 @@ mod handlers;
 mod outputs;
 mod services;
 
+use super::io::{ReferenceSub, StateSub};
 use super::lifecycle::LifecycleServices;
 use super::msgs::{self, *};
 use super::params::{ParamServices, Params};
 use super::summary::Summary;
-use super::io::{ReferenceSub, StateSub};
 use super::{qos, RosError};
 use crate::config::Config;
 use crate::koopman::KoopmanModel;
@@ -162,7 +162,12 @@ impl Inputs {
         let arr = msgs::types::float64_multi_array();
         let io = &cfg.io;
         let state_qos = qos::state_subscription(&cfg.qos.state);
-        let state = StateSub::new(node, io.state.r#type, &names.name(&io.state.topic)?, &state_qos)?;
+        let state = StateSub::new(
+            node,
+            io.state.r#type,
+            &names.name(&io.state.topic)?,
+            &state_qos,
+        )?;
         let t = node.create_topic(&names.name("true_state")?, arr, &state_qos)?;
         let true_state = node.create_subscription(&t, Some(state_qos))?;
         let ref_qos = qos::reference_subscription(&cfg.qos.reference);
