@@ -286,6 +286,30 @@ const CASES: &[(&str, &str, &[&str])] = &[
         &["ros__parameters"],
     ),
     ("node_entry_null.yaml", "/**", &["ros__parameters"]),
+    // message adapters
+    (
+        "io_state_field_bad.yaml",
+        "io.state.fields[1]",
+        &[
+            "yaw(pose.orientation)",
+            "not a field of nav_msgs/msg/Odometry",
+        ],
+    ),
+    (
+        "io_state_fields_missing.yaml",
+        "io.state.fields",
+        &["required for sensor_msgs/msg/JointState"],
+    ),
+    (
+        "io_command_fields_count.yaml",
+        "io.command.fields",
+        &["needs 1 field path (one per input)", "has 2"],
+    ),
+    (
+        "io_reference_type_bad.yaml",
+        "io.reference.type",
+        &["JointTrajectroy", "trajectory_msgs/msg/JointTrajectory"],
+    ),
 ];
 
 fn bad_dir() -> PathBuf {

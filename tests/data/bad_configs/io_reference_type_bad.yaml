@@ -1,0 +1,5 @@
+/**:
+  ros__parameters:
+    io:
+      reference:
+        type: trajectory_msgs/msg/JointTrajectroy

@@ -1,0 +1,5 @@
+/**:
+  ros__parameters:
+    io:
+      state:
+        type: sensor_msgs/msg/JointState
