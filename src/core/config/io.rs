@@ -397,7 +397,8 @@ impl<T: PortType> Port<T> {
             return Err((
                 "fields".into(),
                 format!(
-                    "needs {len} field paths (one per {what}), has {}",
+                    "needs {len} field path{} (one per {what}), has {}",
+                    if len == 1 { "" } else { "s" },
                     fields.len()
                 ),
             ));
