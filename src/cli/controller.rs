@@ -101,7 +101,7 @@ fn load_model(path: &Path) -> Result<KoopmanModel> {
     KoopmanModel::from_yaml(&text).with_context(|| format!("{}", path.display()))
 }
 
-/// `--summary`, `--trace`, and the summary on stdout with `--progress`.
+/// `--summary`, `--trace`, and the summary on stdout with `--progress` and no `--summary`.
 fn write_outputs(a: &ControllerArgs, setup: &NodeSetup, run: ControllerRun) -> Result<()> {
     let text = serde_json::to_string_pretty(&run.summary)? + "\n";
     if let Some(p) = &a.summary {
@@ -116,7 +116,7 @@ fn write_outputs(a: &ControllerArgs, setup: &NodeSetup, run: ControllerRun) -> R
         };
         write_file(p, &serde_json::to_string(&tf)?)?;
     }
-    if a.progress {
+    if a.progress && a.summary.is_none() {
         print!("{text}");
     }
     Ok(())

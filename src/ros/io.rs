@@ -32,7 +32,7 @@ pub(crate) type Received<M> = Result<(M, MessageInfo), String>;
 fn type_name(ros: &str) -> MessageTypeName {
     let mut parts = ros.split('/');
     let pkg = parts.next().unwrap_or_default();
-    let name = parts.last().unwrap_or_default();
+    let name = parts.next_back().unwrap_or_default();
     MessageTypeName::new(pkg, name)
 }
 
@@ -94,7 +94,7 @@ impl StateSub {
         match self {
             Self::Array(s) => stream(s, StateMsg::Array),
             Self::Joints(s) => stream(s, StateMsg::Joints),
-            Self::Odometry(s) => stream(s, StateMsg::Odometry),
+            Self::Odometry(s) => stream(s, |m| StateMsg::Odometry(Box::new(m))),
             Self::Pose(s) => stream(s, StateMsg::Pose),
         }
     }
@@ -135,7 +135,7 @@ impl StatePub {
                 p.publish(m.clone()).map_err(|e| format!("{e:?}"))
             }
             (Self::Odometry(p), StateMsg::Odometry(m)) => {
-                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+                p.publish((**m).clone()).map_err(|e| format!("{e:?}"))
             }
             (Self::Pose(p), StateMsg::Pose(m)) => {
                 p.publish(m.clone()).map_err(|e| format!("{e:?}"))

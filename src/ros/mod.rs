@@ -74,6 +74,18 @@ pub fn topic_name(namespace: &str, rel: &str) -> Result<Name, RosError> {
     Ok(Name::new(ns, base)?)
 }
 
+/// What a node's start-up line says of its data ports: `"/odom (nav_msgs/msg/Odometry)"`.
+pub(crate) fn port_line<T: crate::config::io::PortType>(
+    names: &args::Names,
+    port: &crate::config::io::Port<T>,
+) -> String {
+    format!(
+        "{} ({})",
+        names.resolve(&port.topic),
+        port.r#type.kind().ros_name()
+    )
+}
+
 /// System time in nanoseconds since the Unix epoch (the clock of DDS source timestamps).
 pub fn system_time_ns() -> i64 {
     std::time::SystemTime::now()

@@ -118,6 +118,8 @@ pub struct PlantNode {
     param_srv: super::params::ParamServices,
     schedule: Schedule,
     out: PlantOutputs,
+    /// The start-up line: what the node publishes and listens to.
+    startup: String,
 }
 
 /// What the plant sends: its state, `/clock` (with `clock`), and the recording.
@@ -192,6 +194,15 @@ impl PlantNode {
             layout: Default::default(),
             data: vec![0.0; cfg.plant.n()],
         };
+        let startup = format!(
+            "{}: {} at {} Hz; publishing {}, {}; listening to {}",
+            node.fully_qualified_name(),
+            cfg.plant.model.name(),
+            cfg.plant.rate_hz,
+            super::port_line(&names, &cfg.io.state),
+            names.resolve("true_state"),
+            super::port_line(&names, &cfg.io.command),
+        );
         let codec = StateCodec::new(&io.state, cfg.plant.n());
         let out = PlantOutputs {
             state_pub,
@@ -204,6 +215,7 @@ impl PlantNode {
             true_msg: array(),
         };
         Ok(Self {
+            startup,
             out,
             param_srv,
             schedule,
@@ -228,6 +240,7 @@ impl PlantNode {
             param_srv,
             schedule,
             out,
+            startup,
         } = self;
         let name = node.fully_qualified_name();
         let start = Instant::now();
@@ -264,7 +277,7 @@ impl PlantNode {
         let mut command_codec = CommandCodec::new(&cfg.io.command, cfg.plant.m());
         let requests = reset_server.receive_request_stream();
         futures::pin_mut!(commands, requests, stop, end_sleep);
-        info!(node = %name, model = ?cfg.plant.model, rate_hz = cfg.plant.rate_hz, "plant running");
+        info!("{startup}");
         loop {
             tokio::select! {
                 biased;

@@ -33,6 +33,12 @@ pub fn register(handle: NodeLoggingHandle, node_fqn: &str) {
     }
 }
 
+/// Whether the event being logged now is ros2-client's echo of a message this process sends
+/// to `/rosout` (the terminal printed the original already).
+pub fn echoing() -> bool {
+    INSIDE.with(|c| c.get())
+}
+
 /// The layer to add to the subscriber.
 pub struct RosoutLayer;
 

@@ -26,8 +26,8 @@ pub enum StateMsg {
     Array(Float64MultiArray),
     /// `sensor_msgs/msg/JointState`.
     Joints(JointState),
-    /// `nav_msgs/msg/Odometry`.
-    Odometry(Odometry),
+    /// `nav_msgs/msg/Odometry` (boxed: its two covariances make it 700 bytes).
+    Odometry(Box<Odometry>),
     /// `geometry_msgs/msg/PoseStamped`.
     Pose(PoseStamped),
 }
@@ -302,14 +302,14 @@ impl StateCodec {
                     name: names,
                 })
             }
-            StateType::Odometry => StateMsg::Odometry(Odometry {
+            StateType::Odometry => StateMsg::Odometry(Box::new(Odometry {
                 header: Header {
                     stamp: Time::default(),
                     frame_id: "odom".into(),
                 },
                 child_frame_id: "base_link".into(),
                 ..Default::default()
-            }),
+            })),
             StateType::PoseStamped => StateMsg::Pose(PoseStamped {
                 header: Header {
                     stamp: Time::default(),

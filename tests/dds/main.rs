@@ -31,3 +31,4 @@ mod ros_args;
 mod scenarios;
 mod services;
 mod simtime;
+mod terminal;

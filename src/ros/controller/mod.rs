@@ -35,7 +35,7 @@ use ros2_client::{Context, Node, ServiceMapping, Subscription};
 use services::{ModelServices, ResetCall, ResetClient};
 use std::future::Future;
 use std::time::{Duration, Instant};
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 /// How a controller node is named and run.
 #[derive(Clone, Debug)]
@@ -126,6 +126,8 @@ pub struct ControllerNode {
     inputs: Inputs,
     out: Outputs,
     services: Services,
+    /// The start-up line: what the node listens to and publishes.
+    startup: String,
 }
 
 /// The subscriptions.
@@ -233,7 +235,20 @@ impl ControllerNode {
         let inputs = Inputs::new(&mut node, &names, cfg)?;
         let (out, offered) = Outputs::new(&mut node, &names, cfg)?;
         let out = out.with_recorder(&node, &names, cfg, &opts, &offered)?;
+        let io = &cfg.io;
+        let startup = format!(
+            "{}: {} Hz ({:?} trigger); listening to {}, {}; publishing {}, {}, {}, /diagnostics",
+            node.fully_qualified_name(),
+            cfg.controller.rate_hz,
+            cfg.controller.trigger,
+            super::port_line(&names, &io.state),
+            super::port_line(&names, &io.reference),
+            super::port_line(&names, &io.command),
+            names.resolve("status"),
+            names.resolve("model"),
+        );
         Ok(Self {
+            startup,
             node,
             core,
             cfg: cfg.clone(),
@@ -259,6 +274,7 @@ impl ControllerNode {
             inputs,
             out,
             services: srv,
+            startup,
         } = self;
         let mut params = Params::new(&cfg);
         // on ROS time the clock is 0 until the first /clock, as rclcpp's
@@ -271,6 +287,7 @@ impl ControllerNode {
         let name = node.fully_qualified_name();
         let start = Instant::now();
         let ticker = start_ticker(&name, &cfg, start);
+        info!("{startup}");
         let end = opts.duration.filter(|_| !cfg.use_sim_time);
         let (fits, fit_results) = FitWorker::start();
         let autostart = opts.autostart;
@@ -281,7 +298,7 @@ impl ControllerNode {
                 srv.lifecycle.announce(h);
             }
         }
-        info!(node = %name, state = ?ctl.lifecycle().state, "lifecycle");
+        debug!(node = %name, state = ?ctl.lifecycle().state, "lifecycle");
         let mut wake = Wakeups {
             ticker,
             fit_results,
@@ -440,7 +457,6 @@ fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
     for advice in cfg.advisories() {
         warn!(node = %name, "{advice}");
     }
-    info!(node = %name, trigger = ?cfg.controller.trigger, rate_hz = cfg.controller.rate_hz, "controller running");
     if cfg.use_sim_time {
         info!(node = %name, "use_sim_time: waiting for /clock");
     }
