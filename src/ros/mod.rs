@@ -94,14 +94,64 @@ pub fn system_time_ns() -> i64 {
         .unwrap_or(0)
 }
 
-/// A DDS context (one participant) on the default domain, or `ROS_DOMAIN_ID`.
+/// How far discovery reaches, from ROS 2's environment: `ROS_AUTOMATIC_DISCOVERY_RANGE`
+/// (Jazzy: `SUBNET` default, `LOCALHOST`, `OFF`, `SYSTEM_DEFAULT`) or the older
+/// `ROS_LOCALHOST_ONLY=1` (Humble; Jazzy still reads it when the range is unset).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DiscoveryRange {
+    /// The default: every interface.
+    Subnet,
+    /// Only this host: multicast and advertised locators on loopback only.
+    Localhost,
+}
+
+/// The discovery range the environment asks for; `OFF` (no discovery at all) is refused:
+/// RustDDS always runs SPDP, so knr cannot honour it.
+pub fn discovery_range(
+    range: Option<&str>,
+    localhost_only: Option<&str>,
+) -> Result<DiscoveryRange, RosError> {
+    match range.map(|r| r.trim().to_ascii_uppercase()).as_deref() {
+        Some("LOCALHOST") => Ok(DiscoveryRange::Localhost),
+        Some("SUBNET") | Some("SYSTEM_DEFAULT") => Ok(DiscoveryRange::Subnet),
+        Some("OFF") => Err(RosError::Setup(
+            "ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: RustDDS always runs discovery, so knr cannot \
+             switch it off; use LOCALHOST to keep a node on this host"
+                .into(),
+        )),
+        Some("") | None => match localhost_only.map(str::trim) {
+            Some("1") => Ok(DiscoveryRange::Localhost),
+            Some("0") | Some("") | None => Ok(DiscoveryRange::Subnet),
+            Some(other) => Err(RosError::Setup(format!(
+                "ROS_LOCALHOST_ONLY={other}: expected 0 or 1"
+            ))),
+        },
+        Some(other) => Err(RosError::Setup(format!(
+            "ROS_AUTOMATIC_DISCOVERY_RANGE={other}: expected SUBNET, LOCALHOST, OFF or SYSTEM_DEFAULT"
+        ))),
+    }
+}
+
+/// A DDS context (one participant) on the default domain, or `ROS_DOMAIN_ID`, with the
+/// discovery range of [`discovery_range`] (localhost: only loopback is used for multicast and
+/// advertised to peers).
 pub fn context() -> Result<ros2_client::Context, RosError> {
+    use ros2_client::dds::rustdds::DomainParticipantBuilder;
     let domain = std::env::var("ROS_DOMAIN_ID")
         .ok()
         .and_then(|v| v.trim().parse::<u16>().ok())
         .unwrap_or(0);
-    ros2_client::Context::with_options(ros2_client::ContextOptions::new().domain_id(domain))
-        .map_err(RosError::from)
+    let env = |k: &str| std::env::var(k).ok();
+    let range = discovery_range(
+        env("ROS_AUTOMATIC_DISCOVERY_RANGE").as_deref(),
+        env("ROS_LOCALHOST_ONLY").as_deref(),
+    )?;
+    let mut b = DomainParticipantBuilder::new(domain);
+    if range == DiscoveryRange::Localhost {
+        b = b.with_only_networks([std::net::IpAddr::from([127, 0, 0, 1])]);
+    }
+    let dp = b.build().map_err(|e| RosError::Create(format!("{e:?}")))?;
+    ros2_client::Context::from_domain_participant(dp).map_err(RosError::from)
 }
 
 /// Start recording `channels` into `path`, with a `knr` metadata record that names the node and
@@ -179,5 +229,23 @@ mod tests {
         assert_eq!(format!("{n}"), "/knr/plant/reset_state");
         let n = topic_name("/", "state").unwrap();
         assert_eq!(format!("{n}"), "/state");
+    }
+
+    #[test]
+    fn discovery_range_follows_ros_environment() {
+        use DiscoveryRange::*;
+        assert_eq!(discovery_range(None, None).unwrap(), Subnet);
+        assert_eq!(discovery_range(Some("LOCALHOST"), None).unwrap(), Localhost);
+        assert_eq!(
+            discovery_range(Some("localhost"), Some("0")).unwrap(),
+            Localhost
+        );
+        assert_eq!(discovery_range(Some("SUBNET"), Some("1")).unwrap(), Subnet);
+        assert_eq!(discovery_range(None, Some("1")).unwrap(), Localhost);
+        assert_eq!(discovery_range(Some(""), Some("1")).unwrap(), Localhost);
+        let e = discovery_range(Some("OFF"), None).unwrap_err().to_string();
+        assert!(e.contains("cannot"), "{e}");
+        assert!(discovery_range(Some("LAN"), None).is_err());
+        assert!(discovery_range(None, Some("yes")).is_err());
     }
 }

@@ -161,3 +161,58 @@ fn bad_ros_arguments_are_one_line_errors() {
         assert!(last.contains(needle), "{args:?}: {err}");
     }
 }
+
+/// `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (and Humble's `ROS_LOCALHOST_ONLY=1`): the nodes
+/// still find each other on this host; `OFF` (which RustDDS cannot do) is refused in one line.
+#[test]
+fn discovery_range_localhost_works_and_off_is_refused() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 91;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        Command::new(KNR)
+            .args(["plant", "--duration", "10", "--config"])
+            .arg(&cfg)
+            .env("ROS_LOCALHOST_ONLY", "1"),
+        &dir.path().join("plant.log"),
+    );
+    let summary = dir.path().join("summary.json");
+    let ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--duration", "5", "--config"])
+            .arg(&cfg)
+            .arg("--summary")
+            .arg(&summary)
+            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
+        &dir.path().join("ctl.log"),
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(30)),
+        "{}",
+        tail(&dir.path().join("ctl.log"))
+    );
+    plant.terminate();
+    let s = crate::common::summary(&summary);
+    // states arrived over loopback: the controller explored (it starts safe, without one)
+    let log = std::fs::read_to_string(dir.path().join("ctl.log")).unwrap();
+    assert!(
+        log.contains("phase=Explore"),
+        "no states over loopback:\n{log}"
+    );
+    assert_eq!(s["state_timeouts"], 0, "{s}");
+    let out = Command::new(KNR)
+        .args(["controller", "--duration", "1", "--config"])
+        .arg(&cfg)
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("ROS_AUTOMATIC_DISCOVERY_RANGE=OFF"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+}
