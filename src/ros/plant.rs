@@ -278,6 +278,9 @@ impl PlantNode {
         let requests = reset_server.receive_request_stream();
         futures::pin_mut!(commands, requests, stop, end_sleep);
         info!("{startup}");
+        if let Some(w) = cfg.ignored_warning() {
+            warn!(node = %name, "{w}");
+        }
         loop {
             tokio::select! {
                 biased;

@@ -24,8 +24,10 @@ impl Config {
     /// Parse and validate text; `path` names it in errors. Every node entry of the file
     /// applies (as `knr sim` reads it).
     pub fn from_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
-        let params = file_params(text, path, None)?;
-        finish(params, &[(String::new(), path.to_path_buf())], path)
+        let (params, ignored) = file_params(text, path, None)?;
+        let mut cfg = finish(params, &[(String::new(), path.to_path_buf())], path)?;
+        cfg.ignored = ignored;
+        Ok(cfg)
     }
 
     /// Layered parameters, as a ROS 2 node gets them: params files in order (only the entries
@@ -36,6 +38,7 @@ impl Config {
         let mut merged = serde_yaml_ng::Mapping::new();
         let mut provenance: Vec<(String, PathBuf)> = Vec::new();
         let mut first_file = None;
+        let mut ignored = Vec::new();
         for layer in layers {
             match layer {
                 Layer::File(path) => {
@@ -44,7 +47,8 @@ impl Config {
                         key: "(file)".into(),
                         reason: e.to_string(),
                     })?;
-                    let m = file_params(&text, path, node_fqn)?;
+                    let (m, other_nodes) = file_params(&text, path, node_fqn)?;
+                    ignored.extend(other_nodes);
                     leaves(&m, "", &mut |k, _| provenance.push((k, path.clone())));
                     deep_merge(&mut merged, m);
                     first_file.get_or_insert_with(|| path.clone());
@@ -72,7 +76,9 @@ impl Config {
             }
         }
         let main = first_file.unwrap_or_else(|| PathBuf::from("(no params file)"));
-        finish(merged, &provenance, &main)
+        let mut cfg = finish(merged, &provenance, &main)?;
+        cfg.ignored = ignored;
+        Ok(cfg)
     }
 }
 
@@ -133,12 +139,59 @@ pub(crate) fn leaves(
     }
 }
 
-/// The merged `ros__parameters` of a file's matching node entries.
+/// The top-level names knr reads (its sections and `use_sim_time`).
+fn known_top() -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for k in super::table::concrete_keys() {
+        let head = k.split('.').next().unwrap_or(&k).to_string();
+        if !out.contains(&head) {
+            out.push(head);
+        }
+    }
+    out.push(super::QOS_OVERRIDES.to_string());
+    out
+}
+
+/// A shared bringup file's `/**` block holds other nodes' keys too: as rclcpp ignores
+/// overrides it did not declare, top-level keys knr does not know are dropped from wildcard
+/// entries and returned (`file: key`), for one warning. A key a typo away from one of knr's
+/// (`planet` for `plant`) stays an error, as does anything unknown inside knr's sections or in
+/// an entry that names the node itself.
+fn drop_other_nodes_keys(
+    params: &mut serde_yaml_ng::Mapping,
+    path: &Path,
+) -> Result<Vec<String>, ConfigError> {
+    let known = known_top();
+    let mut ignored = Vec::new();
+    let keys: Vec<serde_yaml_ng::Value> = params.keys().cloned().collect();
+    for k in keys {
+        let name = k.as_str().unwrap_or_default().to_string();
+        if known.contains(&name) {
+            continue;
+        }
+        if let Some(near) = known
+            .iter()
+            .find(|n| strsim::damerau_levenshtein(n, &name) <= 2)
+        {
+            return Err(ConfigError {
+                file: path.to_path_buf(),
+                key: name.clone(),
+                reason: format!("unknown field `{name}` (did you mean `{near}`?)"),
+            });
+        }
+        params.remove(&k);
+        ignored.push(format!("{}: {name}", path.display()));
+    }
+    Ok(ignored)
+}
+
+/// The merged `ros__parameters` of a file's matching node entries, and the other nodes' keys
+/// dropped from its wildcard entries ([`drop_other_nodes_keys`]).
 fn file_params(
     text: &str,
     path: &Path,
     node_fqn: Option<&str>,
-) -> Result<serde_yaml_ng::Mapping, ConfigError> {
+) -> Result<(serde_yaml_ng::Mapping, Vec<String>), ConfigError> {
     {
         let err = |key: &str, reason: String| ConfigError {
             file: path.to_path_buf(),
@@ -158,6 +211,7 @@ fn file_params(
             }
         };
         let mut merged = serde_yaml_ng::Mapping::new();
+        let mut ignored = Vec::new();
         for (node, body) in top {
             let node_name = node
                 .as_str()
@@ -187,7 +241,13 @@ fn file_params(
                 }
             };
             match params {
-                serde_yaml_ng::Value::Mapping(p) => deep_merge(&mut merged, expand_dotted(p)),
+                serde_yaml_ng::Value::Mapping(p) => {
+                    let mut p = expand_dotted(p);
+                    if node_name.contains('*') {
+                        ignored.extend(drop_other_nodes_keys(&mut p, path)?);
+                    }
+                    deep_merge(&mut merged, p)
+                }
                 serde_yaml_ng::Value::Null => {}
                 _ => {
                     return Err(err(
@@ -197,7 +257,7 @@ fn file_params(
                 }
             }
         }
-        Ok(merged)
+        Ok((merged, ignored))
     }
 }
 

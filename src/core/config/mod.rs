@@ -479,7 +479,13 @@ pub struct Config {
     pub io: io::IoConfig,
     /// ROS's `use_sim_time`: the controller runs on the time of `/clock`.
     pub use_sim_time: bool,
+    /// Other nodes' keys dropped from `/**` entries of the params files (`file: key`), for
+    /// the node's one warning.
+    pub ignored: Vec<String>,
 }
+
+/// The top-level key of rclcpp's QoS overrides (`qos_overrides.<topic>.<endpoint>.<policy>`).
+pub const QOS_OVERRIDES: &str = "qos_overrides";
 
 impl PlantModel {
     /// A built-in model with its parameter values, in the order of `plant::BUILTINS`.
@@ -550,6 +556,18 @@ impl Config {
             ));
         }
         out
+    }
+
+    /// The one warning about other nodes' keys dropped from `/**` entries, if any.
+    pub fn ignored_warning(&self) -> Option<String> {
+        (!self.ignored.is_empty()).then(|| {
+            format!(
+                "ignored {} parameter(s) of other nodes in `/**` entries (as rclcpp ignores \
+                 what it did not declare): {}",
+                self.ignored.len(),
+                self.ignored.join(", ")
+            )
+        })
     }
 
     /// Every parameter with its effective value (defaults included), as the nested
@@ -710,6 +728,28 @@ mod tests {
         assert_eq!(c.controller.state_filter, StateFilter::Kalman);
         assert_eq!(c.controller.filter_measurement_std, vec![0.01, 0.02]);
         assert_eq!(c.controller.filter_process_std, vec![1e-3, 1e-3]);
+    }
+
+    #[test]
+    fn other_nodes_keys_in_wildcard_entries_are_ignored_and_typos_are_not() {
+        let cfg = load(
+            "/**:\n  ros__parameters:\n    robot_description: \"<robot/>\"\n    publish_frequency: 50.0\n    controller: {alpha: 5.0}\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.controller.alpha, 5.0);
+        assert_eq!(cfg.ignored.len(), 2, "{:?}", cfg.ignored);
+        assert!(cfg.ignored_warning().unwrap().contains("robot_description"));
+        let e = load("/**:\n  ros__parameters:\n    contoller: {alpha: 5.0}\n").unwrap_err();
+        assert!(e.reason.contains("did you mean `controller`"), "{e}");
+        // inside a section, and in an entry naming the node, unknown keys stay errors
+        assert!(load("/**:\n  ros__parameters:\n    controller: {gain: 5.0}\n").is_err());
+        assert!(load("controller:\n  ros__parameters:\n    robot_description: x\n").is_err());
+        assert!(
+            load("/**:\n  ros__parameters:\n    controller: {alpha: 5.0}\n")
+                .unwrap()
+                .ignored_warning()
+                .is_none()
+        );
     }
 
     #[test]

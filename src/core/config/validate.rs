@@ -592,6 +592,7 @@ fn build(values: Values, plant: Shape) -> VResult<Config> {
         qos: typed(&values, "qos")?,
         io: typed(&values, "io")?,
         use_sim_time: values["use_sim_time"].as_bool().expect("filled"),
+        ignored: Vec::new(),
     })
 }
 

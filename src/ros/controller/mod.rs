@@ -454,7 +454,7 @@ fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
             }
         }
     }
-    for advice in cfg.advisories() {
+    for advice in cfg.ignored_warning().into_iter().chain(cfg.advisories()) {
         warn!(node = %name, "{advice}");
     }
     if cfg.use_sim_time {
