@@ -123,11 +123,14 @@ fn param(opt: &str, v: &str) -> Result<(String, String), ArgError> {
     let (name, value) = v
         .split_once(":=")
         .ok_or_else(|| bad(&arg, "expected name:=value"))?;
-    if name.is_empty()
-        || !name
-            .split('.')
-            .all(|p| !p.is_empty() && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
-    {
+    // rclcpp's `qos_overrides./topic/name.publisher.reliability` holds a topic name in one
+    // of its segments, slashes included
+    let segment_ok = |p: &str| {
+        !p.is_empty()
+            && p.chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '/')
+    };
+    if name.is_empty() || !name.split('.').all(segment_ok) {
         return Err(bad(&arg, "invalid parameter name"));
     }
     if serde_yaml_ng::from_str::<serde_yaml_ng::Value>(value).is_err() {

@@ -152,8 +152,10 @@ impl PlantNode {
         let (mut node, names) =
             super::new_node(ctx, &opts.namespace, &opts.node_name, &opts.remaps)?;
         let arr = msgs::types::float64_multi_array();
-        let sq = qos::state_publisher(&cfg.qos.state);
         let io = &cfg.io;
+        let qos_of = |base, rel: &str, end| cfg.qos_for(base, &names.resolve(rel), end);
+        use crate::config::Endpoint::{Publisher as Pub, Subscription as Sub};
+        let sq = qos::state_publisher(&qos_of(&cfg.qos.state, &io.state.topic, Pub));
         let state_pub = StatePub::new(
             &mut node,
             io.state.r#type,
@@ -163,7 +165,7 @@ impl PlantNode {
         let t = node.create_topic(&names.name("true_state")?, arr.clone(), &sq)?;
         let true_pub = node.create_publisher(&t, Some(sq.clone()))?;
         let schedule = Schedule::new(cfg, opts.changes.clone()).map_err(RosError::Setup)?;
-        let cq = qos::command_subscription(&cfg.qos.command);
+        let cq = qos::command_subscription(&qos_of(&cfg.qos.command, &io.command.topic, Sub));
         let command_sub = CommandSub::new(
             &mut node,
             io.command.r#type,

@@ -216,3 +216,74 @@ fn discovery_range_localhost_works_and_off_is_refused() {
     assert!(err.contains("ROS_AUTOMATIC_DISCOVERY_RANGE=OFF"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
 }
+
+/// rclcpp's QoS override keys (`qos_overrides.<topic>.publisher.<policy>`, in a params file and
+/// as `-p`) set the offered QoS of that endpoint, as a Cyclone DDS reader sees it in discovery.
+#[test]
+fn rclcpp_qos_overrides_reach_the_wire() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 92;
+    let text = config_text("van_der_pol")
+        + "    qos_overrides:\n      /knr/command:\n        publisher:\n          durability: transient_local\n          history: keep_last\n          depth: 7\n";
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let ctl = Node::spawn(
+        "knr controller",
+        domain,
+        Command::new(KNR)
+            .args(["controller", "--duration", "6", "--config"])
+            .arg(&cfg)
+            .args([
+                "--ros-args",
+                "-p",
+                "qos_overrides./knr/command.publisher.reliability:=best_effort",
+            ]),
+        &dir.path().join("ctl.log"),
+    );
+    let script = format!(
+        r#"
+import sys, time
+sys.path.insert(0, "{dir}")
+import knr_dds as k
+from cyclonedds.core import Qos, Policy
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.topic import Topic
+from cyclonedds.sub import DataReader
+dp = DomainParticipant({domain})
+seen = {{}}
+for name in ["command"]:
+    t = Topic(dp, "rt/knr/" + name, k.Float64MultiArray)
+    q = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, k.xcdr1_policy())
+    r = DataReader(dp, t, qos=q)
+    deadline = time.time() + 5
+    while time.time() < deadline and not r.get_matched_publications():
+        time.sleep(0.05)
+    pubs = r.get_matched_publications()
+    if not pubs:
+        print(name, "no publisher"); sys.exit(1)
+    q = r.get_matched_publication_data(pubs[0]).qos
+    print(name, q[Policy.Durability], q[Policy.History], q[Policy.Reliability])
+"#,
+        dir = root().join("launch_scripts").display()
+    );
+    let out = Command::new("python3")
+        .args(["-c", &script])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .output()
+        .unwrap();
+    ctl.kill();
+    let text = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success());
+    let line = |n: &str| {
+        text.lines()
+            .find(|l| l.starts_with(n))
+            .unwrap_or("")
+            .to_string()
+    };
+    // the file's durability and the `-p` reliability, merged (history is not in discovery
+    // data: depth is checked by config::tests)
+    assert!(line("command").contains("TransientLocal"), "{text}");
+    assert!(line("command").contains("BestEffort"), "{text}");
+}

@@ -283,6 +283,40 @@ pub struct QosOverride {
     pub depth: Option<usize>,
 }
 
+/// Which end of a topic an rclcpp QoS override is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Endpoint {
+    /// `publisher`.
+    Publisher,
+    /// `subscription`.
+    Subscription,
+}
+
+/// One rclcpp-style override, `qos_overrides.<topic>.<publisher|subscription>.<policy>`: the
+/// policies for the endpoint of that fully-qualified topic (after remapping), on top of
+/// `qos.<topic>`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TopicQos {
+    /// Fully-qualified topic name, e.g. `/knr/state`.
+    pub topic: String,
+    /// Which endpoint.
+    pub endpoint: Endpoint,
+    /// The policies set.
+    pub qos: QosOverride,
+}
+
+impl QosOverride {
+    /// `self` with the fields `other` sets replaced.
+    pub fn then(self, other: &QosOverride) -> QosOverride {
+        QosOverride {
+            reliability: other.reliability.or(self.reliability),
+            durability: other.durability.or(self.durability),
+            depth: other.depth.or(self.depth),
+        }
+    }
+}
+
 /// QoS overrides per topic.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -482,6 +516,8 @@ pub struct Config {
     /// Other nodes' keys dropped from `/**` entries of the params files (`file: key`), for
     /// the node's one warning.
     pub ignored: Vec<String>,
+    /// rclcpp-style QoS overrides (`qos_overrides.<topic>.<endpoint>.<policy>`).
+    pub qos_overrides: Vec<TopicQos>,
 }
 
 /// The top-level key of rclcpp's QoS overrides (`qos_overrides.<topic>.<endpoint>.<policy>`).
@@ -556,6 +592,15 @@ impl Config {
             ));
         }
         out
+    }
+
+    /// The QoS override of the `endpoint` of topic `topic_fqn`: `qos.<topic>` (`base`), then
+    /// the matching `qos_overrides` entry on top.
+    pub fn qos_for(&self, base: &QosOverride, topic_fqn: &str, endpoint: Endpoint) -> QosOverride {
+        self.qos_overrides
+            .iter()
+            .filter(|o| o.topic == topic_fqn && o.endpoint == endpoint)
+            .fold(*base, |acc, o| acc.then(&o.qos))
     }
 
     /// The one warning about other nodes' keys dropped from `/**` entries, if any.
@@ -750,6 +795,49 @@ mod tests {
                 .ignored_warning()
                 .is_none()
         );
+    }
+
+    #[test]
+    fn rclcpp_qos_overrides_apply_to_their_endpoint_on_top_of_knr_keys() {
+        let cfg = load(
+            "/**:\n  ros__parameters:\n    qos:\n      state: {depth: 3, reliability: reliable}\n    qos_overrides:\n      /knr/state:\n        subscription: {reliability: best_effort, history: keep_last, depth: 7}\n",
+        )
+        .unwrap();
+        let base = cfg.qos.state;
+        let sub = cfg.qos_for(&base, "/knr/state", Endpoint::Subscription);
+        assert_eq!(sub.reliability, Some(Reliability::BestEffort));
+        assert_eq!(sub.depth, Some(7));
+        assert_eq!(cfg.qos_for(&base, "/knr/state", Endpoint::Publisher), base);
+        assert_eq!(
+            cfg.qos_for(&base, "/other/state", Endpoint::Subscription),
+            base
+        );
+        for (bad, key) in [
+            (
+                "state:\n        subscription: {depth: 1}",
+                "qos_overrides.state",
+            ),
+            (
+                "/knr/state:\n        reader: {depth: 1}",
+                "qos_overrides./knr/state.reader",
+            ),
+            (
+                "/knr/state:\n        subscription: {deadline: 1}",
+                "qos_overrides./knr/state.subscription.deadline",
+            ),
+            (
+                "/knr/state:\n        subscription: {history: keep_all}",
+                "qos_overrides./knr/state.subscription.history",
+            ),
+            (
+                "/knr/state:\n        subscription: {reliability: sometimes}",
+                "qos_overrides./knr/state.subscription.reliability",
+            ),
+        ] {
+            let text = format!("/**:\n  ros__parameters:\n    qos_overrides:\n      {bad}\n");
+            let e = load(&text).unwrap_err();
+            assert_eq!(e.key, key, "{e}");
+        }
     }
 
     #[test]

@@ -64,13 +64,87 @@ pub(super) fn finish(
     Ok(config)
 }
 
-fn validate(merged: Mapping) -> VResult<Config> {
+fn validate(mut merged: Mapping) -> VResult<Config> {
+    let overrides = match merged.remove(super::QOS_OVERRIDES) {
+        Some(v) => qos_overrides(&v)?,
+        None => Vec::new(),
+    };
     let mut values = Values::new();
     read(&merged, "", &mut values)?;
     let plant = plant(&values)?;
     fill(&mut values, &plant)?;
     cross_checks(&values, &plant)?;
-    build(values, plant)
+    let mut cfg = build(values, plant)?;
+    cfg.qos_overrides = overrides;
+    Ok(cfg)
+}
+
+/// rclcpp's QoS overrides: `qos_overrides: {<fq topic>: {publisher|subscription: {policy:
+/// value}}}`, the policies knr's endpoints can take (`reliability`, `durability`, `depth`,
+/// `history: keep_last`); the others are refused by name.
+fn qos_overrides(v: &Value) -> VResult<Vec<super::TopicQos>> {
+    use super::{Endpoint, QosOverride, TopicQos};
+    let key = super::QOS_OVERRIDES;
+    let map = |k: &str, v: &Value| -> VResult<Mapping> {
+        match v {
+            Value::Mapping(m) => Ok(m.clone()),
+            _ => bad(k, "expected a mapping"),
+        }
+    };
+    let mut out = Vec::new();
+    for (topic, ends) in map(key, v)? {
+        let topic = topic.as_str().unwrap_or_default().to_string();
+        let tk = format!("{key}.{topic}");
+        if !topic.starts_with('/') || !service_name(&topic) {
+            return bad(&tk, "needs a fully qualified topic name, e.g. /knr/state");
+        }
+        for (end, policies) in map(&tk, &ends)? {
+            let end_name = end.as_str().unwrap_or_default();
+            let ek = format!("{tk}.{end_name}");
+            let endpoint: Endpoint = serde_yaml_ng::from_value(end.clone())
+                .map_err(|_| (ek.clone(), "expected publisher or subscription".to_string()))?;
+            let mut qos = QosOverride::default();
+            for (policy, value) in map(&ek, &policies)? {
+                let name = policy.as_str().unwrap_or_default();
+                let pk = format!("{ek}.{name}");
+                let parsed = |e: serde_yaml_ng::Error| (pk.clone(), e.to_string());
+                match name {
+                    "reliability" => {
+                        qos.reliability = Some(serde_yaml_ng::from_value(value).map_err(parsed)?)
+                    }
+                    "durability" => {
+                        qos.durability = Some(serde_yaml_ng::from_value(value).map_err(parsed)?)
+                    }
+                    "depth" => {
+                        let d: usize = serde_yaml_ng::from_value(value).map_err(parsed)?;
+                        if d == 0 {
+                            return bad(&pk, "must be at least 1");
+                        }
+                        qos.depth = Some(d);
+                    }
+                    "history" if value.as_str() == Some("keep_last") => {}
+                    "history" => {
+                        return bad(&pk, "knr keeps the last `depth` samples: only keep_last")
+                    }
+                    "deadline" | "lifespan" | "liveliness" | "liveliness_lease_duration" => {
+                        return bad(&pk, format!("the {name} policy is not supported by knr"))
+                    }
+                    _ => {
+                        return bad(
+                            &pk,
+                            "unknown policy (reliability, durability, history, depth)",
+                        )
+                    }
+                }
+            }
+            out.push(TopicQos {
+                topic: topic.clone(),
+                endpoint,
+                qos,
+            });
+        }
+    }
+    Ok(out)
 }
 
 // ---- step 1: keys, kinds, ranges
@@ -593,6 +667,7 @@ fn build(values: Values, plant: Shape) -> VResult<Config> {
         io: typed(&values, "io")?,
         use_sim_time: values["use_sim_time"].as_bool().expect("filled"),
         ignored: Vec::new(),
+        qos_overrides: Vec::new(),
     })
 }
 

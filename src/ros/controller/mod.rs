@@ -163,7 +163,9 @@ impl Inputs {
     fn new(node: &mut Node, names: &super::args::Names, cfg: &Config) -> Result<Self, RosError> {
         let arr = msgs::types::float64_multi_array();
         let io = &cfg.io;
-        let state_qos = qos::state_subscription(&cfg.qos.state);
+        let sub = crate::config::Endpoint::Subscription;
+        let qos_of = |base, rel: &str| cfg.qos_for(base, &names.resolve(rel), sub);
+        let state_qos = qos::state_subscription(&qos_of(&cfg.qos.state, &io.state.topic));
         let state = StateSub::new(
             node,
             io.state.r#type,
@@ -172,7 +174,7 @@ impl Inputs {
         )?;
         let t = node.create_topic(&names.name("true_state")?, arr, &state_qos)?;
         let true_state = node.create_subscription(&t, Some(state_qos))?;
-        let ref_qos = qos::reference_subscription(&cfg.qos.reference);
+        let ref_qos = qos::reference_subscription(&qos_of(&cfg.qos.reference, &io.reference.topic));
         let reference = ReferenceSub::new(
             node,
             io.reference.r#type,

@@ -57,21 +57,28 @@ impl Outputs {
         cfg: &Config,
     ) -> Result<(Self, OfferedQos), RosError> {
         let q = &cfg.qos;
-        let cmd_qos = qos::command_publisher(&q.command);
         let io = &cfg.io.command;
+        let qos_of = |base, rel: &str| {
+            cfg.qos_for(
+                base,
+                &names.resolve(rel),
+                crate::config::Endpoint::Publisher,
+            )
+        };
+        let cmd_qos = qos::command_publisher(&qos_of(&q.command, &io.topic));
         let command_pub = CommandPub::new(node, io.r#type, &names.name(&io.topic)?, &cmd_qos)?;
         let cmd_codec = CommandCodec::new(io, cfg.plant.m());
-        let sq = qos::status_publisher(&q.status);
+        let sq = qos::status_publisher(&qos_of(&q.status, "status"));
         let t = node.create_topic(
             &names.name("status")?,
             msgs::types::controller_status(),
             &sq,
         )?;
         let status_pub = node.create_publisher(&t, Some(sq.clone()))?;
-        let mq = qos::model_publisher(&q.model);
+        let mq = qos::model_publisher(&qos_of(&q.model, "model"));
         let t = node.create_topic(&names.name("model")?, msgs::types::koopman_model(), &mq)?;
         let model_pub = node.create_publisher(&t, Some(mq.clone()))?;
-        let dq = qos::diagnostics_publisher(&q.diagnostics);
+        let dq = qos::diagnostics_publisher(&qos_of(&q.diagnostics, "/diagnostics"));
         let t = node.create_topic(
             &names.name("/diagnostics")?,
             msgs::types::diagnostic_array(),
