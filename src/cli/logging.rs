@@ -14,28 +14,39 @@ use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
 use tracing_subscriber::Layer;
 
-/// Install the subscriber; `args` are the node's ROS arguments (`None` for other subcommands).
-pub fn init(args: Option<&RosArgs>) {
-    // --log-level LEVEL sets knr's level (fatal maps to error); name:=LEVEL sets a target's;
-    // KNR_LOG (an EnvFilter) wins over both
-    let mut spec = String::from("error");
-    let lvl = |l: &str| {
-        if l == "fatal" {
-            "error".to_string()
-        } else {
-            l.to_string()
-        }
-    };
-    let knr_level = args
+/// The loggers a `--log-level NAME:=LEVEL` can name in this process besides the node's own
+/// (`<namespace>.<node>`, as rcl names a node's logger): the libraries' targets.
+const LIBRARY_LOGGERS: &[&str] = &["rustdds", "ros2_client"];
+
+/// The `tracing` filter directives of `--log-level` (rcl's syntax): the default level for
+/// knr (fatal maps to error), a node logger's level for knr's events (one node per process),
+/// library loggers by their crate names; libraries log errors only otherwise. Loggers that
+/// do not exist here are returned, for a warning.
+fn directives(args: Option<&RosArgs>, node_logger: Option<&str>) -> (String, Vec<String>) {
+    let lvl = |l: &str| if l == "fatal" { "error" } else { l }.to_string();
+    let mut knr_level = args
         .and_then(|a| a.log_level.as_deref())
         .map(lvl)
         .unwrap_or_else(|| "info".into());
-    spec.push_str(&format!(",knr={knr_level}"));
-    if let Some(a) = args {
-        for (name, l) in &a.logger_levels {
-            spec.push_str(&format!(",{}={}", name.replace('.', "::"), lvl(l)));
+    let mut libs = String::new();
+    let mut unknown = Vec::new();
+    for (name, l) in args.map(|a| a.logger_levels.as_slice()).unwrap_or_default() {
+        if Some(name.as_str()) == node_logger {
+            knr_level = lvl(l);
+        } else if LIBRARY_LOGGERS.contains(&name.as_str()) {
+            libs.push_str(&format!(",{name}={}", lvl(l)));
+        } else {
+            unknown.push(name.clone());
         }
     }
+    (format!("error,knr={knr_level}{libs}"), unknown)
+}
+
+/// Install the subscriber; `args` are the node's ROS arguments (`None` for other
+/// subcommands), `node_logger` the ROS logger name of the process's node (`knr.controller`).
+pub fn init(args: Option<&RosArgs>, node_logger: Option<&str>) {
+    // KNR_LOG (an EnvFilter) wins over --log-level
+    let (spec, unknown) = directives(args, node_logger);
     let filter = || {
         tracing_subscriber::EnvFilter::try_from_env("KNR_LOG")
             .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&spec))
@@ -59,4 +70,39 @@ pub fn init(args: Option<&RosArgs>) {
         .with(terminal)
         .with(rosout)
         .try_init();
+    for name in unknown {
+        let mut known: Vec<&str> = node_logger.into_iter().collect();
+        known.extend(LIBRARY_LOGGERS);
+        tracing::warn!(
+            "--log-level {name}:=...: no such logger in this process (loggers: {})",
+            known.join(", ")
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_levels_follow_rcl_names() {
+        let args = RosArgs::parse(&[
+            "--log-level",
+            "warn",
+            "--log-level",
+            "robot1.controller:=debug",
+            "--log-level",
+            "rustdds:=info",
+            "--log-level",
+            "rcl:=debug",
+        ])
+        .unwrap();
+        let (spec, unknown) = directives(Some(&args), Some("robot1.controller"));
+        assert_eq!(spec, "error,knr=debug,rustdds=info");
+        assert_eq!(unknown, ["rcl"]);
+        let (spec, unknown) = directives(Some(&args), Some("knr.controller"));
+        assert_eq!(spec, "error,knr=warn,rustdds=info");
+        assert_eq!(unknown, ["robot1.controller", "rcl"]);
+        assert_eq!(directives(None, None).0, "error,knr=info");
+    }
 }

@@ -82,6 +82,15 @@ impl Command {
         }
     }
 
+    /// The node a subcommand runs (its default name), if it runs one.
+    fn default_node(&self) -> Option<&'static str> {
+        match self {
+            Command::Controller(_) => Some("controller"),
+            Command::Plant(_) => Some("plant"),
+            _ => None,
+        }
+    }
+
     fn run(self) -> anyhow::Result<()> {
         match self {
             Command::Sim(a) => sim::run(a),
@@ -133,7 +142,19 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         .map(knr::ros::args::RosArgs::parse)
         .transpose()
         .map_err(Failure::Usage)?;
-    logging::init(ros_args.as_ref());
+    let node_logger = cli.command.default_node().map(|default| {
+        let (ns, node) = ros_args
+            .as_ref()
+            .map(|a| a.node_identity("/knr", default))
+            .unwrap_or_else(|| ("/knr".into(), default.into()));
+        let ns = ns.trim_matches('/').replace('/', ".");
+        if ns.is_empty() {
+            node
+        } else {
+            format!("{ns}.{node}")
+        }
+    });
+    logging::init(ros_args.as_ref(), node_logger.as_deref());
     cli.command.run().map_err(Failure::Run)
 }
 

@@ -99,3 +99,31 @@ fn knr_log_shows_library_warnings_and_still_no_echo() {
     assert!(lines_with(&ctl, "ROS_DISTRO") >= 1, "{ctl}");
     assert_each_warning_once(&ctl);
 }
+
+/// `--log-level <namespace>.<node>:=LEVEL` sets the node's own logger, as rcl names it.
+#[test]
+fn per_logger_log_level_names_the_node() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let vdp = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let run = |extra: &[&str]| {
+        let out = Command::new(KNR)
+            .args(["controller", "--duration", "0.5", "--config"])
+            .arg(&vdp)
+            .args(["--ros-args", "-r", "__ns:=/robot1", "--log-level", "warn"])
+            .args(extra)
+            .env("ROS_DOMAIN_ID", "67")
+            .env_remove("KNR_LOG")
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let quiet = run(&[]);
+    assert_eq!(lines_with(&quiet, "listening to"), 0, "{quiet}");
+    let loud = run(&["--log-level", "robot1.controller:=debug"]);
+    assert_eq!(lines_with(&loud, "listening to"), 1, "{loud}");
+    assert!(lines_with(&loud, "DEBUG") >= 1, "{loud}");
+    let other = run(&["--log-level", "robot2.controller:=debug"]);
+    assert!(other.contains("no such logger"), "{other}");
+}
