@@ -20,6 +20,12 @@ export KNR_ISOLATED=1
 exec "$@"'
 if [ "$(id -u)" = 0 ]; then
   exec unshare -n -- bash -c "$inner" isolated "$@"
-else
-  exec unshare -rn -- bash -c "$inner" isolated "$@"
 fi
+# a normal user needs an unprivileged user namespace; where they are restricted (Ubuntu 24.04's
+# AppArmor default, kernel.apparmor_restrict_unprivileged_userns=1, or user.max_user_namespaces
+# = 0) say so in one line and name the two ways on, instead of unshare's own error
+if ! unshare -rn -- true 2>/dev/null; then
+  echo "isolated.sh: unprivileged user namespaces are restricted on this machine (Ubuntu 24.04's AppArmor default); either allow them (sudo sysctl -w kernel.apparmor_restrict_unprivileged_userns=0) or run this as root, or run the command without isolated.sh, e.g. ./target/release/knr demo, on the host network (DDS then reaches your LAN; set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST to stay on this host)" >&2
+  exit 1
+fi
+exec unshare -rn -- bash -c "$inner" isolated "$@"

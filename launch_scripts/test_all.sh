@@ -21,6 +21,8 @@ echo "== tests (isolated network namespace, offline)"
 # one test at a time: the real-time DDS tests must not load each other on two cores
 RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --all-targets
 launch_scripts/isolated.sh cargo test --release --offline --doc
+echo "== colcon package (colcon-ros-cargo): build and install tree"
+launch_scripts/isolated.sh launch_scripts/colcon_check.sh
 echo "== Python peer self-test and syntax of the ROS 2 scripts"
 launch_scripts/isolated.sh python3 tests/peers/selftest.py
-python3 -m py_compile launch_scripts/plant_rclpy.py launch_scripts/knr.launch.py launch_scripts/robot_cyclonedds.py launch_scripts/trajectory_cyclonedds.py launch_scripts/robot_msgs_dds.py
+python3 -m py_compile launch_scripts/plant_rclpy.py launch/knr.launch.py launch_scripts/robot_cyclonedds.py launch_scripts/trajectory_cyclonedds.py launch_scripts/robot_msgs_dds.py

@@ -76,9 +76,61 @@ pub struct Bag {
     pub recovered: Option<String>,
 }
 
+/// The MCAP files of a rosbag2 directory, in order: its `metadata.yaml`'s
+/// `relative_file_paths`, or without one (a recording cut short) its `.mcap` files by name.
+pub fn bag_files(dir: &Path) -> Result<Vec<std::path::PathBuf>, RecordError> {
+    let name = dir.display().to_string();
+    let io = |e: std::io::Error| RecordError::Io(name.clone(), e.to_string());
+    let meta = dir.join("metadata.yaml");
+    if meta.is_file() {
+        let text = std::fs::read_to_string(&meta).map_err(io)?;
+        let v: serde_yaml_ng::Value = serde_yaml_ng::from_str(&text)
+            .map_err(|e| RecordError::Content(meta.display().to_string(), e.to_string()))?;
+        let files = v["rosbag2_bagfile_information"]["relative_file_paths"]
+            .as_sequence()
+            .ok_or_else(|| {
+                RecordError::Content(
+                    meta.display().to_string(),
+                    "no rosbag2_bagfile_information.relative_file_paths".into(),
+                )
+            })?;
+        return Ok(files
+            .iter()
+            .filter_map(|f| f.as_str())
+            .map(|f| dir.join(f))
+            .collect());
+    }
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(dir)
+        .map_err(io)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    // run_2.mcap before run_10.mcap
+    files.sort_by_key(|p| {
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let index = stem.rsplit('_').next().and_then(|i| i.parse::<u64>().ok());
+        (index, stem)
+    });
+    if files.is_empty() {
+        return Err(RecordError::Content(
+            name,
+            "a directory without .mcap files".into(),
+        ));
+    }
+    Ok(files)
+}
+
 impl Bag {
-    /// Read a bag.
+    /// Read a bag: an MCAP file, or a rosbag2 directory (all its files, as one bag).
     pub fn open(path: &Path) -> Result<Bag, RecordError> {
+        if path.is_dir() {
+            let mut bag = Self::open_many(&bag_files(path)?)?;
+            bag.path = path.display().to_string();
+            return Ok(bag);
+        }
         let name = path.display().to_string();
         let buf = std::fs::read(path).map_err(|e| RecordError::Io(name.clone(), e.to_string()))?;
         Self::from_bytes(&name, &buf)
@@ -168,6 +220,7 @@ impl Bag {
             .iter()
             .map(|p| Bag::open(p.as_ref()))
             .collect::<Result<Vec<_>, _>>()?;
+        // (a directory among them was read whole by `open`)
         if bags.len() == 1 {
             return Ok(bags.pop().expect("one"));
         }

@@ -92,7 +92,9 @@ pub struct ChannelSpec {
 /// Settings of a recording.
 #[derive(Clone, Debug)]
 pub struct RecorderOptions {
-    /// The `.mcap` file (created or truncated).
+    /// The `.mcap` file (created or truncated), or, for a path that does not end in `.mcap`, a
+    /// rosbag2 directory: `DIR/metadata.yaml` beside `DIR/<name>_0.mcap`, `_1.mcap`, ...
+    /// (split or not), as `ros2 bag record -o DIR -s mcap` writes it.
     pub path: PathBuf,
     /// The channels, in id order.
     pub channels: Vec<ChannelSpec>,
@@ -201,6 +203,16 @@ impl Recorder {
         let io = |e: std::io::Error| RecordError::Io(path.display().to_string(), e.to_string());
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        if is_bag_dir(&path) {
+            // as `ros2 bag record -o DIR`: a directory of its own
+            if path.exists() && std::fs::read_dir(&path).map_err(io)?.next().is_some() {
+                return Err(RecordError::Io(
+                    path.display().to_string(),
+                    "the bag directory exists and is not empty".into(),
+                ));
+            }
+            std::fs::create_dir_all(&path).map_err(io)?;
         }
         let first = FileWriter::open(
             &split_path(&path, opts.split.enabled().then_some(0)),
@@ -337,8 +349,21 @@ impl Drop for Recorder {
     }
 }
 
-/// `run.mcap` itself, or `run_<i>.mcap` when splitting.
+/// Whether `path` names a rosbag2 directory (not a `.mcap` file).
+pub(crate) fn is_bag_dir(path: &Path) -> bool {
+    path.extension().is_none_or(|e| e != "mcap")
+}
+
+/// The `i`-th file of a recording: `run.mcap` itself (unsplit) or `run_<i>.mcap` beside it;
+/// in a rosbag2 directory `DIR/<name of DIR>_<i>.mcap`, always numbered.
 fn split_path(path: &Path, index: Option<usize>) -> PathBuf {
+    if is_bag_dir(path) {
+        let name = path
+            .file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "bag".into());
+        return path.join(format!("{name}_{}.mcap", index.unwrap_or(0)));
+    }
     match index {
         None => path.to_path_buf(),
         Some(i) => {
@@ -466,9 +491,15 @@ impl FileWriter {
                 self.t_first
             };
             let mut kv = BTreeMap::new();
+            let me = BagFile {
+                name: file_name,
+                t0,
+                t1: self.t_last,
+                counts: self.counts.clone(),
+            };
             kv.insert(
                 "serialized_metadata".to_string(),
-                bag_metadata_yaml(&file_name, channels, &self.counts, t0, self.t_last),
+                bag_metadata_yaml(channels, std::slice::from_ref(&me)),
             );
             kv.insert("ROS_DISTRO".to_string(), "jazzy".to_string());
             let finished = self
@@ -498,6 +529,8 @@ impl FileWriter {
             counts: self.counts,
             chunks: self.chunks,
             bytes,
+            t0: self.t_first,
+            t1: self.t_last,
         };
         (done, error)
     }
@@ -509,6 +542,20 @@ struct FileDone {
     counts: Vec<u64>,
     chunks: u64,
     bytes: u64,
+    /// Log times of its first and last message (`u64::MAX`, 0 when empty).
+    t0: u64,
+    t1: u64,
+}
+
+/// One file of a bag, as `metadata.yaml` lists it.
+#[derive(Clone, Debug)]
+struct BagFile {
+    /// Relative to the bag directory.
+    name: String,
+    t0: u64,
+    t1: u64,
+    /// Messages per channel.
+    counts: Vec<u64>,
 }
 
 fn write_loop(
@@ -525,6 +572,7 @@ fn write_loop(
     let mut index = 0usize;
     let mut totals = vec![0u64; channels.len()];
     let mut files: Vec<String> = Vec::new();
+    let mut listed: Vec<BagFile> = Vec::new();
     let mut chunks = 0u64;
     let mut bytes = 0u64;
     let mut error: Option<String> = None;
@@ -539,6 +587,16 @@ fn write_loop(
         }
         chunks += f.chunks;
         bytes += f.bytes;
+        listed.push(BagFile {
+            name: f
+                .path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            t0: if f.t0 == u64::MAX { 0 } else { f.t0 },
+            t1: f.t1,
+            counts: f.counts.clone(),
+        });
         files.push(f.path.display().to_string());
     };
     // the writer polls the queue instead of blocking on it: a sender then never has to wake a
@@ -613,11 +671,22 @@ fn write_loop(
     if let Some(f) = file.take() {
         close(f, &mut error);
     }
+    if is_bag_dir(&path) {
+        // the directory's metadata.yaml, last, as rosbag2 writes it when the recording ends
+        let yaml = bag_metadata_yaml(channels, &listed);
+        if let Err(e) = std::fs::write(path.join("metadata.yaml"), yaml) {
+            error.get_or_insert(format!("metadata.yaml: {e}"));
+        }
+    }
     RecordStats {
-        path: files
-            .first()
-            .cloned()
-            .unwrap_or_else(|| path.display().to_string()),
+        path: if is_bag_dir(&path) {
+            path.display().to_string()
+        } else {
+            files
+                .first()
+                .cloned()
+                .unwrap_or_else(|| path.display().to_string())
+        },
         messages: channels
             .iter()
             .zip(&totals)
@@ -631,15 +700,19 @@ fn write_loop(
     }
 }
 
-/// rosbag2's `metadata.yaml` content (version 9), which `ros2 bag record` also stores in the
-/// MCAP file as the `rosbag2` metadata record.
-fn bag_metadata_yaml(
-    file: &str,
-    channels: &[ChannelSpec],
-    counts: &[u64],
-    t0: u64,
-    t1: u64,
-) -> String {
+/// rosbag2's `metadata.yaml` content (version 9) of a bag made of `files`: the directory's
+/// `metadata.yaml`, and (with the one file) what `ros2 bag record` also stores in each MCAP
+/// file as the `rosbag2` metadata record.
+fn bag_metadata_yaml(channels: &[ChannelSpec], files: &[BagFile]) -> String {
+    let mut counts = vec![0u64; channels.len()];
+    for f in files {
+        for (c, n) in counts.iter_mut().zip(&f.counts) {
+            *c += n;
+        }
+    }
+    let nonempty = || files.iter().filter(|f| f.counts.iter().sum::<u64>() > 0);
+    let t0 = nonempty().map(|f| f.t0).min().unwrap_or(0);
+    let t1 = nonempty().map(|f| f.t1).max().unwrap_or(t0);
     let total: u64 = counts.iter().sum();
     let duration = t1.saturating_sub(t0);
     let mut s = String::new();
@@ -647,7 +720,7 @@ fn bag_metadata_yaml(
     s.push_str(&format!(
         "  duration:\n    nanoseconds: {duration}\n  starting_time:\n    nanoseconds_since_epoch: {t0}\n  message_count: {total}\n  topics_with_message_count:\n"
     ));
-    for (c, n) in channels.iter().zip(counts) {
+    for (c, n) in channels.iter().zip(&counts) {
         let qos: String = c
             .qos
             .yaml()
@@ -660,8 +733,20 @@ fn bag_metadata_yaml(
             c.msg.name()
         ));
     }
-    s.push_str(&format!(
-        "  compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {file}\n  files:\n    - path: {file}\n      starting_time:\n        nanoseconds_since_epoch: {t0}\n      duration:\n        nanoseconds: {duration}\n      message_count: {total}\n  custom_data: ~\n  ros_distro: jazzy\n"
-    ));
+    s.push_str("  compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n");
+    for f in files {
+        s.push_str(&format!("    - {}\n", f.name));
+    }
+    s.push_str("  files:\n");
+    for f in files {
+        let n: u64 = f.counts.iter().sum();
+        s.push_str(&format!(
+            "    - path: {}\n      starting_time:\n        nanoseconds_since_epoch: {}\n      duration:\n        nanoseconds: {}\n      message_count: {n}\n",
+            f.name,
+            f.t0,
+            f.t1.saturating_sub(f.t0)
+        ));
+    }
+    s.push_str("  custom_data: ~\n  ros_distro: jazzy\n");
     s
 }

@@ -20,6 +20,7 @@ mod common;
 mod adapters;
 mod e2e;
 mod faults;
+mod first_run;
 mod fleet;
 mod interop;
 mod lifecycle;

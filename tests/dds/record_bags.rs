@@ -592,3 +592,80 @@ fn a_plant_side_recording_identifies_and_plots() {
     );
     assert!(rms2 < 2.0 * rms && rms < 2.0 * rms2, "{rms} vs {rms2}");
 }
+
+/// `--record DIR` (no `.mcap`): a rosbag2 directory, `metadata.yaml` beside `DIR_0.mcap`,
+/// `DIR_1.mcap`, ... as `ros2 bag record -o DIR -s mcap` writes it (split here every 8 s).
+/// rosbags opens it as one bag, `rosbags-convert` turns it into SQLite3 and back with every
+/// message unchanged, and `knr identify` / `knr plot` read the directory.
+#[test]
+fn record_dir_is_a_rosbag2_directory_that_round_trips_through_rosbags_convert() {
+    require_isolation();
+    require_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 93;
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let bag = dir.path().join("run");
+    let plant = Node::plant(domain, &cfg, 30.0, &dir.path().join("plant.log"));
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        26.0,
+        &dir.path().join("summary.json"),
+        &["--record", bag.to_str().unwrap(), "--record-split-s", "8"],
+        &dir.path().join("ctl.log"),
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(60)),
+        "{}",
+        tail(&dir.path().join("ctl.log"))
+    );
+    plant.terminate();
+    let meta = std::fs::read_to_string(bag.join("metadata.yaml")).expect("metadata.yaml");
+    let files: Vec<String> = std::fs::read_dir(&bag)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".mcap"))
+        .collect();
+    assert!(files.len() >= 3, "{files:?}");
+    for i in 0..files.len() {
+        let f = format!("run_{i}.mcap");
+        assert!(
+            files.contains(&f) && meta.contains(&format!("- {f}")),
+            "{f}: {meta}"
+        );
+    }
+    let s = summary(&dir.path().join("summary.json"));
+    let recorded: u64 = s["details"]["recording"]["messages"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert!(
+        meta.contains(&format!("  message_count: {recorded}\n")),
+        "{meta}"
+    );
+    let out = Command::new("python3")
+        .arg(root().join("tests/peers/bag_roundtrip.py"))
+        .arg(&bag)
+        .arg(dir.path())
+        .arg(root().join("msg"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    eprintln!(
+        "rosbags-convert round trip: {text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success());
+    let v: Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["messages"].as_u64().unwrap(), recorded);
+    assert_eq!(v["topics"].as_object().unwrap().len(), 7, "{v}");
+    // knr's readers take the directory
+    let model = dir.path().join("model.yaml");
+    let (report, _) = identify(&bag, &cfg, &model);
+    assert!(report["pairs"].as_u64().unwrap_or(0) > 1000, "{report}");
+    let png = dir.path().join("run.png");
+    knr(&["plot", bag.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
+}
