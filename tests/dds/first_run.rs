@@ -85,12 +85,14 @@ fn the_demo_runs_as_a_normal_user() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "demo as {USER} failed:\n{err}");
     let s = summary(&out_dir.join("summary.json"));
+    let track_s = f(&s["details"], "track_s");
     eprintln!(
-        "demo as a normal user: ticks {}, phase reached track: {}",
-        s["ticks"], s["track_s"]
+        "demo as a normal user: ticks {}, tracked {track_s:.1} s, settled MSE {}",
+        s["ticks"], s["tracking_mse_settled"]
     );
     assert!(s["ticks"].as_u64().unwrap() > 2000, "{s}");
-    assert!(f(&s, "track_s") > 0.0, "never tracked: {s}");
+    assert!(track_s > 0.0, "never tracked: {s}");
+    assert!(f(&s, "tracking_mse_settled").is_finite(), "{s}");
 }
 
 #[test]

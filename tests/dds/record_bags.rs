@@ -635,12 +635,10 @@ fn record_dir_is_a_rosbag2_directory_that_round_trips_through_rosbags_convert() 
         );
     }
     let s = summary(&dir.path().join("summary.json"));
-    let recorded: u64 = s["details"]["recording"]["messages"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
+    let per_topic = s["details"]["recording"]["messages"].as_object().unwrap();
+    let recorded: u64 = per_topic.values().map(|v| v.as_u64().unwrap()).sum();
+    // every topic that got messages (no reference was sent)
+    let topics = per_topic.values().filter(|v| v.as_u64() > Some(0)).count();
     assert!(
         meta.contains(&format!("  message_count: {recorded}\n")),
         "{meta}"
@@ -660,7 +658,8 @@ fn record_dir_is_a_rosbag2_directory_that_round_trips_through_rosbags_convert() 
     assert!(out.status.success());
     let v: Value = serde_json::from_str(text.trim()).unwrap();
     assert_eq!(v["messages"].as_u64().unwrap(), recorded);
-    assert_eq!(v["topics"].as_object().unwrap().len(), 7, "{v}");
+    assert_eq!(v["topics"].as_object().unwrap().len(), topics, "{v}");
+    assert!(topics >= 6, "{v}");
     // knr's readers take the directory
     let model = dir.path().join("model.yaml");
     let (report, _) = identify(&bag, &cfg, &model);
