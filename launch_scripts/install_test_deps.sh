@@ -16,7 +16,8 @@ if ! command -v ip >/dev/null 2>&1 || ! command -v unshare >/dev/null 2>&1; then
 fi
 PIP_ROOT_USER_ACTION=ignore python3 -m pip install --quiet --disable-pip-version-check -r launch_scripts/requirements-test.txt
 python3 -c "import cyclonedds, rosbags, mcap, colcon_ros_cargo" && echo 'python test deps: ok'
-# cargo-ament-build: the cargo subcommand colcon-ros-cargo builds with (launch_scripts/colcon_check.sh)
+# cargo-ament-build: the cargo subcommand colcon-ros-cargo builds with (launch_scripts/colcon_check.sh);
+# its PyPI wheel (a colcon-ros-cargo dependency) carries the binary, crates.io is the fallback
 if ! cargo ament-build --help >/dev/null 2>&1; then
   cargo install --quiet --locked cargo-ament-build@0.1.11
 fi
