@@ -175,7 +175,10 @@ impl NodeClock {
     ) -> StateTime {
         let age = |ns: i64| (super::system_time_ns() - ns) as f64 * 1e-9;
         let usual = source_ns.map(age).filter(|l| (0.0..0.05).contains(l));
-        let own = stamp_ns.or(source_ns).map(age);
+        // a header stamp that is no usable sample time (another clock, ahead) leaves the
+        // source timestamp's
+        let usable = |l: &f64| (0.0..MAX_OWN_LATENCY_S).contains(l);
+        let own = stamp_ns.map(age).filter(usable).or(source_ns.map(age));
         if let Some(l) = usual {
             self.latency.estimate_s = 0.95 * self.latency.estimate_s + 0.05 * l;
             self.latency.seen = true;
@@ -360,6 +363,11 @@ mod tests {
         let st = c.wall_state_time(now, Some(src), Some(stamp));
         assert!(st.t < 2.0 - 0.0199 && st.t > 2.0 - 0.021, "{}", st.t);
         assert!(st.latency_s.expect("the transport's") < 0.005);
+        // a stamp on another clock (5 s old): the source timestamp's sample time, not the receive time
+        let src = super::super::system_time_ns() - 10_000_000;
+        let stale = super::super::system_time_ns() - 5_000_000_000;
+        let st = c.wall_state_time(now, Some(src), Some(stale));
+        assert!(st.t < 2.0 - 0.0099 && st.t > 2.0 - 0.011, "{}", st.t);
         let t = c.ros_to_core(now, super::super::system_time_ns() + 1_000_000_000);
         assert!(
             (t - 3.0).abs() < 0.01,

@@ -96,7 +96,7 @@ pub fn system_time_ns() -> i64 {
 
 /// How far discovery reaches, from ROS 2's environment: `ROS_AUTOMATIC_DISCOVERY_RANGE`
 /// (Jazzy: `SUBNET` default, `LOCALHOST`, `OFF`, `SYSTEM_DEFAULT`) or the older
-/// `ROS_LOCALHOST_ONLY=1` (Humble; Jazzy still reads it when the range is unset).
+/// `ROS_LOCALHOST_ONLY=1` (Humble), which Jazzy's rcl honours over the range when both are set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DiscoveryRange {
     /// The default: every interface.
@@ -111,6 +111,9 @@ pub fn discovery_range(
     range: Option<&str>,
     localhost_only: Option<&str>,
 ) -> Result<DiscoveryRange, RosError> {
+    if localhost_only.map(str::trim) == Some("1") {
+        return Ok(DiscoveryRange::Localhost);
+    }
     match range.map(|r| r.trim().to_ascii_uppercase()).as_deref() {
         Some("LOCALHOST") => Ok(DiscoveryRange::Localhost),
         Some("SUBNET") | Some("SYSTEM_DEFAULT") => Ok(DiscoveryRange::Subnet),
@@ -240,7 +243,12 @@ mod tests {
             discovery_range(Some("localhost"), Some("0")).unwrap(),
             Localhost
         );
-        assert_eq!(discovery_range(Some("SUBNET"), Some("1")).unwrap(), Subnet);
+        // as Jazzy's rcl: ROS_LOCALHOST_ONLY=1 wins over the range
+        assert_eq!(
+            discovery_range(Some("SUBNET"), Some("1")).unwrap(),
+            Localhost
+        );
+        assert_eq!(discovery_range(Some("OFF"), Some("1")).unwrap(), Localhost);
         assert_eq!(discovery_range(None, Some("1")).unwrap(), Localhost);
         assert_eq!(discovery_range(Some(""), Some("1")).unwrap(), Localhost);
         let e = discovery_range(Some("OFF"), None).unwrap_err().to_string();

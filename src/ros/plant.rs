@@ -655,12 +655,14 @@ impl PlantLoop {
                 return;
             }
         };
+        let passes_through = codec.passes_through();
         let decoded = codec.decode(&msg);
         if let Some(rc) = self.out.recorder.as_mut() {
             let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
             let (t, sent) = self.clock.record_times(Sent::Source(source_ns));
+            // the command as received, or, through a mapping, the input it decodes to
             match (&msg, &decoded) {
-                (CommandMsg::Array(a), _) => rc.record(REC_COMMAND, t, sent, a),
+                (CommandMsg::Array(a), _) if passes_through => rc.record(REC_COMMAND, t, sent, a),
                 (_, Ok(u)) => rc.record(REC_COMMAND, t, sent, &ArrayView::new(u)),
                 _ => false,
             };

@@ -4,8 +4,9 @@
 //! Why codecs apart from the nodes: the controller and the plant node use the same rules in
 //! opposite directions (the controller decodes states and encodes commands, the plant node
 //! the reverse), and the tests check each rule without DDS. A codec is built once per port;
-//! decoding a state or encoding a command reuses its buffers, so the per-tick path does not
-//! allocate (a JointState's names are looked up by the index that matched last time first).
+//! decoding a state or encoding a command reuses its buffers (a JointState's names are looked
+//! up by the index that matched last time first); what ros2-client's typed `publish` and its
+//! deserialization allocate (a message by value) is theirs.
 //!
 //! Angles read as `yaw(...)` (and roll, pitch) are unwrapped against the previous value of
 //! the same field: odometry wraps yaw into (-pi, pi], and a jump of 2 pi in a state would look
@@ -109,13 +110,15 @@ fn vec3_mut(v: &mut Vector3, a: Axis) -> &mut f64 {
     }
 }
 
-/// Roll, pitch, yaw of a quaternion (tf2's `Matrix3x3::getRPY` convention).
+/// Roll, pitch, yaw of a quaternion (tf2's `Matrix3x3::getRPY` convention), of any norm: a
+/// quaternion that is not quite unit gives the angles of its rotation, as in tf2.
 fn euler(q: &Quaternion, a: Angle) -> f64 {
     let (x, y, z, w) = (q.x, q.y, q.z, q.w);
+    let n2 = x * x + y * y + z * z + w * w;
     match a {
-        Angle::Roll => (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y)),
-        Angle::Pitch => (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin(),
-        Angle::Yaw => (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+        Angle::Roll => (2.0 * (w * x + y * z)).atan2(w * w - x * x - y * y + z * z),
+        Angle::Pitch => (2.0 * (w * y - z * x) / n2).clamp(-1.0, 1.0).asin(),
+        Angle::Yaw => (2.0 * (w * z + x * y)).atan2(w * w + x * x - y * y - z * z),
     }
 }
 
@@ -226,11 +229,6 @@ fn joint_index(names: &[String], name: &str, hint: usize) -> Option<usize> {
     names.iter().position(|n| n == name)
 }
 
-/// Whether the fields are `data[0..len]` in order (the Float64MultiArray default).
-fn is_identity(fields: &[Field]) -> bool {
-    fields.iter().enumerate().all(|(i, f)| *f == Field::Data(i))
-}
-
 /// The length of a Float64MultiArray the fields address (largest index + 1).
 fn array_len(fields: &[Field]) -> usize {
     fields
@@ -248,6 +246,8 @@ fn array_len(fields: &[Field]) -> usize {
 pub struct StateCodec {
     ty: StateType,
     fields: Vec<Field>,
+    /// The port's fields are unset: a Float64MultiArray's data is the state as it is.
+    default_fields: bool,
     /// Decoded values.
     values: Vec<f64>,
     /// The last decoded value of each field (angle unwrapping).
@@ -262,6 +262,7 @@ impl StateCodec {
         let fields = port.compiled(n);
         Self {
             ty: port.r#type,
+            default_fields: port.fields.is_none(),
             values: vec![0.0; fields.len()],
             last: vec![None; fields.len()],
             hints: (0..fields.len()).collect(),
@@ -327,7 +328,7 @@ impl StateCodec {
         msg: &'a StateMsg,
     ) -> Result<(&'a [f64], Option<i64>), AdaptError> {
         let stamp = match msg {
-            StateMsg::Array(a) if is_identity(&self.fields) => return Ok((&a.data, None)),
+            StateMsg::Array(a) if self.default_fields => return Ok((&a.data, None)),
             StateMsg::Array(_) => None,
             StateMsg::Joints(j) => stamp_of(&j.header),
             StateMsg::Odometry(o) => stamp_of(&o.header),
@@ -439,6 +440,8 @@ impl StateCodec {
 pub struct CommandCodec {
     ty: CommandType,
     fields: Vec<Field>,
+    /// The port's fields are unset (a Float64MultiArray is the command as it is).
+    default_fields: bool,
     values: Vec<f64>,
 }
 
@@ -448,9 +451,16 @@ impl CommandCodec {
         let fields = port.compiled(m);
         Self {
             ty: port.r#type,
+            default_fields: port.fields.is_none(),
             values: vec![0.0; fields.len()],
             fields,
         }
+    }
+
+    /// Whether a message of the port is the command vector as it is (a Float64MultiArray with
+    /// the default fields): then a recording keeps it as received, even when refused.
+    pub fn passes_through(&self) -> bool {
+        self.default_fields && self.ty == CommandType::Float64MultiArray
     }
 
     /// A message of the port's type, to refill with [`Self::encode`].
@@ -522,6 +532,8 @@ impl CommandCodec {
 pub struct ReferenceCodec {
     ty: ReferenceType,
     fields: Vec<Field>,
+    /// The port's fields are unset: a Float64MultiArray's data is the setpoint as it is.
+    default_fields: bool,
 }
 
 impl ReferenceCodec {
@@ -530,7 +542,14 @@ impl ReferenceCodec {
         Self {
             ty: port.r#type,
             fields: port.compiled(k),
+            default_fields: port.fields.is_none(),
         }
+    }
+
+    /// Whether a message of the port is the setpoint as it is (a Float64MultiArray with the
+    /// default fields).
+    pub fn passes_through(&self) -> bool {
+        self.default_fields && self.ty == ReferenceType::Float64MultiArray
     }
 
     /// What `msg` asks for. A Float64MultiArray with the default fields passes its data through
@@ -539,7 +558,7 @@ impl ReferenceCodec {
     pub fn decode(&self, msg: &ReferenceMsg) -> Result<RefUpdate, AdaptError> {
         let ty = self.ty.kind().ros_name();
         match msg {
-            ReferenceMsg::Array(a) if is_identity(&self.fields) => {
+            ReferenceMsg::Array(a) if self.default_fields => {
                 Ok(RefUpdate::Setpoint(a.data.clone()))
             }
             ReferenceMsg::Array(a) => {
@@ -718,6 +737,34 @@ mod tests {
         assert!((x[2] - 3.3).abs() < 1e-12, "{x:?}");
         let (x, _) = c.decode(&msg2).unwrap();
         assert!((x[2] - 3.0).abs() < 1e-12, "{x:?}");
+    }
+
+    #[test]
+    fn explicit_fields_pick_from_longer_arrays_and_quaternions_need_not_be_unit() {
+        let mut c = StateCodec::new(
+            &port(StateType::Float64MultiArray, &["data[0]", "data[1]"]),
+            2,
+        );
+        let msg = StateMsg::Array(crate::wire::convert::array(&[1.0, 2.0, 3.0, 4.0]));
+        assert_eq!(c.decode(&msg).unwrap().0, [1.0, 2.0]);
+        // unset fields: the data as it is (the core checks the length)
+        let unset = Port {
+            r#type: StateType::Float64MultiArray,
+            topic: "x".into(),
+            fields: None,
+        };
+        let mut c = StateCodec::new(&unset, 2);
+        assert_eq!(c.decode(&msg).unwrap().0.len(), 4);
+        let q = from_rpy(0.1, -0.2, 2.5);
+        let scaled = Quaternion {
+            x: 2.0 * q.x,
+            y: 2.0 * q.y,
+            z: 2.0 * q.z,
+            w: 2.0 * q.w,
+        };
+        for (a, v) in [(Angle::Roll, 0.1), (Angle::Pitch, -0.2), (Angle::Yaw, 2.5)] {
+            assert!((euler(&q, a) - v).abs() < 1e-12 && (euler(&scaled, a) - v).abs() < 1e-12);
+        }
     }
 
     #[test]

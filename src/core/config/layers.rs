@@ -26,7 +26,7 @@ impl Config {
     pub fn from_str(text: &str, path: &Path) -> Result<Config, ConfigError> {
         let (params, ignored) = file_params(text, path, None)?;
         let mut cfg = finish(params, &[(String::new(), path.to_path_buf())], path)?;
-        cfg.ignored = ignored;
+        cfg.ignored.splice(0..0, ignored);
         Ok(cfg)
     }
 
@@ -77,7 +77,7 @@ impl Config {
         }
         let main = first_file.unwrap_or_else(|| PathBuf::from("(no params file)"));
         let mut cfg = finish(merged, &provenance, &main)?;
-        cfg.ignored = ignored;
+        cfg.ignored.splice(0..0, ignored);
         Ok(cfg)
     }
 }
@@ -169,10 +169,13 @@ fn drop_other_nodes_keys(
         if known.contains(&name) {
             continue;
         }
-        if let Some(near) = known
-            .iter()
-            .find(|n| strsim::damerau_levenshtein(n, &name) <= 2)
-        {
+        // a typo of one of knr's longer names (`planet`, `contoller`); short keys of other
+        // nodes (`imu`, `tf`, `fps`) are not near misses of `io`, `qos` or `sim`
+        let near_miss = |n: &String| {
+            let d = strsim::damerau_levenshtein(n, &name);
+            n.len() >= 4 && name.len() >= 4 && d <= if n.len() <= 5 { 1 } else { 2 }
+        };
+        if let Some(near) = known.iter().find(|n| near_miss(n)) {
             return Err(ConfigError {
                 file: path.to_path_buf(),
                 key: name.clone(),

@@ -784,6 +784,10 @@ mod tests {
         assert_eq!(cfg.controller.alpha, 5.0);
         assert_eq!(cfg.ignored.len(), 2, "{:?}", cfg.ignored);
         assert!(cfg.ignored_warning().unwrap().contains("robot_description"));
+        // short keys of other nodes are not taken for typos of io, qos or sim
+        let cfg = load("/**:\n  ros__parameters:\n    imu: {rate: 5}\n    fps: 30\n    pose: 1\n")
+            .unwrap();
+        assert_eq!(cfg.ignored.len(), 3, "{:?}", cfg.ignored);
         let e = load("/**:\n  ros__parameters:\n    contoller: {alpha: 5.0}\n").unwrap_err();
         assert!(e.reason.contains("did you mean `controller`"), "{e}");
         // inside a section, and in an entry naming the node, unknown keys stay errors
@@ -822,12 +826,12 @@ mod tests {
                 "qos_overrides./knr/state.reader",
             ),
             (
-                "/knr/state:\n        subscription: {deadline: 1}",
-                "qos_overrides./knr/state.subscription.deadline",
+                "/knr/state:\n        subscription: {depth: 0}",
+                "qos_overrides./knr/state.subscription.depth",
             ),
             (
-                "/knr/state:\n        subscription: {history: keep_all}",
-                "qos_overrides./knr/state.subscription.history",
+                "/knr/state:\n        subscription: {durabilty: volatile}",
+                "qos_overrides./knr/state.subscription.durabilty",
             ),
             (
                 "/knr/state:\n        subscription: {reliability: sometimes}",
@@ -838,6 +842,13 @@ mod tests {
             let e = load(&text).unwrap_err();
             assert_eq!(e.key, key, "{e}");
         }
+        // another node's policies knr does not set: left out, with the one warning
+        let cfg = load("/**:\n  ros__parameters:\n    qos_overrides:\n      /scan:\n        subscription: {deadline: 1, history: keep_all}\n").unwrap();
+        assert_eq!(cfg.ignored.len(), 2, "{:?}", cfg.ignored);
+        assert!(cfg
+            .ignored_warning()
+            .unwrap()
+            .contains("qos_overrides./scan.subscription.deadline"));
     }
 
     #[test]

@@ -65,8 +65,9 @@ pub(super) fn finish(
 }
 
 fn validate(mut merged: Mapping) -> VResult<Config> {
+    let mut unsupported = Vec::new();
     let overrides = match merged.remove(super::QOS_OVERRIDES) {
-        Some(v) => qos_overrides(&v)?,
+        Some(v) => qos_overrides(&v, &mut unsupported)?,
         None => Vec::new(),
     };
     let mut values = Values::new();
@@ -76,13 +77,17 @@ fn validate(mut merged: Mapping) -> VResult<Config> {
     cross_checks(&values, &plant)?;
     let mut cfg = build(values, plant)?;
     cfg.qos_overrides = overrides;
+    cfg.ignored = unsupported;
     Ok(cfg)
 }
 
 /// rclcpp's QoS overrides: `qos_overrides: {<fq topic>: {publisher|subscription: {policy:
 /// value}}}`, the policies knr's endpoints can take (`reliability`, `durability`, `depth`,
-/// `history: keep_last`); the others are refused by name.
-fn qos_overrides(v: &Value) -> VResult<Vec<super::TopicQos>> {
+/// `history: keep_last`). rclcpp's other policies (`deadline`, `lifespan`, `liveliness`,
+/// `liveliness_lease_duration`, `history: keep_all`) may belong to another node's topic in a
+/// shared file: they are left out and named in `unsupported` (the node's one warning); a
+/// name that is no rclcpp policy, or a bad value of one knr takes, is an error.
+fn qos_overrides(v: &Value, unsupported: &mut Vec<String>) -> VResult<Vec<super::TopicQos>> {
     use super::{Endpoint, QosOverride, TopicQos};
     let key = super::QOS_OVERRIDES;
     let map = |k: &str, v: &Value| -> VResult<Mapping> {
@@ -117,17 +122,19 @@ fn qos_overrides(v: &Value) -> VResult<Vec<super::TopicQos>> {
                     }
                     "depth" => {
                         let d: usize = serde_yaml_ng::from_value(value).map_err(parsed)?;
-                        if d == 0 {
-                            return bad(&pk, "must be at least 1");
+                        // the range of qos.<topic>.depth
+                        if !(1..=10_000).contains(&d) {
+                            return bad(&pk, format!("must be in 1..=10000, is {d}"));
                         }
                         qos.depth = Some(d);
                     }
                     "history" if value.as_str() == Some("keep_last") => {}
-                    "history" => {
-                        return bad(&pk, "knr keeps the last `depth` samples: only keep_last")
-                    }
-                    "deadline" | "lifespan" | "liveliness" | "liveliness_lease_duration" => {
-                        return bad(&pk, format!("the {name} policy is not supported by knr"))
+                    "history"
+                    | "deadline"
+                    | "lifespan"
+                    | "liveliness"
+                    | "liveliness_lease_duration" => {
+                        unsupported.push(format!("{pk} (not a policy knr sets)"));
                     }
                     _ => {
                         return bad(

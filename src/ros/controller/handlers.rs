@@ -445,10 +445,20 @@ impl ControllerLoop {
     ) {
         match r {
             Ok((msg, info)) => {
-                if let ReferenceMsg::Array(a) = &msg {
-                    let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
-                    self.out
-                        .record(&self.clock, REC_REFERENCE, Sent::Source(source_ns), a);
+                let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+                let decoded = self.codecs.reference.decode(&msg);
+                // the setpoint as received, or, through a mapping, the one it decodes to
+                // (a trajectory is not recorded)
+                let sent = Sent::Source(source_ns);
+                match (&msg, &decoded) {
+                    (ReferenceMsg::Array(a), _) if self.codecs.reference.passes_through() => {
+                        self.out.record(&self.clock, REC_REFERENCE, sent, a)
+                    }
+                    (_, Ok(RefUpdate::Setpoint(v))) => {
+                        self.out
+                            .record(&self.clock, REC_REFERENCE, sent, &ArrayView::new(v))
+                    }
+                    _ => {}
                 }
                 if self.cfg.controller.reference.is_some() {
                     self.warn.warn(
@@ -457,7 +467,7 @@ impl ControllerLoop {
                     );
                     return;
                 }
-                let result = match self.codecs.reference.decode(&msg) {
+                let result = match decoded {
                     Ok(RefUpdate::Setpoint(v)) => self.core.on_reference(&v).map(|_| {
                         info!(node = %self.name, reference = ?v, "new setpoint");
                     }),
