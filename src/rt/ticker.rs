@@ -219,8 +219,10 @@ mod tests {
             let start = Instant::now();
             let mut ticker = Ticker::start(start, period, 0);
             let first = ticker.tick().await.expect("a deadline");
-            // the event loop is busy for five periods
-            std::thread::sleep(period * 5);
+            // the event loop is busy for five and a half periods: five deadlines pass (the fifth
+            // half a period before the loop looks; a stall of exactly five periods let the fifth
+            // fall on the boundary and once, under CI load, counted only three skips)
+            std::thread::sleep(period * 5 + period / 2);
             let after = ticker.tick().now_or_never().flatten();
             let after = after.expect("the newest deadline is waiting");
             assert!(
