@@ -28,8 +28,11 @@
       u_max: [1.0, 2.0]
       settle_s: 10.0
     koopman:
-      # as diff_drive.yaml's wheel terms: v and w each along the heading (w*cos carries the steering)
-      basis: ["x", "y", "theta", "v*cos(theta)", "v*sin(theta)", "w*cos(theta)", "w*sin(theta)"]
+      # as diff_drive.yaml's wheel terms: v and w each along the heading (w*cos carries the steering),
+      # and v*w along it: over the horizon a turn moves the robot sideways by about v*w*T^2/2, so
+      # reversing (v < 0) flips the sign. Without them a model learnt driving forward steers the wrong
+      # way when reversing (a Path test drifted off after 10 s of it in 4 of 7 runs).
+      basis: ["x", "y", "theta", "v*cos(theta)", "v*sin(theta)", "w*cos(theta)", "w*sin(theta)", "v*w*cos(theta)", "v*w*sin(theta)"]
       ridge: 1.0e-8
       explore_mode: free
       explore_s: 15.0

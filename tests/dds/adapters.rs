@@ -249,9 +249,9 @@ fn odometry_in_twist_out_tracks_the_unicycle_path() {
         f(&summ, "tracking_mse")
     );
     assert_eq!(summ["rejected_messages"], 0);
-    // `knr demo unicycle` (knr's own plant over DDS) measured 9.8e-5; 10x as the other
-    // end-to-end tests allow on the loaded two-core VM
-    assert!(settled < 1e-3, "settled MSE {settled:e}");
+    // measured 2.1e-6 in two runs, as `knr demo unicycle` (9.8e-5 before the v*w basis
+    // terms); about 25x that for the loaded two-core CI VM, as the Path test below
+    assert!(settled < 5e-5, "settled MSE {settled:e}");
     let log = robot_log(&dir.path().join("robot.jsonl"));
     let moved = log.last().unwrap().1[0] - log[0].1[0];
     assert!(moved.abs() > 1.0, "the robot did not move: {moved}");
@@ -317,6 +317,7 @@ fn pose_stamped_in_twist_stamped_out_follows_a_timed_path() {
     );
     assert_eq!(summ["rejected_messages"], 0);
     assert!(var > 1.0, "the path sweeps: variance {var:e}");
-    // measured 5.1e-5; at 0.3 m/s a time base 0.1 s off alone costs about 9e-4
+    // measured 1.5e-5 to 1.8e-5 (the robot reversing on a model learnt driving forward:
+    // 2.5e-3 to 4.7e-2); at 0.3 m/s a time base 0.1 s off alone costs about 9e-4
     assert!(mse < 5e-4, "MSE {mse:e} against variance {var:e}");
 }
