@@ -3,6 +3,7 @@
 //!
 //! * [`NodeArgs`]: `--config` and the trailing `--ros-args` of the two ROS nodes.
 //! * [`RecordArgs`]: `--record` and its split limits (controller, plant).
+//! * [`LiveArgs`]: `--foxglove` (controller, plant, demo).
 //! * [`OutputArgs`]: `--json` and `--plot` of the offline runs (sim, paper).
 //!
 //! Checks that clap cannot express (positive numbers) are methods here, so each subcommand
@@ -69,6 +70,21 @@ impl RecordArgs {
             max_duration_s: s,
         })
     }
+}
+
+/// The live view of a node's run.
+#[derive(Args)]
+pub struct LiveArgs {
+    /// Serve the node's topics live to Foxglove (its WebSocket protocol; "Open connection" ->
+    /// ws://ADDR:PORT) at IP:PORT; without a value 127.0.0.1:8765. Port 0 picks a free one;
+    /// the start-up line names the address.
+    #[arg(
+        long,
+        value_name = "IP:PORT",
+        num_args = 0..=1,
+        default_missing_value = knr::ros::live::DEFAULT_ADDR
+    )]
+    pub foxglove: Option<std::net::SocketAddr>,
 }
 
 /// Files an offline run writes besides the table it prints.

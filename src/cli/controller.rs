@@ -1,7 +1,7 @@
 //! `knr controller`: the controller daemon. Builds its options from the command line, runs the
 //! node until `--duration`, `--track-duration` or a signal, then writes the summary and trace.
 
-use super::args::{self, NodeArgs, RecordArgs};
+use super::args::{self, LiveArgs, NodeArgs, RecordArgs};
 use super::node::{runtime, shutdown_signal, NodeSetup};
 use super::write_file;
 use anyhow::{bail, Context, Result};
@@ -33,6 +33,8 @@ pub struct ControllerArgs {
     trace: Option<PathBuf>,
     #[command(flatten)]
     record: RecordArgs,
+    #[command(flatten)]
+    live: LiveArgs,
     /// Print a progress line every second.
     #[arg(long)]
     progress: bool,
@@ -92,6 +94,7 @@ fn options(
         autostart: a.autostart,
         record: a.record.record.clone(),
         record_split,
+        foxglove: a.live.foxglove,
     })
 }
 

@@ -53,6 +53,9 @@ pub struct DemoArgs {
     /// (`knr::scenario`, "Against a reference").
     #[arg(long, value_name = "REF_DIR", requires = "changes")]
     reference: Option<PathBuf>,
+    /// The controller's live view (every topic of the run): see `knr controller --foxglove`.
+    #[command(flatten)]
+    live: super::args::LiveArgs,
 }
 
 /// The reference levels of the run in `dir` (its scenario.json).
@@ -139,6 +142,7 @@ struct Scenario<'a> {
     record: bool,
     changes: &'a [String],
     ros_args: &'a [String],
+    foxglove: Option<std::net::SocketAddr>,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -170,11 +174,18 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "knr demo {name}: plant + controller over DDS for {dur} s (outputs in {})",
         out.display()
     );
+    if let Some(addr) = a.live.foxglove {
+        println!(
+            "knr demo: watch it live in Foxglove: Open connection -> Foxglove WebSocket -> ws://{addr}{}",
+            if addr.port() == 0 { " (the controller's start-up line names the port)" } else { "" }
+        );
+    }
     let scenario = Scenario {
         dur,
         record,
         changes: &a.changes,
         ros_args: &a.node.ros_args,
+        foxglove: a.live.foxglove,
     };
     run_nodes(&files, &scenario)?;
     print_mse(&files.summary)?;
@@ -323,6 +334,9 @@ fn run_nodes(files: &DemoFiles, sc: &Scenario) -> Result<()> {
         controller.arg("--record").arg(&files.bag);
     } else {
         controller.arg("--trace").arg(&files.trace);
+    }
+    if let Some(addr) = sc.foxglove {
+        controller.arg(format!("--foxglove={addr}"));
     }
     if !sc.ros_args.is_empty() {
         controller.arg("--ros-args").args(sc.ros_args);

@@ -1,7 +1,7 @@
 //! `knr plant`: the companion plant simulator node, on wall time or (with `--clock`) on the
 //! simulated time it publishes itself.
 
-use super::args::{self, NodeArgs, RecordArgs};
+use super::args::{self, LiveArgs, NodeArgs, RecordArgs};
 use super::node::{runtime, shutdown_signal};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -39,6 +39,8 @@ pub struct PlantArgs {
     pub changes: Vec<String>,
     #[command(flatten)]
     record: RecordArgs,
+    #[command(flatten)]
+    live: LiveArgs,
 }
 
 pub fn run(a: PlantArgs) -> Result<()> {
@@ -61,6 +63,7 @@ pub fn run(a: PlantArgs) -> Result<()> {
         lockstep: a.lockstep,
         record: a.record.record,
         record_split,
+        foxglove: a.live.foxglove,
         changes,
     };
     let rt = runtime()?;

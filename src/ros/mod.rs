@@ -12,6 +12,7 @@ pub mod controller;
 pub mod convert;
 pub(crate) mod io;
 pub mod lifecycle;
+pub mod live;
 pub mod msgs;
 pub mod params;
 pub mod plant;

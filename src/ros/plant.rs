@@ -21,13 +21,14 @@
 use super::changes::{PlantChange, Schedule};
 use super::clock::{clock_msg, NodeClock, Sent};
 use super::io::{CommandSub, StatePub};
+use super::live::{LiveView, Tap};
 use super::msgs::{self, *};
 use super::params::{ParamServices, Params};
 use super::qos;
 use super::RosError;
 use crate::config::Config;
 use crate::plant::{Plant, Rk4};
-use crate::record::{ChannelId, Recorder};
+use crate::record::ChannelId;
 use crate::rt::Ticker;
 use crate::wire::adapt::{CommandCodec, CommandMsg, StateCodec, StateMsg};
 use crate::wire::ArrayView;
@@ -66,6 +67,8 @@ pub struct PlantOptions {
     pub record: Option<std::path::PathBuf>,
     /// Split the recording into several files.
     pub record_split: crate::record::writer::Split,
+    /// Serve the live view (Foxglove WebSocket) at this address.
+    pub foxglove: Option<std::net::SocketAddr>,
     /// Scheduled parameter changes (`--change`), validated when the node is created.
     pub changes: Vec<super::changes::PlantChange>,
 }
@@ -82,6 +85,7 @@ impl Default for PlantOptions {
             lockstep: false,
             record: None,
             record_split: Default::default(),
+            foxglove: None,
             changes: Vec::new(),
         }
     }
@@ -129,8 +133,9 @@ struct PlantOutputs {
     /// The noise-free state, at the instant of each `state`.
     true_pub: Publisher<Float64MultiArray>,
     clock_pub: Option<Publisher<Clock>>,
-    /// `--record`: `state` (published) and `command` (received).
-    recorder: Option<Recorder>,
+    /// `--record` and `--foxglove`: `state` (published), `command` (received), `true_state`,
+    /// `/parameter_events`.
+    tap: Tap,
     /// The state with sensor noise, refilled each time.
     x: Vec<f64>,
     /// Its `io.state` encoder and message.
@@ -188,10 +193,7 @@ impl PlantNode {
             None
         };
         let param_srv = super::params::ParamServices::new(ctx, &mut node, &names, mapping)?;
-        let recorder = match &opts.record {
-            Some(path) => Some(start_recording(path, cfg, &opts, &node, &names, &sq)?),
-            None => None,
-        };
+        let tap = start_taps(cfg, &opts, &node, &names, &sq)?;
         let array = || Float64MultiArray {
             layout: Default::default(),
             data: vec![0.0; cfg.plant.n()],
@@ -205,12 +207,16 @@ impl PlantNode {
             names.resolve("true_state"),
             super::port_line(&names, &cfg.io.command),
         );
+        let startup = match &tap.live {
+            Some(l) => format!("{startup}; live view (Foxglove) at {}", l.url()),
+            None => startup,
+        };
         let codec = StateCodec::new(&io.state, cfg.plant.n());
         let out = PlantOutputs {
             state_pub,
             true_pub,
             clock_pub,
-            recorder,
+            tap,
             x: vec![0.0; cfg.plant.n()],
             msg: codec.message(),
             codec,
@@ -312,15 +318,15 @@ impl PlantNode {
     }
 }
 
-/// Start recording the plant's `state` and `command` into `path`.
-fn start_recording(
-    path: &std::path::Path,
+/// Start recording the plant's topics into `opts.record` and serving them at `opts.foxglove`,
+/// each if set.
+fn start_taps(
     cfg: &Config,
     opts: &PlantOptions,
     node: &Node,
     names: &super::args::Names,
     state_qos: &ros2_client::QosProfile,
-) -> Result<Recorder, RosError> {
+) -> Result<Tap, RosError> {
     use crate::record::{ChannelSpec, MsgType};
     let channels = vec![
         ChannelSpec {
@@ -345,13 +351,24 @@ fn start_recording(
             qos: qos::describe(&qos::parameter_events()),
         },
     ];
-    super::start_recording(
-        path,
-        cfg,
-        &node.fully_qualified_name(),
-        channels,
-        opts.record_split,
-    )
+    let mut tap = Tap::default();
+    if let Some(addr) = opts.foxglove {
+        tap.live = Some(LiveView::start(
+            addr,
+            &node.fully_qualified_name(),
+            &channels,
+        )?);
+    }
+    if let Some(path) = &opts.record {
+        tap.recorder = Some(super::start_recording(
+            path,
+            cfg,
+            &node.fully_qualified_name(),
+            channels,
+            opts.record_split,
+        )?);
+    }
+    Ok(tap)
 }
 
 /// Whether the loop goes on after an event.
@@ -575,9 +592,9 @@ impl PlantLoop {
 
     /// Record a parameter event on `/parameter_events`.
     fn record_event(&mut self, e: &ros2_client::parameters::raw::ParameterEvent) {
-        if let Some(r) = self.out.recorder.as_mut() {
+        if self.out.tap.active() {
             let (now, publish) = self.clock.record_times(Sent::Now);
-            r.record(REC_PARAM_EVENTS, now, publish, e);
+            self.out.tap.record(REC_PARAM_EVENTS, now, publish, e);
         }
     }
 
@@ -608,9 +625,9 @@ impl PlantLoop {
         self.publish_state_only();
         let out = &mut self.out;
         out.true_msg.data.copy_from_slice(&self.sim.sample_x);
-        if let Some(r) = out.recorder.as_mut() {
+        if out.tap.active() {
             let (now, publish) = self.clock.record_times(Sent::Now);
-            r.record(REC_TRUE_STATE, now, publish, &out.true_msg);
+            out.tap.record(REC_TRUE_STATE, now, publish, &out.true_msg);
         }
         if let Err(e) = out.true_pub.publish(out.true_msg.clone()) {
             warn!(node = %self.name, error = ?e, "true_state publish failed");
@@ -627,9 +644,10 @@ impl PlantLoop {
         }
         let stamp = crate::wire::convert::stamp(self.clock.stamp_ns());
         out.codec.encode(&out.x, stamp, &mut out.msg);
-        if let Some(r) = out.recorder.as_mut() {
+        if out.tap.active() {
             let (now, publish) = self.clock.record_times(Sent::Now);
-            r.record(REC_STATE, now, publish, &ArrayView::new(&out.x));
+            out.tap
+                .record(REC_STATE, now, publish, &ArrayView::new(&out.x));
         }
         if let Err(e) = out.state_pub.publish(&out.msg) {
             warn!(node = %self.name, error = %e, "state publish failed");
@@ -657,14 +675,15 @@ impl PlantLoop {
         };
         let passes_through = codec.passes_through();
         let decoded = codec.decode(&msg);
-        if let Some(rc) = self.out.recorder.as_mut() {
+        let tap = &mut self.out.tap;
+        if tap.active() {
             let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
             let (t, sent) = self.clock.record_times(Sent::Source(source_ns));
             // the command as received, or, through a mapping, the input it decodes to
             match (&msg, &decoded) {
-                (CommandMsg::Array(a), _) if passes_through => rc.record(REC_COMMAND, t, sent, a),
-                (_, Ok(u)) => rc.record(REC_COMMAND, t, sent, &ArrayView::new(u)),
-                _ => false,
+                (CommandMsg::Array(a), _) if passes_through => tap.record(REC_COMMAND, t, sent, a),
+                (_, Ok(u)) => tap.record(REC_COMMAND, t, sent, &ArrayView::new(u)),
+                _ => {}
             };
         }
         match decoded {
@@ -707,7 +726,8 @@ impl PlantLoop {
     fn finish(mut self) -> PlantRun {
         let name = &self.name;
         self.counts.state = self.sim.x.clone();
-        if let Some(r) = self.out.recorder.take() {
+        self.out.tap.live = None;
+        if let Some(r) = self.out.tap.recorder.take() {
             let st = r.finish();
             match &st.error {
                 Some(e) => warn!(node = %name, path = %st.path, error = %e, "recording failed"),

@@ -64,6 +64,8 @@ pub struct ControllerOptions {
     pub record: Option<std::path::PathBuf>,
     /// Split the recording into several files.
     pub record_split: crate::record::writer::Split,
+    /// Serve the live view (Foxglove WebSocket) at this address.
+    pub foxglove: Option<std::net::SocketAddr>,
 }
 
 impl Default for ControllerOptions {
@@ -80,6 +82,7 @@ impl Default for ControllerOptions {
             autostart: true,
             record: None,
             record_split: Default::default(),
+            foxglove: None,
         }
     }
 }
@@ -236,7 +239,7 @@ impl ControllerNode {
         let services = Services::new(ctx, &mut node, &names, cfg)?;
         let inputs = Inputs::new(&mut node, &names, cfg)?;
         let (out, offered) = Outputs::new(&mut node, &names, cfg)?;
-        let out = out.with_recorder(&node, &names, cfg, &opts, &offered)?;
+        let out = out.with_taps(&node, &names, cfg, &opts, &offered)?;
         let io = &cfg.io;
         let startup = format!(
             "{}: {} Hz ({:?} trigger); listening to {}, {}; publishing {}, {}, {}, /diagnostics",
@@ -249,6 +252,10 @@ impl ControllerNode {
             names.resolve("status"),
             names.resolve("model"),
         );
+        let startup = match out.live_url() {
+            Some(url) => format!("{startup}; live view (Foxglove) at {url}"),
+            None => startup,
+        };
         Ok(Self {
             startup,
             node,
@@ -466,7 +473,7 @@ fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
 }
 
 /// Channel ids of a controller's recording (the order of the channel list in
-/// [`Outputs::with_recorder`]).
+/// [`Outputs::with_taps`]).
 const REC_STATE: ChannelId = ChannelId(0);
 const REC_REFERENCE: ChannelId = ChannelId(1);
 const REC_COMMAND: ChannelId = ChannelId(2);

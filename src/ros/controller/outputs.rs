@@ -12,8 +12,9 @@ use super::{ControllerOptions, REC_COMMAND, REC_DIAGNOSTICS, REC_MODEL, REC_STAT
 use crate::config::Config;
 use crate::koopman::KoopmanModel;
 use crate::online::{OnlineController, Phase};
-use crate::record::{ChannelId, Recorder};
+use crate::record::ChannelId;
 use crate::ros::io::CommandPub;
+use crate::ros::live::{LiveView, Tap};
 use crate::ros::summary::Published;
 use crate::stats::LoopStats;
 use crate::wire::adapt::{CommandCodec, CommandMsg};
@@ -28,8 +29,8 @@ pub(super) struct Outputs {
     status_pub: Publisher<ControllerStatus>,
     model_pub: Publisher<KoopmanModelMsg>,
     diagnostics_pub: Publisher<DiagnosticArray>,
-    /// `--record`.
-    recorder: Option<Recorder>,
+    /// `--record` and `--foxglove`.
+    tap: Tap,
     /// Messages published per topic.
     pub published: Published,
     /// The command vector, refilled each tick.
@@ -90,7 +91,7 @@ impl Outputs {
             status_pub,
             model_pub,
             diagnostics_pub,
-            recorder: None,
+            tap: Tap::default(),
             published: Published::default(),
             cmd: vec![0.0; cfg.plant.m()],
             cmd_msg: cmd_codec.message(),
@@ -106,8 +107,9 @@ impl Outputs {
         Ok((out, offered))
     }
 
-    /// Start recording into `opts.record`, if set: every topic of the node.
-    pub(super) fn with_recorder(
+    /// Start recording into `opts.record` and serving the live view at `opts.foxglove`, each if
+    /// set: every topic of the node.
+    pub(super) fn with_taps(
         mut self,
         node: &Node,
         names: &super::super::args::Names,
@@ -115,9 +117,9 @@ impl Outputs {
         opts: &ControllerOptions,
         offered: &OfferedQos,
     ) -> Result<Self, RosError> {
-        let Some(path) = &opts.record else {
+        if opts.record.is_none() && opts.foxglove.is_none() {
             return Ok(self);
-        };
+        }
         use crate::record::{ChannelSpec, MsgType};
         let spec = |rel: &str, msg, q: &QosProfile| ChannelSpec {
             topic: names.resolve(rel),
@@ -152,14 +154,25 @@ impl Outputs {
                 &qos::state_publisher(&none),
             ),
         ];
-        self.recorder = Some(super::super::start_recording(
-            path,
-            cfg,
-            &node.fully_qualified_name(),
-            channels,
-            opts.record_split,
-        )?);
+        if let Some(addr) = opts.foxglove {
+            let live = LiveView::start(addr, &node.fully_qualified_name(), &channels)?;
+            self.tap.live = Some(live);
+        }
+        if let Some(path) = &opts.record {
+            self.tap.recorder = Some(super::super::start_recording(
+                path,
+                cfg,
+                &node.fully_qualified_name(),
+                channels,
+                opts.record_split,
+            )?);
+        }
         Ok(self)
+    }
+
+    /// The live view's `ws://` address, when serving one.
+    pub(super) fn live_url(&self) -> Option<String> {
+        self.tap.live.as_ref().map(LiveView::url)
     }
 
     /// Record `msg` if recording (reads no clock otherwise).
@@ -170,9 +183,9 @@ impl Outputs {
         sent: Sent,
         msg: &T,
     ) {
-        if let Some(rec) = self.recorder.as_mut() {
+        if self.tap.active() {
             let (now, publish) = clock.record_times(sent);
-            rec.record(ch, now, publish, msg);
+            self.tap.record(ch, now, publish, msg);
         }
     }
 
@@ -185,9 +198,10 @@ impl Outputs {
         if r.is_ok() {
             self.published.command += 1;
         }
-        if let Some(rec) = self.recorder.as_mut() {
+        if self.tap.active() {
             let (now, publish) = clock.record_times(Sent::Now);
-            rec.record(REC_COMMAND, now, publish, &ArrayView::new(&self.cmd));
+            self.tap
+                .record(REC_COMMAND, now, publish, &ArrayView::new(&self.cmd));
         }
         r
     }
@@ -223,10 +237,10 @@ impl Outputs {
     ) {
         fill_status(&mut self.status, core, stats, compute_s);
         self.status.header.stamp = convert::stamp(clock.stamp_ns());
-        if let Some(rec) = self.recorder.as_mut() {
+        if self.tap.active() {
             let (now, publish) =
                 clock.record_times(Sent::Stamp(stamp_ns(&self.status.header.stamp)));
-            rec.record(REC_STATUS, now, publish, &self.status);
+            self.tap.record(REC_STATUS, now, publish, &self.status);
         }
         match self.status_pub.publish(self.status.clone()) {
             Ok(()) => self.published.status += 1,
@@ -255,9 +269,10 @@ impl Outputs {
         }
     }
 
-    /// Finish the recording, if any; its counts.
+    /// Finish the recording, if any (its counts), and stop the live view.
     pub(super) fn finish_recording(&mut self) -> Option<crate::record::RecordStats> {
-        self.recorder.take().map(|r| r.finish())
+        self.tap.live = None;
+        self.tap.recorder.take().map(|r| r.finish())
     }
 }
 
