@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Install what the tests need beyond the Rust toolchain: the Python packages of the peer tests
 # (cyclonedds: Eclipse Cyclone DDS, the DDS of rmw_cyclonedds; rosbags and mcap: bag checks)
-# and iproute2 (`ip`, used by isolated.sh). Idempotent; needs the package registries, so it runs
+# and iproute2 (`ip`, used by isolated.sh), and the npm packages of the Foxglove client
+# (tests/peers/foxglove). Idempotent; needs the package registries, so it runs
 # before the tests enter the network namespace.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,3 +23,11 @@ if ! cargo ament-build --help >/dev/null 2>&1; then
   cargo install --quiet --locked cargo-ament-build@0.1.11
 fi
 cargo ament-build --help >/dev/null && echo 'cargo-ament-build: ok'
+# the Foxglove WebSocket client of the live-view test (tests/peers/foxglove): Foxglove's own npm
+# packages, at the versions package-lock.json pins; needs Node.js and npm
+if ! command -v npm >/dev/null 2>&1; then
+  echo "install Node.js (18 or later) and npm: the live-view test's Foxglove client runs on it" >&2
+  exit 1
+fi
+(cd tests/peers/foxglove && npm ci --silent --no-audit --no-fund)
+node -e "require('./tests/peers/foxglove/node_modules/@foxglove/ws-protocol')" && echo 'foxglove client: ok'

@@ -203,3 +203,173 @@ fn a_configured_reference_ignores_the_topic_with_a_warning() {
     );
     assert_eq!(crate::common::summary(&summary)["rejected_messages"], 0);
 }
+
+/// The `ws://` address a node's start-up line names for its live view (polled in its log).
+fn live_url(log: &std::path::Path) -> String {
+    poll(Duration::from_secs(30), Duration::from_millis(100), || {
+        let text = std::fs::read_to_string(log).ok()?;
+        let at = text.find("live view (Foxglove) at ws://")?;
+        let url: String = text[at + "live view (Foxglove) at ".len()..]
+            .chars()
+            .take_while(|c| !c.is_whitespace())
+            .collect();
+        Some(url)
+    })
+    .unwrap_or_else(|| panic!("no live view address in {}:\n{}", log.display(), tail(log)))
+}
+
+/// Foxglove's own client (`@foxglove/ws-protocol`, schemas parsed by `@foxglove/rosmsg`, CDR
+/// decoded by `@foxglove/rosmsg2-serialization`, as the Foxglove app does) subscribes to both
+/// nodes' live views at once and decodes every message of every topic a recording holds.
+#[test]
+fn foxglove_client_decodes_every_topic_of_both_live_views() {
+    require_isolation();
+    require_cyclonedds();
+    let client = root().join("tests/peers/foxglove");
+    assert!(
+        client.join("node_modules/@foxglove/ws-protocol").exists(),
+        "the Foxglove client's packages are missing: run launch_scripts/install_test_deps.sh (test_all.sh does)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 96;
+    // the reference from the topic (the shipped config has its own)
+    let text = set_key(
+        &drop_reference(&config_text("van_der_pol")),
+        "explore_s",
+        "4.0",
+    );
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let (plant_log, ctl_log) = (dir.path().join("plant.log"), dir.path().join("ctl.log"));
+    let any_port = ["--foxglove", "127.0.0.1:0"];
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        std::process::Command::new(KNR)
+            .args(["plant", "--duration", "30", "--config"])
+            .arg(&cfg)
+            .args(any_port),
+        &plant_log,
+    );
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        22.0,
+        &dir.path().join("s.json"),
+        &any_port,
+        &ctl_log,
+    );
+    // a setpoint at 2 Hz while the client watches
+    let reference = Node::python(
+        domain,
+        "reference_cyclonedds.py",
+        &[
+            "--values",
+            "0.5",
+            "--rate",
+            "2",
+            "--delay",
+            "8",
+            "--duration",
+            "8",
+        ],
+        &dir.path().join("ref.log"),
+    );
+    let (ctl_url, plant_url) = (live_url(&ctl_log), live_url(&plant_log));
+    // watch during tracking
+    std::thread::sleep(Duration::from_secs(8));
+    let out = dir.path().join("foxglove.json");
+    let run = std::process::Command::new("node")
+        .arg(client.join("client.mjs"))
+        .arg(&out)
+        .arg("5")
+        .args([&ctl_url, &plant_url])
+        .output()
+        .unwrap();
+    eprintln!("{}", String::from_utf8_lossy(&run.stdout));
+    assert!(
+        run.status.success(),
+        "client: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        ctl.wait(Duration::from_secs(40)),
+        "controller:\n{}",
+        tail(&ctl_log)
+    );
+    assert!(reference.wait(Duration::from_secs(20)));
+    plant.terminate();
+    let v = summary(&out);
+    let servers = v["servers"].as_array().unwrap();
+    let (c, p) = (&servers[0], &servers[1]);
+    assert_eq!(c["name"], "/knr/controller", "{c}");
+    assert_eq!(p["name"], "/knr/plant", "{p}");
+    // every channel of the recording, with its ROS 2 type, CDR and the ros2msg schema
+    let channels = |s: &serde_json::Value, want: &[(&str, &str)]| {
+        let topics = s["topics"].as_object().unwrap();
+        assert_eq!(topics.len(), want.len(), "{}", s["topics"]);
+        for (topic, ty) in want {
+            let t = &topics[*topic];
+            assert_eq!(t["schemaName"], *ty, "{topic}: {t}");
+            assert_eq!(t["encoding"], "cdr", "{topic}");
+            assert_eq!(t["schemaEncoding"], "ros2msg", "{topic}");
+            assert!(t["schemaError"].is_null(), "{topic}: {t}");
+            assert_eq!(t["decodeErrors"], 0, "{topic}: {t}");
+            assert_eq!(t["backwards"], 0, "{topic}: log times go forward");
+            assert!(t["nonFinite"].is_null(), "{topic}: {t}");
+        }
+    };
+    let array = "std_msgs/msg/Float64MultiArray";
+    channels(
+        c,
+        &[
+            ("/knr/state", array),
+            ("/knr/reference", array),
+            ("/knr/command", array),
+            ("/knr/status", "knr_msgs/msg/ControllerStatus"),
+            ("/knr/model", "knr_msgs/msg/KoopmanModel"),
+            ("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+            ("/knr/true_state", array),
+        ],
+    );
+    channels(
+        p,
+        &[
+            ("/knr/state", array),
+            ("/knr/command", array),
+            ("/knr/true_state", array),
+            ("/parameter_events", "rcl_interfaces/msg/ParameterEvent"),
+        ],
+    );
+    let count = |s: &serde_json::Value, t: &str| s["topics"][t]["count"].as_u64().unwrap();
+    // 100 Hz for 5 s is 500 of each; at least 200 on the loaded VM
+    for t in ["/knr/state", "/knr/command", "/knr/status"] {
+        assert!(count(c, t) >= 200, "controller {t}: {}", count(c, t));
+    }
+    for t in ["/knr/state", "/knr/command", "/knr/true_state"] {
+        assert!(count(p, t) >= 200, "plant {t}: {}", count(p, t));
+    }
+    assert!(count(c, "/knr/model") >= 1, "a refit per second");
+    assert!(count(c, "/diagnostics") >= 2, "diagnostics at 1 Hz");
+    assert!(count(c, "/knr/reference") >= 2, "the 2 Hz setpoint");
+    // the decoded values are the run's: tracking the setpoint the reference sent
+    let status = &c["topics"]["/knr/status"]["last"];
+    assert_eq!(status["phase"], 1, "tracking: {status}");
+    assert_eq!(status["setpoint"][0], 0.5, "{status}");
+    assert_eq!(c["topics"]["/knr/reference"]["last"]["data"][0], 0.5);
+    assert!(status["model_version"].as_u64().unwrap() >= 1);
+    let model = &c["topics"]["/knr/model"]["last"];
+    assert_eq!(model["states"], serde_json::json!(["x1", "x2"]), "{model}");
+    let cmd = &c["topics"]["/knr/command"];
+    let (lo, hi) = (f(cmd, "min"), f(cmd, "max"));
+    assert!(
+        lo >= -100.0 && hi <= 100.0 && hi > lo,
+        "commands in the box: {cmd}"
+    );
+    assert_eq!(
+        p["topics"]["/knr/state"]["last"]["data"]
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
+}
