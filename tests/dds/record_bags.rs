@@ -124,7 +124,7 @@ fn check_demo_bag(dir: &Path, example: &str) {
     );
 }
 
-fn demo(dir: &Path, example: &str, duration: f64, domain: u16) {
+fn demo(dir: &Path, example: &str, duration: f64, domain: u16, extra: &[&str]) -> String {
     std::fs::create_dir_all(dir).unwrap();
     let log = dir.join("demo.log");
     let f = std::fs::File::create(&log).unwrap();
@@ -137,12 +137,14 @@ fn demo(dir: &Path, example: &str, duration: f64, domain: u16) {
             "--out",
         ])
         .arg(dir)
+        .args(extra)
         .env("ROS_DOMAIN_ID", domain.to_string())
         .stdout(f.try_clone().unwrap())
         .stderr(f)
         .status()
         .unwrap();
     assert!(st.success(), "knr demo {example}: {}", tail(&log));
+    std::fs::read_to_string(&log).unwrap()
 }
 
 #[test]
@@ -160,7 +162,17 @@ fn demo_recordings_of_each_example_read_in_rosbags_and_mcap_and_plot() {
     .enumerate()
     {
         let dir = base.path().join(example);
-        demo(&dir, example, dur, 110 + i as u16);
+        // one with the live view on beside the recording: the demo says where to connect
+        let live = ["--foxglove", "127.0.0.1:0"];
+        let extra: &[&str] = if i == 0 { &live } else { &[] };
+        let said = demo(&dir, example, dur, 110 + i as u16, extra);
+        if i == 0 {
+            assert!(said.contains("watch it live in Foxglove"), "{said}");
+            assert!(
+                said.contains("live view (Foxglove) at ws://127.0.0.1:"),
+                "{said}"
+            );
+        }
         check_demo_bag(&dir, example);
         let png = dir.join("again.png");
         let out = knr(&[
