@@ -76,12 +76,13 @@ impl RecordArgs {
 #[derive(Args)]
 pub struct LiveArgs {
     /// Serve the node's topics live to Foxglove (its WebSocket protocol; "Open connection" ->
-    /// ws://ADDR:PORT) at IP:PORT; without a value 127.0.0.1:8765. Port 0 picks a free one;
-    /// the start-up line names the address.
+    /// ws://IP:PORT): `--foxglove` at 127.0.0.1:8765, `--foxglove=IP:PORT` elsewhere (port 0
+    /// picks a free one); the start-up line names the address.
     #[arg(
         long,
         value_name = "IP:PORT",
         num_args = 0..=1,
+        require_equals = true,
         default_missing_value = knr::ros::live::DEFAULT_ADDR
     )]
     pub foxglove: Option<std::net::SocketAddr>,

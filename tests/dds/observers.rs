@@ -239,8 +239,25 @@ fn foxglove_client_decodes_every_topic_of_both_live_views() {
         "4.0",
     );
     let cfg = write(dir.path(), "vdp.yaml", &text);
+    // a port in use: one line naming the flag, the address and the reason
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap();
+    let refused = std::process::Command::new(KNR)
+        .args(["controller", "--duration", "2", "--config"])
+        .arg(&cfg)
+        .arg(format!("--foxglove={addr}"))
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("--foxglove {addr}: ")) && err.contains("in use"),
+        "{err}"
+    );
+    drop(taken);
     let (plant_log, ctl_log) = (dir.path().join("plant.log"), dir.path().join("ctl.log"));
-    let any_port = ["--foxglove", "127.0.0.1:0"];
+    let any_port = ["--foxglove=127.0.0.1:0"];
     let plant = Node::spawn(
         "knr plant",
         domain,

@@ -163,7 +163,7 @@ fn demo_recordings_of_each_example_read_in_rosbags_and_mcap_and_plot() {
     {
         let dir = base.path().join(example);
         // one with the live view on beside the recording: the demo says where to connect
-        let live = ["--foxglove", "127.0.0.1:0"];
+        let live = ["--foxglove=127.0.0.1:0"];
         let extra: &[&str] = if i == 0 { &live } else { &[] };
         let said = demo(&dir, example, dur, 110 + i as u16, extra);
         if i == 0 {
