@@ -87,6 +87,9 @@ pub struct TimedSamples {
     pub times_s: Vec<f64>,
     /// Row-major samples, one value per output per time.
     pub values: Vec<f64>,
+    /// Per output: an angle read as `yaw(...)`/`roll`/`pitch` (unwrapped along the trajectory;
+    /// the controller moves it by whole turns to the output's own unwrapped value).
+    pub angles: Vec<bool>,
 }
 
 /// A stamp in ns, `None` when zero (not set).
@@ -631,7 +634,8 @@ impl ReferenceCodec {
                 }
             }
         }
-        samples(stamp_of(&t.header), times, values)
+        let angles = vec![false; self.fields.len()];
+        samples(stamp_of(&t.header), times, values, angles)
     }
 
     fn path(&self, p: &Path) -> Result<RefUpdate, AdaptError> {
@@ -664,7 +668,12 @@ impl ReferenceCodec {
                 values.push(v);
             }
         }
-        samples(Some(t0).filter(|t| *t != 0), times, values)
+        let angles = self
+            .fields
+            .iter()
+            .map(|f| matches!(f, Field::Pose(PoseField::Euler(_))))
+            .collect();
+        samples(Some(t0).filter(|t| *t != 0), times, values, angles)
     }
 }
 
@@ -673,6 +682,7 @@ fn samples(
     start_ns: Option<i64>,
     times_s: Vec<f64>,
     values: Vec<f64>,
+    angles: Vec<bool>,
 ) -> Result<RefUpdate, AdaptError> {
     if let Some(i) = times_s.windows(2).position(|w| w[1] <= w[0]) {
         return err(
@@ -695,6 +705,7 @@ fn samples(
         start_ns,
         times_s,
         values,
+        angles,
     }))
 }
 
@@ -852,7 +863,8 @@ mod tests {
             RefUpdate::Trajectory(TimedSamples {
                 start_ns: None,
                 times_s: vec![0.0, 2.0],
-                values: vec![1.0, 3.0]
+                values: vec![1.0, 3.0],
+                angles: vec![false],
             })
         );
         t.points.swap(0, 1);
@@ -899,6 +911,11 @@ mod tests {
             (s.values[3] - 3.4).abs() < 1e-12,
             "yaw unwrapped along the path: {:?}",
             s.values
+        );
+        assert!(
+            s.angles.iter().any(|a| *a),
+            "the yaw column is flagged: {:?}",
+            s.angles
         );
         let flat = Path {
             header: Header::default(),

@@ -96,6 +96,24 @@ pub enum InputError {
     Trajectory(String),
 }
 
+/// Move the angle columns of row-major `values` (one column per output) by the whole turns
+/// that bring their first sample nearest to the output `y`.
+fn align_turns(values: &mut [f64], y: &[f64], angles: &[bool]) {
+    let k = y.len();
+    let tau = std::f64::consts::TAU;
+    for (j, _) in angles.iter().enumerate().filter(|(j, a)| **a && *j < k) {
+        let Some(first) = values.get(j) else { return };
+        let turns = ((y[j] - first) / tau).round();
+        if turns != 0.0 {
+            values
+                .iter_mut()
+                .skip(j)
+                .step_by(k)
+                .for_each(|v| *v += turns * tau);
+        }
+    }
+}
+
 fn check(topic: &'static str, data: &[f64], expected: usize) -> Result<(), InputError> {
     if data.len() != expected {
         return Err(InputError::Length {
@@ -508,19 +526,47 @@ impl OnlineController {
         Ok(())
     }
 
-    /// A reference trajectory: sample `times` (s, in the controller's time, strictly
-    /// increasing) with one value per output each (row-major `values`), followed with linear
-    /// interpolation and its end values held; a setpoint message ends it.
-    pub fn on_trajectory(&mut self, times: Vec<f64>, values: Vec<f64>) -> Result<(), InputError> {
+    /// A reference trajectory received at `now`: sample `times` (s, in the controller's time,
+    /// strictly increasing) with one value per output each (row-major `values`), followed with
+    /// linear interpolation and its end values held; a setpoint message ends it. As
+    /// ros2_control's joint_trajectory_controller does: a trajectory that ends before `now` is
+    /// refused, and one whose first sample lies ahead starts from where the output is now (a
+    /// sample `(now, y)` put first), so its first point is reached by its time, not stepped
+    /// to. Outputs flagged in `angles` are moved by whole turns to the output's own unwrapped
+    /// value (odometry's yaw counts turns; a path's yaw is in (-pi, pi]).
+    pub fn on_trajectory(
+        &mut self,
+        now: f64,
+        mut times: Vec<f64>,
+        mut values: Vec<f64>,
+        angles: &[bool],
+    ) -> Result<(), InputError> {
         let k = self.report.reference.len();
-        if let Err(e) = crate::reference::Reference::trajectory(
+        let checked = crate::reference::Reference::trajectory(
             times.clone(),
             values.clone(),
             k,
             crate::reference::Interpolation::Linear,
-        ) {
+        )
+        .map_err(|e| e.to_string())
+        .and_then(|_| match times.last() {
+            Some(end) if *end < now => Err(format!("the trajectory ended {:.3} s ago", now - end)),
+            _ => Ok(()),
+        });
+        if let Err(e) = checked {
             self.counters.rejected_messages += 1;
-            return Err(InputError::Trajectory(e.to_string()));
+            return Err(InputError::Trajectory(e));
+        }
+        if self.state.t.is_some() {
+            let mut y = vec![0.0; k];
+            self.tracker.output(&self.state.x, &mut y);
+            if y.iter().all(|v| v.is_finite()) {
+                align_turns(&mut values, &y, angles);
+                if times[0] > now {
+                    times.insert(0, now);
+                    values.splice(0..0, y);
+                }
+            }
         }
         self.tracker.set_trajectory(&self.cfg, times, values);
         Ok(())

@@ -750,3 +750,50 @@ fn the_state_filter_switches_at_runtime() {
     oc.update_settings(&cfg).unwrap();
     assert!(oc.state_estimate().is_none());
 }
+
+/// As joint_trajectory_controller: a trajectory that already ended is refused and counted;
+/// one that starts ahead starts from the output where it is now; a path's yaw in (-pi, pi] is
+/// moved by whole turns to the output's unwrapped yaw.
+#[test]
+fn trajectories_blend_from_the_output_refuse_the_past_and_align_turns() {
+    let mut cfg = config("unicycle", "");
+    cfg.controller.outputs = vec!["x".into(), "y".into(), "theta".into()];
+    cfg.controller.reference = None;
+    let mut oc = OnlineController::new(&cfg, None).unwrap();
+    // two and a bit turns counterclockwise so far
+    let theta = 2.0 * std::f64::consts::TAU + 0.3;
+    oc.on_state(10.0, &[1.0, 2.0, theta]).unwrap();
+    let before = oc.counters.rejected_messages;
+    let err = oc
+        .on_trajectory(10.0, vec![8.0, 9.5], vec![0.0; 6], &[false; 3])
+        .unwrap_err();
+    assert!(err.to_string().contains("ended 0.500 s ago"), "{err}");
+    assert_eq!(oc.counters.rejected_messages, before + 1);
+    assert!(oc.tracker.trajectory.is_none());
+    // starts 2 s ahead at (3, 4) heading 0.35 rad: from (1, 2, theta) now
+    let values = vec![3.0, 4.0, 0.35, 5.0, 4.0, 0.4];
+    oc.on_trajectory(10.0, vec![12.0, 13.0], values, &[false, false, true])
+        .unwrap();
+    let (times, values) = oc.tracker.trajectory.clone().unwrap();
+    assert_eq!(times, [10.0, 12.0, 13.0]);
+    let turns = 2.0 * std::f64::consts::TAU;
+    let want = [
+        1.0,
+        2.0,
+        theta,
+        3.0,
+        4.0,
+        0.35 + turns,
+        5.0,
+        4.0,
+        0.4 + turns,
+    ];
+    for (v, w) in values.iter().zip(want) {
+        assert!((v - w).abs() < 1e-12, "{values:?} against {want:?}");
+    }
+    assert_eq!(oc.counters.rejected_messages, before + 1);
+    // under way already: taken as it is (no blend)
+    oc.on_trajectory(10.0, vec![9.0, 11.0], vec![0.0; 6], &[false; 3])
+        .unwrap();
+    assert_eq!(oc.tracker.trajectory.clone().unwrap().0, [9.0, 11.0]);
+}

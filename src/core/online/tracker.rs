@@ -52,7 +52,7 @@ pub(super) struct Tracker {
     have_setpoint: bool,
     /// A trajectory of the `reference` topic: sample times in the controller's time (s, not
     /// relative to the track start) and row-major values; replaces the setpoint.
-    trajectory: Option<(Vec<f64>, Vec<f64>)>,
+    pub(super) trajectory: Option<(Vec<f64>, Vec<f64>)>,
     /// Steady time tracking began.
     start: f64,
     /// The lifting of the model in use (delay compensation), with scratch.

@@ -499,7 +499,8 @@ impl ControllerLoop {
         };
         let (n, span) = (s.times_s.len(), s.times_s.last().copied().unwrap_or(0.0));
         let times = s.times_s.iter().map(|t| t0 + t).collect();
-        self.core.on_trajectory(times, s.values)?;
+        let at = self.clock.core_time(now);
+        self.core.on_trajectory(at, times, s.values, &s.angles)?;
         let starts_in = t0 - self.clock.core_time(now);
         info!(node = %self.name, points = n, span_s = span, starts_in_s = starts_in, "new trajectory");
         Ok(())
