@@ -13,7 +13,10 @@ Plays one of two plants in wall time with a zero-order-held input (as plant_cycl
   ``geometry_msgs/msg/PoseStamped`` (``--state pose_stamped``), takes ``geometry_msgs/msg/Twist``
   or ``TwistStamped`` (``--command twist_stamped``): v = linear.x, w = angular.z.
 
-Every message with a header is stamped with the system clock at its sample instant. Endpoint
+Every message with a header is stamped with the system clock at its sample instant;
+``--publish-lag S`` sends each state S seconds after that instant (a driver that reads its
+encoders, then computes and publishes odometry), so only the header stamp tells the sample
+time. Endpoint
 QoS: the rclpy default (reliable, volatile, keep-last 10). Topics are ROS 2 names, absolute or
 relative to ``--namespace`` (DDS ``rt/...``).
 
@@ -22,6 +25,7 @@ time (s), "x": state, "u": input held}``. Exits 0 after ``--duration`` s or on S
 """
 
 import argparse
+import collections
 import json
 import math
 import os
@@ -84,6 +88,8 @@ def parse_args(argv=None):
     p.add_argument("--rate", type=float, default=100.0)
     p.add_argument("--substeps", type=int, default=4)
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--publish-lag", type=float, default=0.0,
+                   help="send each state this many s after its sample instant (its stamp)")
     p.add_argument("--log", default=None)
     a = p.parse_args(argv)
     vdp_plant = a.plant == "vdp"
@@ -170,6 +176,7 @@ def main(argv=None):
     t0 = robot.t
     wall0 = time.time() - (time.monotonic() - t0)
     k, published, accepted, rejected = 0, 0, 0, 0
+    pending = collections.deque()  # (monotonic send time, state message), with --publish-lag
     print(f"robot: {a.plant}, {a.state} on {a.state_topic}, {a.command} on {a.command_topic}, "
           f"domain {a.domain}", file=sys.stderr, flush=True)
 
@@ -181,12 +188,14 @@ def main(argv=None):
             t_tick = t0 + k * period
             robot.advance_to(t_tick)
             wall = wall0 + (t_tick - t0)
-            writer.write(robot.state_msg(wall))
+            pending.append((t_tick + a.publish_lag, robot.state_msg(wall)))
             published += 1
             if log is not None:
                 log.write(json.dumps({"t": round(k * period, 9), "wall": wall, "x": robot.x,
                                       "u": robot.u}) + "\n")
             k += 1
+        while pending and pending[0][0] <= now:
+            writer.write(pending.popleft()[1])
 
     try:
         while not stop["flag"]:
@@ -194,7 +203,8 @@ def main(argv=None):
             if a.duration is not None and now - t0 > a.duration:
                 break
             due(now)
-            remaining = t0 + k * period - time.monotonic()
+            next_at = min(t0 + k * period, pending[0][0]) if pending else t0 + k * period
+            remaining = next_at - time.monotonic()
             if remaining > 0:
                 waitset.wait(int(min(remaining, MAX_WAIT_S) * 1e9))
             samples = reader.take(N=64, condition=fresh)

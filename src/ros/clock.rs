@@ -34,6 +34,9 @@ pub(crate) struct StateTime {
     pub t: f64,
     /// The new transport latency estimate (s), if this state carried a usable source stamp.
     pub latency_s: Option<f64>,
+    /// The system time (ns) the sample time was taken from: the usable header stamp, else the
+    /// source timestamp (the state's age is measured from it).
+    pub sample_ns: Option<i64>,
 }
 
 /// Steady, system and ROS time of one node.
@@ -178,7 +181,8 @@ impl NodeClock {
         // a header stamp that is no usable sample time (another clock, ahead) leaves the
         // source timestamp's
         let usable = |l: &f64| (0.0..MAX_OWN_LATENCY_S).contains(l);
-        let own = stamp_ns.map(age).filter(usable).or(source_ns.map(age));
+        let sample_ns = stamp_ns.filter(|ns| usable(&age(*ns))).or(source_ns);
+        let own = sample_ns.map(age);
         if let Some(l) = usual {
             self.latency.estimate_s = 0.95 * self.latency.estimate_s + 0.05 * l;
             self.latency.seen = true;
@@ -190,7 +194,11 @@ impl NodeClock {
             // (a usual latency is a late one too: `seen` is set by it)
             None => self.steady_s(now) - late.unwrap_or(0.0),
         };
-        StateTime { t, latency_s: est }
+        StateTime {
+            t,
+            latency_s: est,
+            sample_ns,
+        }
     }
 
     /// A ROS time stamp (ns) in the controller's time: `/clock` seconds with simulated time,
@@ -202,13 +210,15 @@ impl NodeClock {
         self.steady_s(now) - (super::system_time_ns() - stamp_ns) as f64 * 1e-9
     }
 
-    /// The core took the state written at `source_ns`.
-    pub fn state_taken(&mut self, source_ns: Option<i64>) {
-        self.latency.state_source_ns = source_ns;
+    /// The core took the state sampled at `sample_ns` (system time: its header stamp or its
+    /// source timestamp, [`StateTime::sample_ns`]).
+    pub fn state_taken(&mut self, sample_ns: Option<i64>) {
+        self.latency.state_source_ns = sample_ns;
     }
 
-    /// The age of the state in use: from the writer's source timestamp where known (same host
-    /// clock), else `fallback_s` (the core's own, from our receive time).
+    /// The age of the state in use: from its header stamp or the writer's source timestamp
+    /// where known (same host clock), else `fallback_s` (the core's own, from our receive
+    /// time).
     pub fn state_age_s(&self, fallback_s: f64) -> f64 {
         match self.latency.state_source_ns {
             Some(ns) => ((super::system_time_ns() - ns) as f64 * 1e-9).max(0.0),
@@ -363,11 +373,16 @@ mod tests {
         let st = c.wall_state_time(now, Some(src), Some(stamp));
         assert!(st.t < 2.0 - 0.0199 && st.t > 2.0 - 0.021, "{}", st.t);
         assert!(st.latency_s.expect("the transport's") < 0.005);
+        // and the state's age runs from the stamp
+        assert_eq!(st.sample_ns, Some(stamp));
+        c.state_taken(st.sample_ns);
+        assert!(c.state_age_s(0.0) >= 0.02, "{}", c.state_age_s(0.0));
         // a stamp on another clock (5 s old): the source timestamp's sample time, not the receive time
         let src = super::super::system_time_ns() - 10_000_000;
         let stale = super::super::system_time_ns() - 5_000_000_000;
         let st = c.wall_state_time(now, Some(src), Some(stale));
         assert!(st.t < 2.0 - 0.0099 && st.t > 2.0 - 0.011, "{}", st.t);
+        assert_eq!(st.sample_ns, Some(src));
         let t = c.ros_to_core(now, super::super::system_time_ns() + 1_000_000_000);
         assert!(
             (t - 3.0).abs() < 0.01,

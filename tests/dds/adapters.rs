@@ -237,6 +237,9 @@ fn odometry_in_twist_out_tracks_the_unicycle_path() {
             "odometry",
             "--command",
             "twist",
+            // odometry sent 20 ms after its sample instant: only its header stamp says so
+            "--publish-lag",
+            "0.02",
         ],
         45.0,
         None,
@@ -249,9 +252,14 @@ fn odometry_in_twist_out_tracks_the_unicycle_path() {
         f(&summ, "tracking_mse")
     );
     assert_eq!(summ["rejected_messages"], 0);
-    // measured 2.1e-6 in two runs, as `knr demo unicycle` (9.8e-5 before the v*w basis
-    // terms); about 25x that for the loaded two-core CI VM, as the Path test below
-    assert!(settled < 5e-5, "settled MSE {settled:e}");
+    // the header stamps are the sample times: each state is 20 ms old when it arrives (with
+    // the DDS source timestamps instead, about 0.5 ms)
+    let age = f(&summ["state_age_us"], "p50");
+    eprintln!("state age p50 {age} us");
+    assert!(age > 15_000.0, "state age p50 {age} us");
+    // measured 1.5e-5 to 2.5e-5 in three runs with the 20 ms lag (2.1e-6 without it, as
+    // `knr demo unicycle`; 9.8e-5 before the v*w basis terms); 10x for the loaded CI VM
+    assert!(settled < 2.5e-4, "settled MSE {settled:e}");
     let log = robot_log(&dir.path().join("robot.jsonl"));
     let moved = log.last().unwrap().1[0] - log[0].1[0];
     assert!(moved.abs() > 1.0, "the robot did not move: {moved}");

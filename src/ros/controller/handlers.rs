@@ -319,7 +319,7 @@ impl ControllerLoop {
                         self.core.set_actuation_latency(l);
                     }
                     let result = self.core.on_state(st.t, x);
-                    self.after_wall_state(now, source_ns, result);
+                    self.after_wall_state(now, st.sample_ns, result);
                 }
                 Err(e) => {
                     self.core.count_rejected();
@@ -373,12 +373,12 @@ impl ControllerLoop {
     fn after_wall_state(
         &mut self,
         now: Instant,
-        source_ns: Option<i64>,
+        sample_ns: Option<i64>,
         result: Result<(), crate::online::InputError>,
     ) {
         match result {
             Ok(()) => {
-                self.clock.state_taken(source_ns);
+                self.clock.state_taken(sample_ns);
                 let rate_ok = self
                     .timing
                     .last_tick
