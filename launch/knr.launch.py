@@ -14,6 +14,8 @@ Launch arguments:
     config     ROS 2 params file read by both (default: the installed share/knr/config/van_der_pol.yaml)
     namespace  ROS 2 namespace of both nodes (default knr)
     duration   seconds to run, passed on as --duration; empty (default) = run until stopped
+    foxglove   the controller's live view: empty (default) = off, `true` = 127.0.0.1:8765,
+               or IP:PORT (passed on as --foxglove=IP:PORT)
 
 When either node exits (for instance after --duration) the whole launch shuts down.
 """
@@ -34,13 +36,16 @@ def _nodes(context, *args, **kwargs):
     namespace = LaunchConfiguration("namespace").perform(context).strip().strip("/")
     duration = LaunchConfiguration("duration").perform(context).strip()
     extra = ["--duration", duration] if duration else []
+    foxglove = LaunchConfiguration("foxglove").perform(context).strip()
+    live = [] if foxglove in ("", "false") else (
+        ["--foxglove"] if foxglove == "true" else [f"--foxglove={foxglove}"])
     return [
         Node(
             package="knr",
             executable=role,
             name=role,
             namespace=namespace,
-            arguments=["--config", config] + extra,
+            arguments=["--config", config] + extra + (live if role == "controller" else []),
             output="screen",
             emulate_tty=True,
             on_exit=[Shutdown(reason=f"knr {role} exited")],
@@ -57,5 +62,7 @@ def generate_launch_description():
                               description="ROS 2 namespace of both nodes"),
         DeclareLaunchArgument("duration", default_value="",
                               description="seconds to run (--duration); empty: until stopped"),
+        DeclareLaunchArgument("foxglove", default_value="",
+                              description="controller live view: empty/false off, true, or IP:PORT"),
         OpaqueFunction(function=_nodes),
     ])
