@@ -195,3 +195,123 @@ impl Tap {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::{MsgType, QosDesc};
+    use crate::wire::Float64MultiArray;
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::Message;
+
+    type Client = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>;
+
+    /// A raw ws-protocol client: connect offering `foxglove.sdk.v1`, read the advertisement,
+    /// subscribe to every channel; the channel topics.
+    fn connect_and_subscribe(addr: SocketAddr) -> (Client, Vec<String>) {
+        let mut req = format!("ws://{addr}").into_client_request().unwrap();
+        req.headers_mut()
+            .insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
+        let (mut ws, _) = tungstenite::connect(req).unwrap();
+        loop {
+            let Message::Text(t) = ws.read().unwrap() else {
+                continue;
+            };
+            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if v["op"] != "advertise" {
+                continue;
+            }
+            let channels = v["channels"].as_array().unwrap();
+            let subs: Vec<_> = channels
+                .iter()
+                .enumerate()
+                .map(|(i, c)| serde_json::json!({"id": i, "channelId": c["id"]}))
+                .collect();
+            let sub = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+            ws.send(Message::Text(sub.to_string().into())).unwrap();
+            let topics = channels
+                .iter()
+                .map(|c| c["topic"].as_str().unwrap().to_string())
+                .collect();
+            return (ws, topics);
+        }
+    }
+
+    /// Wait until a viewer subscribes to channel 0 (the server takes subscriptions on its
+    /// own thread).
+    fn subscribed(live: &LiveView) {
+        for _ in 0..500 {
+            if live.channels[0].has_sinks() {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        panic!("no subscription reached the channel");
+    }
+
+    /// A viewer that subscribes and then stops reading cannot hold up the node: far more data
+    /// than any socket buffer holds is logged without waiting (the SDK drops the stalled
+    /// client's oldest messages), and a second viewer is still served and decodes the data.
+    #[test]
+    fn a_stalled_viewer_never_blocks_the_node() {
+        let channels = vec![ChannelSpec {
+            topic: "/knr/state".into(),
+            msg: MsgType::Float64MultiArray,
+            qos: QosDesc {
+                reliable: true,
+                transient_local: false,
+                depth: 10,
+            },
+        }];
+        let mut live = LiveView::start("127.0.0.1:0".parse().unwrap(), "test", &channels).unwrap();
+        assert!(live.url().starts_with("ws://127.0.0.1:") && live.addr().port() != 0);
+        let (stalled, topics) = connect_and_subscribe(live.addr());
+        assert_eq!(topics, ["/knr/state"]);
+        subscribed(&live);
+        // 8 KiB messages until 400 MiB went out, with the stalled viewer never reading
+        let msg = Float64MultiArray {
+            layout: Default::default(),
+            data: vec![0.5; 1024],
+        };
+        let (done, finished) = std::sync::mpsc::channel();
+        let logger = std::thread::spawn(move || {
+            for i in 0..50_000u64 {
+                live.log(ChannelId(0), i, &msg);
+            }
+            let _ = done.send(());
+            (live, msg)
+        });
+        // a generous bound on a loop that takes well under a second: a blocked log never ends
+        finished
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("logging to a stalled viewer blocked");
+        let (mut live, msg) = logger.join().unwrap();
+
+        // a fresh viewer gets the messages logged from now on, CDR as the schema says
+        let (mut fresh, _) = connect_and_subscribe(live.addr());
+        if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = fresh.get_mut() {
+            tcp.set_read_timeout(Some(std::time::Duration::from_millis(20)))
+                .unwrap();
+        }
+        // log until a message reaches it (its subscription is taken asynchronously)
+        let got = (0..500)
+            .find_map(|_| {
+                live.log(ChannelId(0), 1, &msg);
+                match fresh.read() {
+                    Ok(Message::Binary(b)) => Some(b),
+                    _ => None,
+                }
+            })
+            .expect("the fresh viewer got no message");
+        // opcode 1 (message data), subscription id u32, log time u64, then the CDR message
+        assert_eq!(got[0], 1);
+        let cdr = &got[13..];
+        assert_eq!(cdr[..4], CDR_LE_HEADER);
+        let back: Float64MultiArray =
+            cdr_encoding::from_bytes::<_, byteorder::LittleEndian>(&cdr[4..])
+                .unwrap()
+                .0;
+        assert_eq!(back, msg);
+        drop(stalled);
+    }
+}
