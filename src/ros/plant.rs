@@ -106,6 +106,8 @@ pub struct PlantRun {
     pub parameter_changes: u64,
     /// Samples not sent: the loop took their tick too late ([`in_time`]).
     pub late_samples: u64,
+    /// Times no command came for `plant.command_timeout_s` and the safe input was applied.
+    pub command_timeouts: u64,
     /// Final state.
     pub state: Vec<f64>,
 }
@@ -409,6 +411,22 @@ struct PlantLoop {
     lockstep: bool,
     /// Stop after this much simulated time (with `clock`).
     sim_duration: Option<f64>,
+    /// `plant.command_timeout_s`.
+    watch: CommandWatch,
+}
+
+/// A robot driver's command timeout (ros2_control's `cmd_vel_timeout`): with no command for
+/// `timeout`, the held input becomes the safe one until commands come again. Wall time only:
+/// with `--clock` the plant steps only on commands (lockstep) or at its own speed.
+struct CommandWatch {
+    /// None: off (`plant.command_timeout_s: 0`, or simulated time).
+    timeout: Option<Duration>,
+    /// When the last command was applied (none before the first).
+    last: Option<Instant>,
+    /// The safe input: zero clipped into `controller.u_min/u_max` (the controller's rule).
+    safe: Vec<f64>,
+    /// The safe input is applied.
+    timed_out: bool,
 }
 
 /// Independent Gaussian noise per state, from a seeded generator (reproducible runs).
@@ -470,7 +488,36 @@ impl PlantLoop {
             },
             lockstep: opts.lockstep,
             sim_duration: opts.duration.map(|d| d.as_secs_f64()),
+            watch: CommandWatch {
+                timeout: (cfg.plant.command_timeout_s > 0.0 && !simulated)
+                    .then(|| Duration::from_secs_f64(cfg.plant.command_timeout_s)),
+                last: None,
+                safe: {
+                    let mut u = vec![0.0; m];
+                    crate::newton::InputBox::from_config(&cfg.controller).safe_zero(&mut u);
+                    u
+                },
+                timed_out: false,
+            },
         }
+    }
+
+    /// Wall time: no command for the timeout, so the input becomes the safe one, from the
+    /// instant the timeout ran out.
+    fn check_command_timeout(&mut self, now: Instant) {
+        let w = &mut self.watch;
+        let (Some(timeout), Some(last)) = (w.timeout, w.last) else {
+            return;
+        };
+        if w.timed_out || now - last < timeout {
+            return;
+        }
+        w.timed_out = true;
+        self.sim.advance_to(last + timeout);
+        self.sim.u.copy_from_slice(&w.safe);
+        self.counts.command_timeouts += 1;
+        warn!(node = %self.name, timeout_s = timeout.as_secs_f64(), safe = ?w.safe,
+            "no command for plant.command_timeout_s: the safe input is applied");
     }
 
     /// Simulated time (s) with `clock`.
@@ -487,6 +534,7 @@ impl PlantLoop {
             // with its own clock, whatever the wake-up latency
             let now = Instant::now();
             let at = deadline.min(now);
+            self.check_command_timeout(at);
             self.apply_due(par, (at - self.start).as_secs_f64());
             self.sim.sample(at);
             if self
@@ -694,6 +742,10 @@ impl PlantLoop {
                 self.awaiting = None;
                 self.sim.u.copy_from_slice(u);
                 self.counts.commands += 1;
+                self.watch.last = Some(now);
+                if std::mem::take(&mut self.watch.timed_out) {
+                    info!(node = %self.name, "commands again: the safe input is released");
+                }
             }
             Err(e) => {
                 self.counts.rejected_commands += 1;
@@ -737,7 +789,7 @@ impl PlantLoop {
             }
         }
         let out = &self.counts;
-        info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, late_samples = out.late_samples, "plant stopped");
+        info!(node = %name, published = out.published, commands = out.commands, resets = out.resets, late_samples = out.late_samples, command_timeouts = out.command_timeouts, "plant stopped");
         self.counts
     }
 }

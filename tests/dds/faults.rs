@@ -282,3 +282,70 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
     assert!(settled <= 1e-6, "tracking suffered: {settled:e}");
     assert_eq!(s["state_timeouts"], 0);
 }
+
+/// A controller killed with SIGKILL sends no last safe command: the plant node applies its own
+/// safe input once no command came for `plant.command_timeout_s` (as a robot driver's command
+/// timeout), and the unicycle, moving while tracked, stands still.
+#[test]
+fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let domain = 71;
+    let cfg = write(dir.path(), "uni.yaml", &config_text("unicycle"));
+    let timeout = knr::config::Config::load(&cfg)
+        .unwrap()
+        .plant
+        .command_timeout_s;
+    let (bag, plant_log) = (dir.path().join("plant.mcap"), dir.path().join("plant.log"));
+    let plant = Node::spawn(
+        "knr plant",
+        domain,
+        std::process::Command::new(KNR)
+            .args(["plant", "--duration", "40", "--config"])
+            .arg(&cfg)
+            .arg("--record")
+            .arg(&bag),
+        &plant_log,
+    );
+    let ctl_log = dir.path().join("ctl.log");
+    let ctl = controller_with(domain, &cfg, 60.0, &dir.path().join("s.json"), &[], &ctl_log);
+    // exploration takes 15 s; kill it while it tracks the path
+    std::thread::sleep(Duration::from_secs(20));
+    let now_ns = || {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64
+    };
+    let killed = now_ns();
+    ctl.kill();
+    std::thread::sleep(Duration::from_secs(3));
+    plant.terminate();
+    let said = std::fs::read_to_string(&plant_log).unwrap();
+    assert_eq!(
+        said.matches("no command for plant.command_timeout_s").count(),
+        1,
+        "{said}"
+    );
+    let b = knr::record::Bag::open(&bag).unwrap();
+    let ch = b.channel("/knr/true_state").unwrap();
+    let xs: Vec<(u64, Vec<f64>)> = b
+        .on(ch)
+        .iter()
+        .map(|m| (m.log_time, b.decode::<Float64MultiArray>(m).unwrap().data))
+        .collect();
+    let at = |t: u64| &xs.iter().find(|(lt, _)| *lt >= t).unwrap().1;
+    let dist = |a: &[f64], b: &[f64]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    let s = |x: f64| (x * 1e9) as u64;
+    let moved = dist(at(killed - s(1.0)), at(killed));
+    assert!(moved > 0.05, "tracking, it moved {moved} m in the last second");
+    // from the timeout on (and a margin for the last command in flight) the input is zero
+    let still: Vec<&Vec<f64>> = xs
+        .iter()
+        .filter(|(lt, _)| *lt > killed + s(timeout + 0.5))
+        .map(|(_, x)| x)
+        .collect();
+    assert!(still.len() > 100, "{} samples after the timeout", still.len());
+    let drift = still.iter().map(|x| dist(x, still[0])).fold(0.0, f64::max);
+    assert!(drift < 1e-9, "the robot still moves: {drift} m");
+}

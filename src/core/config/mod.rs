@@ -116,6 +116,8 @@ pub struct PlantConfig {
     pub noise_seed: u64,
     /// One factor per input: the plant integrates `x' = f(x, input_gain .* u)`.
     pub input_gain: Vec<f64>,
+    /// With no command for this long (s) the plant node applies its safe input; 0: never.
+    pub command_timeout_s: f64,
 }
 
 impl PlantConfig {

@@ -145,6 +145,9 @@ pub static PARAMS: &[ParamDef] = &[
         "seed of the measurement noise"),
     def("plant.input_gain", Kind::Floats(Dim::Inputs), Fallback::Fill(1.0), "", Range::Any, true,
         "factor per input: the plant integrates `x' = f(x, input_gain .* u)` (a weaker actuator)"),
+    def("plant.command_timeout_s", Kind::Float, Fallback::Float(0.5), "s", Range::NonNegative, false,
+        "with no command for this long the plant node applies its safe input (zero clipped into \
+        controller.u_min/u_max), as a robot driver's command timeout; 0: never (wall time only)"),
     // ---- controller
     def("controller.rate_hz", Kind::Float, Fallback::Float(100.0), "Hz", Range::Positive, false,
         "tick rate; `dt = 1/rate_hz` is the Euler step and the data sampling step"),
