@@ -494,7 +494,9 @@ impl PlantLoop {
                 last: None,
                 safe: {
                     let mut u = vec![0.0; m];
-                    crate::newton::InputBox::from_config(&cfg.controller).safe_zero(&mut u);
+                    let c = &cfg.controller;
+                    crate::newton::InputBox::new(c.u_min.clone(), c.u_max.clone())
+                        .safe_zero(&mut u);
                     u
                 },
                 timed_out: false,

@@ -308,7 +308,14 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
         &plant_log,
     );
     let ctl_log = dir.path().join("ctl.log");
-    let ctl = controller_with(domain, &cfg, 60.0, &dir.path().join("s.json"), &[], &ctl_log);
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        60.0,
+        &dir.path().join("s.json"),
+        &[],
+        &ctl_log,
+    );
     // exploration takes 15 s; kill it while it tracks the path
     std::thread::sleep(Duration::from_secs(20));
     let now_ns = || {
@@ -323,7 +330,8 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
     plant.terminate();
     let said = std::fs::read_to_string(&plant_log).unwrap();
     assert_eq!(
-        said.matches("no command for plant.command_timeout_s").count(),
+        said.matches("no command for plant.command_timeout_s")
+            .count(),
         1,
         "{said}"
     );
@@ -338,14 +346,21 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
     let dist = |a: &[f64], b: &[f64]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
     let s = |x: f64| (x * 1e9) as u64;
     let moved = dist(at(killed - s(1.0)), at(killed));
-    assert!(moved > 0.05, "tracking, it moved {moved} m in the last second");
+    assert!(
+        moved > 0.05,
+        "tracking, it moved {moved} m in the last second"
+    );
     // from the timeout on (and a margin for the last command in flight) the input is zero
     let still: Vec<&Vec<f64>> = xs
         .iter()
         .filter(|(lt, _)| *lt > killed + s(timeout + 0.5))
         .map(|(_, x)| x)
         .collect();
-    assert!(still.len() > 100, "{} samples after the timeout", still.len());
+    assert!(
+        still.len() > 100,
+        "{} samples after the timeout",
+        still.len()
+    );
     let drift = still.iter().map(|x| dist(x, still[0])).fold(0.0, f64::max);
     assert!(drift < 1e-9, "the robot still moves: {drift} m");
 }
