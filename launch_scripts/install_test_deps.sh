@@ -1,17 +1,26 @@
 #!/usr/bin/env bash
 # Install what the tests need beyond the Rust toolchain: the Python packages of the peer tests
 # (cyclonedds: Eclipse Cyclone DDS, the DDS of rmw_cyclonedds; rosbags and mcap: bag checks)
-# and iproute2 (`ip`, used by isolated.sh), and the npm packages of the Foxglove client
+# and system tools (below), and the npm packages of the Foxglove client
 # (tests/peers/foxglove). Idempotent; needs the package registries, so it runs
 # before the tests enter the network namespace.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! command -v ip >/dev/null 2>&1 || ! command -v unshare >/dev/null 2>&1; then
+# system tools: ip and unshare (isolated.sh), iptables (the packet-loss tests), openssl
+# (make_keystore.sh), OpenSSL's headers and pkg-config (RustDDS's DDS Security links OpenSSL)
+need=()
+command -v ip >/dev/null 2>&1 || need+=(iproute2)
+command -v unshare >/dev/null 2>&1 || need+=(util-linux)
+command -v iptables >/dev/null 2>&1 || need+=(iptables)
+command -v openssl >/dev/null 2>&1 || need+=(openssl)
+command -v pkg-config >/dev/null 2>&1 || need+=(pkg-config)
+pkg-config --exists openssl 2>/dev/null || need+=(libssl-dev)
+if [ ${#need[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null 2>&1; then
     SUDO=""; [ "$(id -u)" = 0 ] || SUDO="sudo"
-    $SUDO apt-get update -qq && $SUDO apt-get install -y -qq iproute2 util-linux
+    $SUDO apt-get update -qq && $SUDO apt-get install -y -qq "${need[@]}"
   else
-    echo "install iproute2 (ip) and util-linux (unshare)" >&2
+    echo "install: ${need[*]}" >&2
     exit 1
   fi
 fi

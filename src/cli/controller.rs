@@ -63,7 +63,7 @@ pub fn run(a: ControllerArgs) -> Result<()> {
     let setup = a.node.setup("controller")?;
     let opts = options(&a, &setup, record_split)?;
     let rt = runtime()?;
-    let ctx = knr::ros::context()?;
+    let ctx = knr::ros::context(setup.enclave.as_deref())?;
     let node = ControllerNode::new(&ctx, &setup.cfg, opts)?;
     let run = rt.block_on(node.run(shutdown_signal()));
     write_outputs(&a, &setup, run)

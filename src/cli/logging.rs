@@ -1,9 +1,11 @@
 //! Logging of the `knr` process: `tracing` to stderr and to `/rosout`, with the levels of
 //! `--ros-args --log-level` (rcl's syntax) unless `KNR_LOG` (an `EnvFilter`) says otherwise.
 //!
-//! Quiet by default: the libraries under knr (RustDDS, ros2-client) log warnings about things
-//! a user cannot act on (a UDP datagram above a size, `ROS_DISTRO` unset), so only their
-//! errors reach the terminal; `KNR_LOG=warn` (or any filter) shows them. ANSI colours only
+//! Quiet by default: the libraries under knr log warnings about things a user cannot act on
+//! (a UDP datagram above a size, `ROS_DISTRO` unset), so only their errors reach the terminal,
+//! and RustDDS not even those: it logs every datagram it cannot decode as an error (a burst at
+//! each DDS Security handshake, one line per hostile packet), while knr reports the outcomes
+//! itself. `KNR_LOG=rustdds=warn` (or any filter), or `--log-level rustdds:=warn`, shows them. ANSI colours only
 //! when stderr is a terminal (and `NO_COLOR` is unset), so a log piped into a file is plain
 //! text. ros2-client echoes what a node sends to `/rosout` back into `tracing`; those echoes
 //! are not printed a second time ([`knr::ros::rosout::echoing`]).
@@ -39,7 +41,15 @@ fn directives(args: Option<&RosArgs>, node_logger: Option<&str>) -> (String, Vec
             unknown.push(name.clone());
         }
     }
-    (format!("error,knr={knr_level}{libs}"), unknown)
+    // RustDDS logs each datagram it cannot decode or encode as an error, unthrottled: a burst
+    // at every secured handshake, a line per hostile packet. knr counts and reports (rate
+    // limited) what matters itself, so RustDDS is silent unless named (or `KNR_LOG`).
+    let rustdds = if libs.contains(",rustdds=") {
+        ""
+    } else {
+        ",rustdds=off"
+    };
+    (format!("error{rustdds},knr={knr_level}{libs}"), unknown)
 }
 
 /// Install the subscriber; `args` are the node's ROS arguments (`None` for other
@@ -103,6 +113,6 @@ mod tests {
         let (spec, unknown) = directives(Some(&args), Some("knr.controller"));
         assert_eq!(spec, "error,knr=warn,rustdds=info");
         assert_eq!(unknown, ["robot1.controller", "rcl"]);
-        assert_eq!(directives(None, None).0, "error,knr=info");
+        assert_eq!(directives(None, None).0, "error,rustdds=off,knr=info");
     }
 }

@@ -16,6 +16,8 @@ pub struct NodeSetup {
     pub node_name: String,
     /// Topic remappings.
     pub remaps: Vec<Remap>,
+    /// `--enclave` (security, when `ROS_SECURITY_ENABLE=true`).
+    pub enclave: Option<String>,
 }
 
 impl NodeArgs {
@@ -40,6 +42,7 @@ impl NodeArgs {
             namespace,
             node_name,
             remaps: args.remaps,
+            enclave: args.enclave,
         })
     }
 }

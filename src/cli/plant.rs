@@ -67,7 +67,7 @@ pub fn run(a: PlantArgs) -> Result<()> {
         changes,
     };
     let rt = runtime()?;
-    let ctx = knr::ros::context()?;
+    let ctx = knr::ros::context(setup.enclave.as_deref())?;
     let node = PlantNode::new(&ctx, &setup.cfg, opts)?;
     rt.block_on(node.run(shutdown_signal()));
     Ok(())

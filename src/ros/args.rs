@@ -54,6 +54,8 @@ pub struct RosArgs {
     pub rosout: Option<bool>,
     /// `--disable-stdout-logs`.
     pub stdout: Option<bool>,
+    /// `-e/--enclave`: the keystore enclave when `ROS_SECURITY_ENABLE=true`.
+    pub enclave: Option<String>,
 }
 
 const LEVELS: [&str; 5] = ["debug", "info", "warn", "error", "fatal"];
@@ -193,13 +195,7 @@ impl RosArgs {
                 "--enable-stdout-logs" => out.stdout = Some(true),
                 "--disable-stdout-logs" => out.stdout = Some(false),
                 "--enable-external-lib-logs" | "--disable-external-lib-logs" => {}
-                "-e" | "--enclave" => {
-                    let v = next(&mut i, w)?;
-                    return Err(bad(
-                        format!("{w} {v}"),
-                        "security enclaves are not supported",
-                    ));
-                }
+                "-e" | "--enclave" => out.enclave = Some(next(&mut i, w)?),
                 o => return Err(bad(o, "unknown ROS argument")),
             }
             i += 1;

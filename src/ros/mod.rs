@@ -18,6 +18,7 @@ pub mod params;
 pub mod plant;
 pub mod qos;
 pub mod rosout;
+pub mod security;
 pub mod summary;
 
 use ros2_client::Name;
@@ -44,7 +45,15 @@ pub enum RosError {
 
 impl From<ros2_client::CreateError> for RosError {
     fn from(e: ros2_client::CreateError) -> Self {
-        RosError::Create(format!("{e:?}"))
+        match e {
+            // the enclave's permissions.p7s does not grant this topic: say so plainly
+            ros2_client::CreateError::Middleware { reason } if reason.contains("security") => {
+                RosError::Setup(format!(
+                    "security: {reason} (the enclave's permissions do not grant it)"
+                ))
+            }
+            e => RosError::Create(format!("{e:?}")),
+        }
     }
 }
 
@@ -138,8 +147,9 @@ pub fn discovery_range(
 
 /// A DDS context (one participant) on the default domain, or `ROS_DOMAIN_ID`, with the
 /// discovery range of [`discovery_range`] (localhost: only loopback is used for multicast and
-/// advertised to peers).
-pub fn context() -> Result<ros2_client::Context, RosError> {
+/// advertised to peers), secured as [`security::resolve`] decides for `enclave`
+/// (`--ros-args --enclave`).
+pub fn context(enclave: Option<&str>) -> Result<ros2_client::Context, RosError> {
     use ros2_client::dds::rustdds::DomainParticipantBuilder;
     let domain = std::env::var("ROS_DOMAIN_ID")
         .ok()
@@ -154,7 +164,29 @@ pub fn context() -> Result<ros2_client::Context, RosError> {
     if range == DiscoveryRange::Localhost {
         b = b.with_only_networks([std::net::IpAddr::from([127, 0, 0, 1])]);
     }
-    let dp = b.build().map_err(|e| RosError::Create(format!("{e:?}")))?;
+    let secured = match security::resolve(env, enclave)? {
+        security::Security::Off => None,
+        security::Security::Fallback { reason } => {
+            tracing::warn!("security: {reason}");
+            None
+        }
+        security::Security::On { enclave, dir } => {
+            use ros2_client::dds::rustdds::DomainParticipantSecurityConfigFiles as Files;
+            // keys unencrypted, as sros2 makes them (RustDDS takes no password for them either)
+            b = b.builtin_security(Files::with_ros_default_names(&dir, String::new()));
+            Some((enclave, dir))
+        }
+    };
+    let dp = b.build().map_err(|e| match &secured {
+        Some((enclave, dir)) => RosError::Setup(format!(
+            "security: enclave {enclave} ({}): DDS Security refused its files: {e}",
+            dir.display()
+        )),
+        None => RosError::Create(format!("{e:?}")),
+    })?;
+    if let Some((enclave, _)) = &secured {
+        tracing::debug!("security: enclave {enclave}");
+    }
     ros2_client::Context::from_domain_participant(dp).map_err(RosError::from)
 }
 

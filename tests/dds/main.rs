@@ -12,7 +12,7 @@
 //! - `interop`: Cyclone DDS peers with rclpy's QoS; `record_bags`: recordings read by `mcap`
 //!   and `rosbags`; `ros_args`, `lifecycle`, `observers`, `params`, `services`, `simtime`: the
 //!   ROS 2 behaviours of the nodes; `plant_changes`: `--change`, plant parameters set at
-//!   runtime, and the ground truth `true_state`.
+//!   runtime, and the ground truth `true_state`; `security`: DDS Security (SROS2 keystores).
 
 #[path = "../common/mod.rs"]
 mod common;
@@ -30,6 +30,7 @@ mod plant_changes;
 mod record_bags;
 mod ros_args;
 mod scenarios;
+mod security;
 mod services;
 mod simtime;
 mod terminal;
