@@ -65,3 +65,8 @@ pub mod record;
 pub mod ros;
 #[cfg(any(feature = "ros", feature = "record"))]
 pub mod rt;
+
+// the fuzz targets' entry points (fuzz/), replayed over the corpora by a unit test
+#[cfg(feature = "record")]
+#[doc(hidden)]
+pub mod fuzz;
