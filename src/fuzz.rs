@@ -384,7 +384,7 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
             2,
             &robot::PoseStamped {
                 header: header.clone(),
-                pose: pose.clone(),
+                pose,
             },
         ),
     );
@@ -410,7 +410,7 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
                 poses: vec![
                     robot::PoseStamped {
                         header: header.clone(),
-                        pose: pose.clone()
+                        pose
                     };
                     3
                 ],
