@@ -598,4 +598,74 @@ mod tests {
         let back = Config::from_str(&text, Path::new("dump.yaml")).unwrap();
         assert_eq!(back.controller.alpha, 12.0);
     }
+
+    /// Every runtime parameter of every shipped example, on the node that may change it: NaN,
+    /// infinity, a value outside its range and a value of the wrong type are refused with a
+    /// reason naming the key, and the running values stay as they were.
+    #[test]
+    fn every_runtime_key_refuses_nan_out_of_range_and_wrong_types() {
+        use crate::config::table::{Range, PARAMS};
+        let mut checked = 0;
+        for example in ["van_der_pol", "overhead_crane", "diff_drive", "unicycle"] {
+            let path = format!("{}/config/{example}.yaml", env!("CARGO_MANIFEST_DIR"));
+            let cfg = Config::load(Path::new(&path)).unwrap();
+            for mut p in [Params::new(&cfg), Params::plant(&cfg)] {
+                let before = p.dump("/n");
+                let names: Vec<String> = p.names().into_iter().filter(|n| p.settable(n)).collect();
+                for name in names {
+                    let current = p.get(&name);
+                    let with = |f: &dyn Fn(&mut raw::ParameterValue)| {
+                        let mut v = current.clone();
+                        f(&mut v);
+                        v
+                    };
+                    // the wrong type: a number for a string, a string for anything else
+                    let wrong = if current.ptype == raw::ParameterType::STRING {
+                        with(&|v| {
+                            v.ptype = raw::ParameterType::DOUBLE;
+                            v.double_value = 1.0;
+                        })
+                    } else {
+                        with(&|v| {
+                            v.ptype = raw::ParameterType::STRING;
+                            v.string_value = "1.0".into();
+                        })
+                    };
+                    let mut bad = vec![(wrong, "wrong type")];
+                    match current.ptype {
+                        raw::ParameterType::DOUBLE => {
+                            bad.push((with(&|v| v.double_value = f64::NAN), ""));
+                            bad.push((with(&|v| v.double_value = f64::INFINITY), ""));
+                        }
+                        raw::ParameterType::DOUBLE_ARRAY if !current.double_array.is_empty() => {
+                            bad.push((with(&|v| v.double_array[0] = f64::NAN), ""));
+                        }
+                        _ => {}
+                    }
+                    let def = PARAMS.iter().find(|d| d.key == name);
+                    let out_of_range = match (def.map(|d| d.range), current.ptype) {
+                        (Some(Range::Positive), raw::ParameterType::DOUBLE) => Some(0.0),
+                        (Some(Range::NonNegative), raw::ParameterType::DOUBLE) => Some(-1.0),
+                        _ => None,
+                    };
+                    if let Some(x) = out_of_range {
+                        bad.push((with(&|v| v.double_value = x), ""));
+                    }
+                    for (value, why) in bad {
+                        let e = p
+                            .set(&[raw::Parameter {
+                                name: name.clone(),
+                                value: value.clone(),
+                            }])
+                            .expect_err(&format!("{example}: {name} accepted {value:?}"));
+                        assert!(e.starts_with(&name) && e.contains(why), "{name}: {e}");
+                        assert_eq!(p.dump("/n"), before, "{name} changed after a refusal");
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        eprintln!("{checked} refusals checked");
+        assert!(checked > 150, "{checked} refusals checked");
+    }
 }

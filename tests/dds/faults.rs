@@ -287,7 +287,7 @@ fn bad_state_messages_are_counted_and_do_not_stop_the_loop() {
 /// safe input once no command came for `plant.command_timeout_s` (as a robot driver's command
 /// timeout), and the unicycle, moving while tracked, stands still.
 #[test]
-fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
+fn a_killed_controller_leaves_the_plant_at_its_safe_input_and_restarts_warm() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
     let domain = 71;
@@ -301,19 +301,22 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
         "knr plant",
         domain,
         std::process::Command::new(KNR)
-            .args(["plant", "--duration", "40", "--config"])
+            .args(["plant", "--duration", "50", "--config"])
             .arg(&cfg)
             .arg("--record")
             .arg(&bag),
         &plant_log,
     );
+    let model = dir.path().join("autosave.yaml");
+    let save = format!("koopman.save_path:={}", model.display());
+    let autosave = ["--ros-args", "-p", "koopman.autosave_s:=1.0", "-p", &save];
     let ctl_log = dir.path().join("ctl.log");
     let ctl = controller_with(
         domain,
         &cfg,
         60.0,
         &dir.path().join("s.json"),
-        &[],
+        &autosave,
         &ctl_log,
     );
     // exploration takes 15 s; kill it while it tracks the path
@@ -326,7 +329,22 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
     };
     let killed = now_ns();
     ctl.kill();
+    assert!(model.exists(), "no autosave:\n{}", tail(&ctl_log));
     std::thread::sleep(Duration::from_secs(3));
+    // restart warm from the autosave: it tracks from its first tick
+    let restarted = now_ns();
+    let warm_sum = dir.path().join("warm.json");
+    let warm_log = dir.path().join("warm.log");
+    let model_arg = model.to_str().unwrap();
+    let warm = controller_with(
+        domain,
+        &cfg,
+        15.0,
+        &warm_sum,
+        &["--model", model_arg],
+        &warm_log,
+    );
+    assert!(warm.wait(Duration::from_secs(40)), "{}", tail(&warm_log));
     plant.terminate();
     let said = std::fs::read_to_string(&plant_log).unwrap();
     assert_eq!(
@@ -335,6 +353,20 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
         1,
         "{said}"
     );
+    let w = summary(&warm_sum);
+    let log = std::fs::read_to_string(&warm_log).unwrap();
+    eprintln!(
+        "warm restart: tracking MSE from the first tick {:.3e}, settled {:.3e}, explore_s {}",
+        f(&w, "tracking_mse"),
+        f(&w, "tracking_mse_settled"),
+        w["explore_s"]
+    );
+    assert!(
+        log.contains("phase=Track") && !log.contains("phase=Explore"),
+        "{log}"
+    );
+    assert!(f(&w, "tracking_mse") < 2e-3, "{w}");
+    assert!(f(&w, "tracking_mse_settled") < 2.5e-4, "{w}");
     let b = knr::record::Bag::open(&bag).unwrap();
     let ch = b.channel("/knr/true_state").unwrap();
     let xs: Vec<(u64, Vec<f64>)> = b
@@ -350,10 +382,11 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
         moved > 0.05,
         "tracking, it moved {moved} m in the last second"
     );
-    // from the timeout on (and a margin for the last command in flight) the input is zero
+    // from the timeout on (and a margin for the last command in flight) to the restart the
+    // input is zero
     let still: Vec<&Vec<f64>> = xs
         .iter()
-        .filter(|(lt, _)| *lt > killed + s(timeout + 0.5))
+        .filter(|(lt, _)| *lt > killed + s(timeout + 0.5) && *lt < restarted)
         .map(|(_, x)| x)
         .collect();
     assert!(
@@ -363,4 +396,6 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input() {
     );
     let drift = still.iter().map(|x| dist(x, still[0])).fold(0.0, f64::max);
     assert!(drift < 1e-9, "the robot still moves: {drift} m");
+    let again = dist(at(restarted + s(5.0)), at(restarted + s(6.0)));
+    assert!(again > 0.05, "the warm controller did not drive: {again} m");
 }

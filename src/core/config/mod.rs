@@ -405,6 +405,9 @@ pub struct KoopmanConfig {
     /// Where `~/save_model` writes the model in use (YAML, `knr-koopman-v1`; relative to the
     /// node's working directory).
     pub save_path: String,
+    /// Write the model in use to `save_path` this often once it changed (s; 0: off), atomically,
+    /// so a controller killed at any moment restarts warm from it with `--model`.
+    pub autosave_s: f64,
     /// Run each fit inside the tick that asks for it instead of on the worker thread. Only for deterministic simulated-time runs (`knr plant --clock --lockstep`), where
     /// the plant waits: on a real plant it would stall the loop.
     pub fit_inline: bool,

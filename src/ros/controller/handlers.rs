@@ -49,6 +49,8 @@ pub(super) struct ControllerLoop {
     fits: FitWorker,
     /// The message adapters of the state and the reference (`io.*`).
     codecs: Codecs,
+    /// `koopman.autosave_s`.
+    autosave: super::autosave::Autosave,
 }
 
 /// The decoders of the ports the controller reads.
@@ -180,6 +182,7 @@ impl ControllerLoop {
             life: Lifecycle::new(),
             fits,
             codecs,
+            autosave: super::autosave::Autosave::new(),
         }
     }
 
@@ -600,6 +603,10 @@ impl ControllerLoop {
         self.periodic_outputs(now, t, compute);
         self.stats.tick_total.record_s(now.elapsed().as_secs_f64());
         self.hand_out_fit(t);
+        let model = self.core.model().map(|m| (m, self.core.model_version()));
+        let k = &self.cfg.koopman;
+        self.autosave
+            .poll(&self.name, now, k.autosave_s, &k.save_path, model);
     }
 
     /// Log a phase change (and when tracking began); add the trace row.

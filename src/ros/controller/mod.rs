@@ -13,6 +13,7 @@
 //! - [`outputs`]: what it publishes and records.
 //! - [`services`]: the model services and the reset client.
 
+mod autosave;
 mod handlers;
 mod outputs;
 mod services;

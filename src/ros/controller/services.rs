@@ -118,15 +118,14 @@ pub(super) fn answer(
             };
             reply(true, message.into())
         }
-        ModelRequest::Save => match core.model().map(|m| m.to_yaml()) {
+        ModelRequest::Save => match core.model() {
             None => reply(false, "no model yet".into()),
-            Some(Err(e)) => reply(false, e.to_string()),
-            Some(Ok(text)) => match std::fs::write(save_path, text) {
+            Some(m) => match super::autosave::write_model(std::path::Path::new(save_path), m) {
                 Ok(()) => reply(
                     true,
                     format!("model v{} saved to {save_path}", core.model_version()),
                 ),
-                Err(e) => reply(false, format!("{save_path}: {e}")),
+                Err(e) => reply(false, e),
             },
         },
     }
