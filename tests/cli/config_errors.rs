@@ -461,3 +461,46 @@ fn empty_section_means_defaults() {
     assert_eq!(c.controller.alpha, 20.0);
     assert_eq!(c.sim.runs, 3);
 }
+
+/// What a user sees: each bad file given to `knr controller` and `knr plant` stops the node
+/// before it starts, with exactly one line that names the file, the key and the reason.
+#[test]
+fn each_bad_config_stops_both_nodes_with_one_line() {
+    let knr = env!("CARGO_BIN_EXE_knr");
+    let mut failures = Vec::new();
+    for &(name, key, needles) in CASES {
+        let path = bad_dir().join(name);
+        // its bad entry is for the node knr_controller (other nodes ignore it, as in rcl)
+        let rename: &[&str] = match name {
+            "unknown_key_second_node.yaml" => &["--ros-args", "-r", "__node:=knr_controller"],
+            _ => &[],
+        };
+        for node in ["controller", "plant"] {
+            let out = std::process::Command::new(knr)
+                .args([node, "--duration", "1", "--config"])
+                .arg(&path)
+                .args(rename)
+                // never reach a network, should a file load after all
+                .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            let lines: Vec<&str> = err.lines().collect();
+            let ok = !out.status.success()
+                && lines.len() == 1
+                && lines[0].contains(&path.display().to_string())
+                && lines[0].contains(key)
+                && needles.iter().all(|n| lines[0].contains(n));
+            if !ok {
+                failures.push(format!("{node} {name}: {err}"));
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {}:\n{}",
+        failures.len(),
+        2 * CASES.len(),
+        failures.join("\n")
+    );
+}

@@ -356,16 +356,21 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input_and_restarts_warm() {
     let w = summary(&warm_sum);
     let log = std::fs::read_to_string(&warm_log).unwrap();
     eprintln!(
-        "warm restart: tracking MSE from the first tick {:.3e}, settled {:.3e}, explore_s {}",
+        "warm restart: tracking MSE from the first tick {:.3e}, settled {:.3e}, explore_s {}, tracked {} s of 15",
         f(&w, "tracking_mse"),
         f(&w, "tracking_mse_settled"),
-        w["explore_s"]
+        w["explore_s"],
+        w["details"]["track_s"]
     );
     assert!(
         log.contains("phase=Track") && !log.contains("phase=Explore"),
         "{log}"
     );
-    assert!(f(&w, "tracking_mse") < 2e-3, "{w}");
+    // tracking from the first tick: 15 s of the run tracked (a cold start explores for 15 s);
+    // the MSE from the first tick holds the drive back to the path's start (the reference
+    // restarts with the process), the settled one the tracking
+    assert_eq!(f(&w, "explore_s"), 0.0, "{w}");
+    assert!(f(&w["details"], "track_s") > 14.0, "{w}");
     assert!(f(&w, "tracking_mse_settled") < 2.5e-4, "{w}");
     let b = knr::record::Bag::open(&bag).unwrap();
     let ch = b.channel("/knr/true_state").unwrap();
