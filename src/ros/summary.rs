@@ -54,6 +54,9 @@ pub struct Summary {
     /// Their sample times on the controller's clock (s; the first 64).
     #[serde(default)]
     pub change_times_s: Vec<f64>,
+    /// Models put back because the one swapped in after them tracked worse.
+    #[serde(default)]
+    pub rollbacks: u64,
     /// Extra: trigger mode, rate, duration, NR status counts, model version.
     pub details: SummaryDetails,
 }
@@ -138,6 +141,7 @@ impl Summary {
             state_timeouts: counters.state_timeouts,
             changes_detected: counters.changes_detected,
             change_times_s: Vec::new(),
+            rollbacks: counters.rollbacks,
             details: SummaryDetails {
                 trigger: trigger.to_string(),
                 rate_hz,

@@ -408,6 +408,14 @@ pub struct KoopmanConfig {
     /// Write the model in use to `save_path` this often once it changed (s; 0: off), atomically,
     /// so a controller killed at any moment restarts warm from it with `--model`.
     pub autosave_s: f64,
+    /// Roll a swapped-in model back when the mean squared tracking error over
+    /// `rollback_window_s` after the swap exceeds this many times the error before it, plus
+    /// `rollback_min_mse` (0: never). See `online::rollback`.
+    pub rollback_factor: f64,
+    /// Floor added to the rollback bound (output units squared).
+    pub rollback_min_mse: f64,
+    /// How long each swap is watched (s).
+    pub rollback_window_s: f64,
     /// Run each fit inside the tick that asks for it instead of on the worker thread. Only for deterministic simulated-time runs (`knr plant --clock --lockstep`), where
     /// the plant waits: on a real plant it would stall the loop.
     pub fit_inline: bool,

@@ -39,6 +39,7 @@ pub mod learner;
 pub mod monitor;
 pub mod pairing;
 pub mod recursive;
+pub mod rollback;
 mod tracker;
 
 pub use learner::{run_fit_job, FitData, FitJob, FitOutcome, GateSettings, Verdict};
@@ -155,6 +156,8 @@ pub struct Counters {
     pub changes_detected: u64,
     /// Snapshot pairs the recursive learner took.
     pub recursive_updates: u64,
+    /// Models put back because the one after them tracked worse ([`rollback`]).
+    pub rollbacks: u64,
 }
 
 /// Tracking error statistics (over states used in track, one sample per state).
@@ -325,6 +328,8 @@ struct Adaptation {
     /// The model the monitor judges with: the one in use when it began to learn its baseline,
     /// kept until it re-arms after a detection (see [`monitor`]).
     judge: Option<Arc<KoopmanModel>>,
+    /// The watch after each model swap ([`rollback`]).
+    rollback: rollback::Rollback<Arc<KoopmanModel>>,
 }
 
 /// Detection times kept (the count goes on).
@@ -375,6 +380,7 @@ impl OnlineController {
                 seen: 0,
                 change_times: Vec::with_capacity(MAX_CHANGE_TIMES),
                 judge: None,
+                rollback: rollback::Rollback::new(rollback::RollbackSettings::from_config(cfg)),
             },
         };
         if let Some(model) = model {
@@ -758,7 +764,38 @@ impl OnlineController {
         self.learner.tick(&self.cfg);
     }
 
+    /// The squared tracking error `e` of the state just used: roll the model back if the
+    /// watch says so (the model returns from the next tick).
+    fn watch_rollback(&mut self, now: f64, e: f64) {
+        let changes = self.counters.changes_detected;
+        let rate = self.cfg.controller.rate_hz;
+        let rollback::RollbackVerdict::Restore { model, .. } =
+            self.adapt.rollback.on_error(now, e, changes, rate)
+        else {
+            return;
+        };
+        let c = &self.cfg.controller;
+        match KoopmanPredictor::new(&model, &c.outputs, c.horizon_s, self.cfg.koopman.variant) {
+            Ok(pred) => {
+                self.counters.rollbacks += 1;
+                self.tracker.install(&self.cfg, &model, pred);
+                let _ = self
+                    .filter
+                    .set_basis(&model.basis, &model.states, &model.inputs);
+                self.learner.install(model);
+            }
+            // it was in use before: it builds
+            Err(_) => self.adapt.rollback.reset(),
+        }
+    }
+
+    /// Models put back so far ([`rollback`]).
+    pub fn rollbacks(&self) -> u64 {
+        self.counters.rollbacks
+    }
+
     fn begin_track(&mut self, now: f64) {
+        self.adapt.rollback.reset();
         self.adapt.monitor.start(now);
         self.learner.schedule(now + self.cfg.koopman.refit_period_s);
         self.tracking = TrackingStats::default();
@@ -780,6 +817,7 @@ impl OnlineController {
             u: &self.cmd.u,
         };
         let model = self.learner.model.as_deref();
+        let scored = (self.tracking.count, self.tracking.sum);
         let (out, message) = self.tracker.step(
             &self.cfg,
             model,
@@ -788,6 +826,7 @@ impl OnlineController {
             &mut self.cmd.u_new,
             &mut self.tracking,
         );
+
         self.counters.step_status[out.status as usize] += 1;
         self.report.step = Some(out.status);
         for i in 0..out.prediction.len() {
@@ -795,6 +834,10 @@ impl OnlineController {
             self.report.reference[i] = out.prediction[i] + out.error[i];
         }
         self.report.message = message;
+        if self.tracking.count > scored.0 {
+            let e = self.tracking.sum - scored.1;
+            self.watch_rollback(now, e);
+        }
     }
 
     /// A fit job, when one is due at `now` and none is running. Allocates (a copy of the
@@ -826,6 +869,10 @@ impl OnlineController {
     }
 
     fn install_model(&mut self, model: Arc<KoopmanModel>, pred: KoopmanPredictor, now: f64) {
+        if let Some(previous) = &self.learner.model {
+            let changes = self.counters.changes_detected;
+            self.adapt.rollback.on_swap(now, previous, changes);
+        }
         let first = self.tracker.install(&self.cfg, &model, pred);
         // a basis that does not compile leaves the filter passing the measurement through
         let _ = self
@@ -886,6 +933,9 @@ impl OnlineController {
         self.adapt
             .monitor
             .set_settings(MonitorSettings::from_config(cfg));
+        self.adapt
+            .rollback
+            .set_settings(rollback::RollbackSettings::from_config(cfg));
         self.cfg = cfg.clone();
         Ok(())
     }
@@ -906,6 +956,7 @@ impl OnlineController {
     /// in flight is ignored when it returns.
     pub fn reset_model(&mut self, now: f64) {
         self.learner.reset();
+        self.adapt.rollback.reset();
         self.adapt.monitor.stop();
         self.tracker.reset();
         self.filter.reset();

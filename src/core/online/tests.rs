@@ -797,3 +797,64 @@ fn trajectories_blend_from_the_output_refuse_the_past_and_align_turns() {
         .unwrap();
     assert_eq!(oc.tracker.trajectory.clone().unwrap().0, [9.0, 11.0]);
 }
+
+/// A model that passed its gates but steers the wrong way (the input matrix of the model in
+/// use, negated), injected at 30 s with learning frozen so no refit can replace it: the
+/// rollback puts the previous model back within `rollback_window_s`; with the rollback off the
+/// error stays (the control: the test fails without the rule).
+#[test]
+fn a_model_that_tracks_worse_after_a_swap_is_rolled_back() {
+    let run_bad = |factor: f64| {
+        let mut cfg = config("van_der_pol", "");
+        cfg.koopman.rollback_factor = factor;
+        let mut after = TrackingStats::default();
+        let mut injected = false;
+        let oc = run_observed(
+            &cfg,
+            None,
+            40.0,
+            0.0,
+            |_, _| {},
+            |oc, t, x| {
+                if t >= 30.0 && !injected {
+                    injected = true;
+                    let good = oc.model().expect("tracking").clone();
+                    let mut bad = (*good).clone();
+                    bad.b = -bad.b.clone();
+                    let c = &oc.cfg.controller;
+                    let pred = KoopmanPredictor::new(
+                        &bad,
+                        &c.outputs,
+                        c.horizon_s,
+                        oc.cfg.koopman.variant,
+                    )
+                    .unwrap();
+                    oc.freeze_learning(true);
+                    oc.install_model(Arc::new(bad), pred, t);
+                }
+                if t >= 33.0 && after.count == 0 {
+                    // the controller's own error (against r at the tracker's time) from 3 s after
+                    // the injection on: what it had then, subtracted at the end
+                    after = oc.tracking.clone();
+                }
+            },
+        );
+        let mut tail = oc.tracking.clone();
+        tail.sum -= after.sum;
+        tail.count -= after.count;
+        (
+            oc.rollbacks(),
+            tail.mse().unwrap(),
+            oc.model().unwrap().b.clone(),
+        )
+    };
+    let (rolled, mse_on, b_on) = run_bad(10.0);
+    let (none, mse_off, b_off) = run_bad(0.0);
+    eprintln!("rollback on: {rolled} rollbacks, MSE from 3 s after the injection {mse_on:.3e}; off: {none}, {mse_off:.3e}");
+    assert_eq!(rolled, 1);
+    assert_eq!(none, 0);
+    // the good model is back (its B is not the negated one still in use without the rule)
+    assert!((&b_on + &b_off).norm() > 1e-9);
+    assert!(mse_on < 1e-5, "{mse_on:e}");
+    assert!(mse_off > 100.0 * mse_on, "{mse_off:e} vs {mse_on:e}");
+}

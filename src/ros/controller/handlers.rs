@@ -81,6 +81,8 @@ struct RunLog {
     track_began: Option<f64>,
     /// Change detections already logged.
     changes_logged: u64,
+    /// Rollbacks already logged.
+    rollbacks_logged: u64,
 }
 
 /// The fit worker thread: jobs in, outcomes out (to the loop's receiver); it ends when the
@@ -177,6 +179,7 @@ impl ControllerLoop {
                 last_phase: None,
                 track_began: None,
                 changes_logged: 0,
+                rollbacks_logged: 0,
             },
             warn: WarnBudget::default(),
             life: Lifecycle::new(),
@@ -626,6 +629,12 @@ impl ControllerLoop {
             let at = self.core.change_times().last().copied();
             warn!(node = %self.name, t, at = ?at, changes, learner = ?self.cfg.koopman.learner, "plant change detected");
             self.log.changes_logged = changes;
+        }
+        let rollbacks = self.core.rollbacks();
+        if rollbacks > self.log.rollbacks_logged {
+            // rare by design (each one a model that tracked worse): every one is logged
+            warn!(node = %self.name, t, rollbacks, version = self.core.model_version(), "model rolled back: the model swapped in tracked worse than the one before it (koopman.rollback_factor)");
+            self.log.rollbacks_logged = rollbacks;
         }
         if self.opts.trace {
             self.log.trace.push(TraceRow {

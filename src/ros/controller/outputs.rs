@@ -391,6 +391,7 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
         kv("buffer_samples", core.buffer_len().to_string()),
         kv("learner", format!("{:?}", core.config().koopman.learner)),
         kv("changes_detected", core.changes_detected().to_string()),
+        kv("rollbacks", core.rollbacks().to_string()),
         kv(
             "change_statistic",
             format!("{:.3}", core.change_statistic()),
