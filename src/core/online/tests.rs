@@ -815,7 +815,7 @@ fn a_model_that_tracks_worse_after_a_swap_is_rolled_back() {
             40.0,
             0.0,
             |_, _| {},
-            |oc, t, x| {
+            |oc, t, _x| {
                 if t >= 30.0 && !injected {
                     injected = true;
                     let good = oc.model().expect("tracking").clone();
