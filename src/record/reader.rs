@@ -123,6 +123,23 @@ pub fn bag_files(dir: &Path) -> Result<Vec<std::path::PathBuf>, RecordError> {
     Ok(files)
 }
 
+/// Largest uncompressed chunk accepted (bytes), and largest ratio to its compressed size
+/// (with a floor of 1 MiB). Why knr checks what the mcap crate does not: mcap 0.26 allocates
+/// the uncompressed size a chunk header claims before it decompresses, so a 26 KB file whose
+/// chunk claims 4e18 bytes aborted `knr identify` (found by `launch_scripts/fuzz.sh`, kept in
+/// `fuzz/regressions/mcap/`). Real chunks are a few MiB (rosbag2 and knr write about 1-4 MiB)
+/// and zstd/lz4 reach ratios of tens on CDR.
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+const MAX_CHUNK_RATIO: u64 = 1000;
+
+fn chunk_size_plausible(h: &mcap::records::ChunkHeader) -> bool {
+    let by_ratio = h
+        .compressed_size
+        .saturating_mul(MAX_CHUNK_RATIO)
+        .max(1 << 20);
+    h.uncompressed_size <= MAX_CHUNK_BYTES.min(by_ratio)
+}
+
 impl Bag {
     /// Read a bag: an MCAP file, or a rosbag2 directory (all its files, as one bag).
     pub fn open(path: &Path) -> Result<Bag, RecordError> {
@@ -163,6 +180,15 @@ impl Bag {
         let mut stop: Option<String> = None;
         for rec in LinearReader::new_with_options(buf, opts).map_err(mc)? {
             match rec {
+                Ok(Record::Chunk { header, .. }) if !chunk_size_plausible(&header) => {
+                    return Err(RecordError::Content(
+                        name.to_string(),
+                        format!(
+                            "a chunk claims {} bytes uncompressed from {} ({}): refused",
+                            header.uncompressed_size, header.compressed_size, header.compression
+                        ),
+                    ));
+                }
                 Ok(Record::Header(h)) => bag.profile = h.profile,
                 Ok(Record::Metadata(m)) => {
                     bag.metadata.insert(m.name, m.metadata);
@@ -346,6 +372,28 @@ mod tests {
     use super::super::writer::{ChannelSpec, QosDesc, Recorder, RecorderOptions};
     use super::super::MsgType;
     use super::*;
+
+    /// A chunk whose header claims 4 EiB uncompressed is refused with a reason (mcap 0.26 would
+    /// allocate it and abort the process).
+    #[test]
+    fn a_chunk_claiming_a_huge_uncompressed_size_is_refused() {
+        let seed =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/mcap/controller_0.5s.mcap");
+        let mut b = std::fs::read(&seed).unwrap();
+        assert!(Bag::from_bytes("seed", &b).is_ok());
+        // the first record after the header is the first chunk: op, u64 length, then
+        // start time, end time, uncompressed size
+        let header_len = u64::from_le_bytes(b[9..17].try_into().unwrap()) as usize;
+        let chunk = 8 + 9 + header_len;
+        assert_eq!(b[chunk], 0x06, "a chunk");
+        let at = chunk + 9 + 16;
+        b[at..at + 8].copy_from_slice(&(1u64 << 62).to_le_bytes());
+        match Bag::from_bytes("forged", &b) {
+            Err(RecordError::Content(_, why)) => assert!(why.contains("uncompressed"), "{why}"),
+            Err(e) => panic!("another error: {e}"),
+            Ok(_) => panic!("read"),
+        }
+    }
     use crate::wire::{ControllerStatus, Float64MultiArray};
     use rand::{Rng, SeedableRng};
 
