@@ -4,7 +4,11 @@
 # Default 300 s per target, targets expr params message mcap (fuzz/fuzz_targets, entry points
 # in src/fuzz.rs). Seeds are (re)written into fuzz/corpus/TARGET first; the corpus grows in
 # place (commit what it adds). A crash leaves fuzz/artifacts/TARGET/crash-*: copy it into
-# fuzz/regressions/TARGET/ so the unit test `fuzz::tests` replays it on every CI run.
+# fuzz/regressions/TARGET/ so the unit test `fuzz::tests` replays it on every CI run (one that
+# still aborts the process goes to fuzz/known_crashes/TARGET/ until it is fixed). Minimise a
+# grown corpus before committing it: cargo +nightly fuzz cmin TARGET fuzz/corpus/TARGET.
+# Sort crash files on the stable toolchain:
+#   KNR_FUZZ=mcap:FILE cargo test --release --lib fuzz::tests::replay_one -- --ignored
 # Prints one line per target: executions, corpus size, crashes; exits 1 if one crashed.
 # Runs inside isolated.sh's namespace (nothing it does needs the network).
 set -euo pipefail
@@ -15,6 +19,8 @@ TARGETS=("$@")
 [ ${#TARGETS[@]} -gt 0 ] || TARGETS=(expr params message mcap)
 command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz@0.13.2
 cargo test --release --quiet --lib fuzz::tests::write_fuzz_seeds -- --ignored >/dev/null
+# the recordings that seed the mcap target (kept apart: `cargo fuzz cmin` renames corpus files)
+mkdir -p fuzz/corpus/mcap && cp fuzz/seeds/mcap/*.mcap fuzz/corpus/mcap/
 status=0
 for t in "${TARGETS[@]}"; do
   mkdir -p "fuzz/corpus/$t" "fuzz/artifacts/$t"

@@ -501,6 +501,22 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
 mod tests {
     use super::*;
 
+    /// One input through one target: `KNR_FUZZ=TARGET:FILE cargo test --release --lib
+    /// fuzz::tests::replay_one -- --ignored` (to sort crash files on the stable toolchain).
+    #[test]
+    #[ignore]
+    fn replay_one() {
+        let spec = std::env::var("KNR_FUZZ").expect("KNR_FUZZ=TARGET:FILE");
+        let (target, file) = spec.split_once(':').expect("TARGET:FILE");
+        let data = std::fs::read(file).unwrap();
+        match target {
+            "expr" => expr(&data),
+            "params" => params(&data),
+            "message" => message(&data),
+            _ => mcap(&data),
+        }
+    }
+
     /// Writes the seeds into fuzz/corpus/ (run by launch_scripts/fuzz.sh).
     #[test]
     #[ignore]

@@ -153,8 +153,19 @@ impl Bag {
         Self::from_bytes(&name, &buf)
     }
 
-    /// Read a bag from its bytes (`name` for messages).
+    /// Read a bag from its bytes (`name` for messages). A panic inside the mcap crate on a
+    /// malformed file (fuzzing found slice indexing past a record) comes back as an error;
+    /// an allocation it cannot make still aborts (`fuzz/known_crashes/mcap/`, README).
     pub fn from_bytes(name: &str, buf: &[u8]) -> Result<Bag, RecordError> {
+        std::panic::catch_unwind(|| Self::parse(name, buf)).unwrap_or_else(|_| {
+            Err(RecordError::Content(
+                name.to_string(),
+                "the MCAP reader failed on a malformed record".into(),
+            ))
+        })
+    }
+
+    fn parse(name: &str, buf: &[u8]) -> Result<Bag, RecordError> {
         let mc = |e: mcap::McapError| RecordError::Mcap(name.to_string(), e.to_string());
         if buf.len() < 8 || &buf[..8] != b"\x89MCAP0\r\n" {
             return Err(RecordError::Content(
@@ -378,7 +389,7 @@ mod tests {
     #[test]
     fn a_chunk_claiming_a_huge_uncompressed_size_is_refused() {
         let seed =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/mcap/controller_0.5s.mcap");
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/seeds/mcap/controller_0.5s.mcap");
         let mut b = std::fs::read(&seed).unwrap();
         assert!(Bag::from_bytes("seed", &b).is_ok());
         // the first record after the header is the first chunk: op, u64 length, then
