@@ -404,3 +404,122 @@ fn a_killed_controller_leaves_the_plant_at_its_safe_input_and_restarts_warm() {
     let again = dist(at(restarted + s(5.0)), at(restarted + s(6.0)));
     assert!(again > 0.05, "the warm controller did not drive: {again} m");
 }
+
+/// An iptables rule in the test's own network namespace (isolated.sh's), removed on drop.
+struct Rule(Vec<String>);
+
+impl Rule {
+    fn add(spec: &[&str]) -> Rule {
+        let spec: Vec<String> = spec.iter().map(|s| s.to_string()).collect();
+        let ok = std::process::Command::new("iptables")
+            .arg("-A")
+            .args(&spec)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        assert!(
+            ok,
+            "iptables -A {spec:?} failed (install_test_deps.sh installs iptables)"
+        );
+        Rule(spec)
+    }
+}
+
+impl Drop for Rule {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("iptables")
+            .arg("-D")
+            .args(&self.0)
+            .status();
+    }
+}
+
+/// Van der Pol over DDS for 45 s under a fault: UDP packets dropped at random (iptables
+/// `statistic`, in this namespace only: every DDS datagram, discovery included) or three CPU
+/// hogs on the two cores for 10 s while it tracks. It must keep tracking: the settled MSE
+/// within 10x the fault-free run's of the same test, no state timeout.
+#[test]
+fn packet_loss_and_cpu_hogs_keep_the_loop_tracking() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let run = |tag: &str, domain: u16, hogs: bool| -> serde_json::Value {
+        let plant = Node::plant(domain, &cfg, 52.0, &dir.path().join(format!("{tag}_p.log")));
+        let sum = dir.path().join(format!("{tag}.json"));
+        let log = dir.path().join(format!("{tag}_c.log"));
+        let ctl = Node::controller(domain, &cfg, 45.0, &sum, &log);
+        if hogs {
+            std::thread::sleep(Duration::from_secs(28));
+            let hog: Vec<std::process::Child> = (0..3)
+                .map(|_| {
+                    std::process::Command::new("timeout")
+                        .args(["10", "sh", "-c", "while :; do :; done"])
+                        .spawn()
+                        .unwrap()
+                })
+                .collect();
+            for mut h in hog {
+                let _ = h.wait();
+            }
+        }
+        assert!(ctl.wait(Duration::from_secs(90)), "{tag}: {}", tail(&log));
+        plant.terminate();
+        summary(&sum)
+    };
+    let base = run("none", 72, false);
+    let cases: Vec<(&str, serde_json::Value)> = vec![
+        ("5% of UDP packets dropped", {
+            let _r = Rule::add(&[
+                "INPUT",
+                "-p",
+                "udp",
+                "-m",
+                "statistic",
+                "--mode",
+                "random",
+                "--probability",
+                "0.05",
+                "-j",
+                "DROP",
+            ]);
+            run("loss5", 73, false)
+        }),
+        ("20% dropped", {
+            let _r = Rule::add(&[
+                "INPUT",
+                "-p",
+                "udp",
+                "-m",
+                "statistic",
+                "--mode",
+                "random",
+                "--probability",
+                "0.20",
+                "-j",
+                "DROP",
+            ]);
+            run("loss20", 74, false)
+        }),
+        ("three CPU hogs for 10 s", run("hogs", 75, true)),
+    ];
+    let b = f(&base, "tracking_mse_settled");
+    eprintln!(
+        "| none | {b:.2e} | {} | {} |",
+        base["state_timeouts"], base["missed_ticks"]
+    );
+    for (what, s) in &cases {
+        let m = f(s, "tracking_mse_settled");
+        eprintln!(
+            "| {what} | {m:.2e} | {} | {} |",
+            s["state_timeouts"], s["missed_ticks"]
+        );
+    }
+    for (what, s) in &cases {
+        let m = f(s, "tracking_mse_settled");
+        assert!(
+            m < 10.0 * b.max(1e-8),
+            "{what}: settled {m:e} vs {b:e} without faults"
+        );
+        assert_eq!(s["state_timeouts"], 0, "{what}: {s}");
+    }
+}
