@@ -121,9 +121,14 @@ def parse_args(argv=None):
                    help="initial state a,b (default 0,0)")
     p.add_argument("--log", default=None, help="write JSON lines {t, x, u} per published state")
     p.add_argument("--quiet", action="store_true", help="no start/stop messages on stderr")
+    p.add_argument("--stamp-faults", type=int, default=0, metavar="EVERY",
+                   help="a faulty clock: of every EVERY states one is stamped (DDS source "
+                        "timestamp) 0.3 s in the past and one 10 s in the future (default 0: off)")
     a = p.parse_args(argv)
     if not (a.rate > 0 and math.isfinite(a.rate)):
         p.error("--rate must be positive")
+    if a.stamp_faults < 0 or a.stamp_faults == 1:
+        p.error("--stamp-faults must be 0 or at least 2")
     if a.substeps < 1:
         p.error("--substeps must be >= 1")
     if len(a.x0) != N_STATES or not knr_dds.all_finite(a.x0):
@@ -163,7 +168,7 @@ def main(argv=None):
     t0 = time.monotonic()
     plant = ZohPlant(model, t0)
     k = 0  # index of the next tick
-    published = skipped = rejected = accepted = 0
+    published = skipped = rejected = accepted = stamped_back = stamped_ahead = 0
     last_k = None if args.duration is None else int(math.floor(args.duration * args.rate + 1e-9))
 
     if not args.quiet:
@@ -177,10 +182,18 @@ def main(argv=None):
                   flush=True)
 
     def tick(kk):
-        nonlocal published
+        nonlocal published, stamped_back, stamped_ahead
         t_tick = t0 + kk * period
         plant.advance_to(t_tick)
-        writer.write(knr_dds.make_msg(model.x))
+        every = args.stamp_faults
+        if every and kk > 0 and kk % every == 0:
+            writer.write(knr_dds.make_msg(model.x), timestamp=time.time_ns() + 10_000_000_000)
+            stamped_ahead += 1
+        elif every and kk % every == every // 2:
+            writer.write(knr_dds.make_msg(model.x), timestamp=time.time_ns() - 300_000_000)
+            stamped_back += 1
+        else:
+            writer.write(knr_dds.make_msg(model.x))
         published += 1
         if log is not None:
             log.write(json.dumps({"t": round(kk * period, 9), "x": model.x, "u": model.u}) + "\n")
@@ -237,7 +250,8 @@ def main(argv=None):
         if not args.quiet:
             print(f"plant: stopped after {time.monotonic() - t0:.3f} s: {published} states "
                   f"published, {skipped} ticks skipped, {accepted} commands accepted, "
-                  f"{rejected} rejected", file=sys.stderr, flush=True)
+                  f"{rejected} rejected, {stamped_back} stamped in the past, {stamped_ahead} "
+                  f"stamped ahead", file=sys.stderr, flush=True)
     return 0
 
 

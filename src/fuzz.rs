@@ -117,7 +117,9 @@ impl Scene {
                 let times = s.times_s.iter().map(|t| t0 + t).collect();
                 let _ = self.core.on_trajectory(self.t, times, s.values, &s.angles);
             }
-            Err(_) => self.core.count_rejected(),
+            Err(_) => self
+                .core
+                .count_rejected(crate::online::inputs::Reject::Undecodable),
         }
         self.tick();
     }

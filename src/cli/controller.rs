@@ -62,6 +62,7 @@ pub fn run(a: ControllerArgs) -> Result<()> {
     let record_split = a.record.split()?;
     let setup = a.node.setup("controller")?;
     let opts = options(&a, &setup, record_split)?;
+    knr::rt::return_large_allocations();
     let rt = runtime()?;
     let ctx = knr::ros::context(setup.enclave.as_deref())?;
     let node = ControllerNode::new(&ctx, &setup.cfg, opts)?;

@@ -51,6 +51,7 @@ pub fn run(a: PlantArgs) -> Result<()> {
     if !(a.speed.is_finite() && a.speed > 0.0) {
         bail!("--speed must be positive, got {}", a.speed);
     }
+    knr::rt::return_large_allocations();
     let setup = a.node.setup("plant")?;
     let changes = changes(&setup.cfg, &a.changes)?;
     let opts = PlantOptions {

@@ -37,6 +37,10 @@ pub(crate) struct StateTime {
     /// The system time (ns) the sample time was taken from: the usable header stamp, else the
     /// source timestamp (the state's age is measured from it).
     pub sample_ns: Option<i64>,
+    /// The stamp the sample time would come from (header, else source) is ahead of this
+    /// host's clock or [`MAX_OWN_LATENCY_S`] or more behind it: not used; by how much (s,
+    /// positive ahead).
+    pub stamp_off_s: Option<f64>,
 }
 
 /// Steady, system and ROS time of one node.
@@ -58,6 +62,10 @@ pub(crate) struct NodeClock {
 
 /// A state's own latency from this on is not a late state but a writer on another clock.
 const MAX_OWN_LATENCY_S: f64 = 1.0;
+
+/// A stamp ahead of this host's clock by more than this is another clock's (two hosts a few
+/// milliseconds apart are usual; the sample time is the receive time either way).
+const STAMP_AHEAD_TOLERANCE_S: f64 = 0.01;
 
 /// Smoothed state transport latency (same host clock for writer and reader).
 #[derive(Debug, Default)]
@@ -188,6 +196,10 @@ impl NodeClock {
             self.latency.seen = true;
         }
         let est = usual.map(|_| self.latency.estimate_s);
+        let judged = stamp_ns.or(source_ns).map(age);
+        let stamp_off_s = judged
+            .filter(|a| !(-STAMP_AHEAD_TOLERANCE_S..MAX_OWN_LATENCY_S).contains(a))
+            .map(|a| -a);
         let late = own.filter(|l| self.latency.seen && (0.0..MAX_OWN_LATENCY_S).contains(l));
         let t = match self.ros_now {
             Some(ts) => ts,
@@ -198,6 +210,7 @@ impl NodeClock {
             t,
             latency_s: est,
             sample_ns,
+            stamp_off_s,
         }
     }
 
@@ -350,9 +363,28 @@ mod tests {
         let st = c.wall_state_time(now, Some(src), None);
         assert!(st.latency_s.is_none());
         assert!(st.t < 2.0 - 0.299 && st.t > 2.0 - 0.31, "{}", st.t);
+        assert_eq!(st.stamp_off_s, None, "late is not another clock");
         // 5 s: another clock's stamp, the receive time
         let src = super::super::system_time_ns() - 5_000_000_000;
-        assert_eq!(c.wall_state_time(now, Some(src), None).t, 2.0);
+        let st = c.wall_state_time(now, Some(src), None);
+        assert_eq!(st.t, 2.0);
+        assert!(
+            st.stamp_off_s.is_some_and(|o| o < -4.9),
+            "{:?}",
+            st.stamp_off_s
+        );
+        // 10 s ahead: the receive time, and said
+        let src = super::super::system_time_ns() + 10_000_000_000;
+        let st = c.wall_state_time(now, Some(src), None);
+        assert_eq!(st.t, 2.0);
+        assert!(
+            st.stamp_off_s.is_some_and(|o| o > 9.9),
+            "{:?}",
+            st.stamp_off_s
+        );
+        // a few milliseconds ahead (two hosts' clocks): not said
+        let src = super::super::system_time_ns() + 2_000_000;
+        assert_eq!(c.wall_state_time(now, Some(src), None).stamp_off_s, None);
         // before a usual latency is seen, a late stamp is not trusted either
         let mut fresh = NodeClock::new(start, false);
         let src = super::super::system_time_ns() - 300_000_000;

@@ -46,6 +46,12 @@ pub struct Summary {
     pub identifications: Identifications,
     /// Refused input messages.
     pub rejected_messages: u64,
+    /// The same by cause.
+    #[serde(default)]
+    pub rejected: crate::online::inputs::Rejections,
+    /// Accepted inputs worth counting (stamps, rates, references outside the data).
+    #[serde(default)]
+    pub inputs: crate::online::inputs::InputNotes,
     /// Times the state went stale.
     pub state_timeouts: u64,
     /// Plant changes the change monitor detected.
@@ -137,7 +143,9 @@ impl Summary {
                 accepted: counters.fits_accepted,
                 rejected: counters.fits_rejected,
             },
-            rejected_messages: counters.rejected_messages,
+            rejected_messages: counters.rejected_messages(),
+            rejected: counters.rejected.clone(),
+            inputs: counters.inputs.clone(),
             state_timeouts: counters.state_timeouts,
             changes_detected: counters.changes_detected,
             change_times_s: Vec::new(),

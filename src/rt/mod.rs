@@ -54,3 +54,17 @@ pub fn set_background() {
         libc::setpriority(libc::PRIO_PROCESS, tid, 10);
     }
 }
+
+/// Serve every allocation of 1 MiB or more with its own mapping, returned to the system when
+/// freed (glibc's `M_MMAP_THRESHOLD`; elsewhere nothing). glibc's default threshold rises to
+/// the size of the largest block freed (up to 32 MiB), after which large blocks come from the
+/// heap and stay resident when freed: a peer sending 8 MB messages left the controller's RSS
+/// 300 MiB up after their buffers were gone. The loop never makes blocks this large, so the
+/// cost (a mapping per large block) falls only on such messages.
+pub fn return_large_allocations() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets a malloc tunable; called before the node's threads start.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+    }
+}

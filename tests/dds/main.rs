@@ -7,7 +7,8 @@
 //! `RUST_TEST_THREADS=1 ./launch_scripts/isolated.sh cargo test --release --offline --test dds e2e::`.
 //!
 //! - `e2e`: each example end to end, timer and state trigger, against the offline figures;
-//! - `faults`: a stopped plant, bad states, a flood; `fleet`: several controllers per process;
+//! - `faults`: a stopped plant, bad states, packet loss, CPU hogs; `hostile`: floods, huge
+//!   arrays, another type, bad stamps and references; `fleet`: several controllers per process;
 //! - `scenarios`: plants that change mid-run (`knr demo --change`), scored on the true output;
 //! - `interop`: Cyclone DDS peers with rclpy's QoS; `record_bags`: recordings read by `mcap`
 //!   and `rosbags`; `ros_args`, `lifecycle`, `observers`, `params`, `services`, `simtime`: the
@@ -22,6 +23,7 @@ mod e2e;
 mod faults;
 mod first_run;
 mod fleet;
+mod hostile;
 mod interop;
 mod lifecycle;
 mod observers;

@@ -35,6 +35,7 @@
 
 mod explorer;
 pub mod filter;
+pub mod inputs;
 pub mod learner;
 pub mod monitor;
 pub mod pairing;
@@ -51,6 +52,7 @@ use crate::koopman::{KoopmanError, KoopmanModel};
 use crate::newton::{InputBox, KoopmanPredictor, NrSettings, StepStatus};
 use explorer::{Explorer, Seen};
 use filter::{FilterStats, Noise};
+use inputs::{DataBox, InputNotes, Reject, Rejections};
 use learner::Learner;
 use monitor::{ChangeMonitor, MonitorSettings, Residual};
 use pairing::DataPairing;
@@ -95,6 +97,26 @@ pub enum InputError {
     /// A reference trajectory that cannot be followed.
     #[error("reference: {0}")]
     Trajectory(String),
+    /// A state sampled before the one already taken (its stamp went backwards).
+    #[error("{topic}: sampled {behind_s:.6} s before the state already taken (its stamp went backwards)")]
+    OutOfOrder {
+        /// Topic.
+        topic: &'static str,
+        /// How far behind (s).
+        behind_s: f64,
+    },
+}
+
+impl InputError {
+    /// The cause under which it is counted.
+    pub fn cause(&self) -> Reject {
+        match self {
+            InputError::Length { .. } => Reject::WrongLength,
+            InputError::NonFinite { .. } => Reject::NonFinite,
+            InputError::Trajectory(_) => Reject::BadTrajectory,
+            InputError::OutOfOrder { .. } => Reject::OutOfOrder,
+        }
+    }
 }
 
 /// Move the angle columns of row-major `values` (one column per output) by the whole turns
@@ -138,8 +160,10 @@ fn check(topic: &'static str, data: &[f64], expected: usize) -> Result<(), Input
 pub struct Counters {
     /// Ticks computed.
     pub ticks: u64,
-    /// Refused input messages (any topic).
-    pub rejected_messages: u64,
+    /// Refused input messages (any topic), by cause ([`inputs`]).
+    pub rejected: Rejections,
+    /// Accepted input messages worth counting ([`inputs`]).
+    pub inputs: InputNotes,
     /// Times the state went stale (transitions into Safe after having had a state).
     pub state_timeouts: u64,
     /// Fit jobs handed out.
@@ -158,6 +182,13 @@ pub struct Counters {
     pub recursive_updates: u64,
     /// Models put back because the one after them tracked worse ([`rollback`]).
     pub rollbacks: u64,
+}
+
+impl Counters {
+    /// Refused input messages, all causes.
+    pub fn rejected_messages(&self) -> u64 {
+        self.rejected.total()
+    }
 }
 
 /// Tracking error statistics (over states used in track, one sample per state).
@@ -255,6 +286,9 @@ struct LatestState {
     used_seq: u64,
     /// `seq` when the plant answered the last reset request.
     reply_seq: u64,
+    /// The outputs of every state taken, and the scratch they are evaluated into.
+    data_box: DataBox,
+    y: Vec<f64>,
 }
 
 /// The command of the last tick, the one being made, and the safe one.
@@ -363,6 +397,8 @@ impl OnlineController {
                 seq: 0,
                 used_seq: 0,
                 reply_seq: 0,
+                data_box: DataBox::new(k),
+                y: vec![0.0; k],
             },
             pairing: DataPairing::new(n, m, dt, cap, &cmd.safe),
             cmd,
@@ -438,6 +474,10 @@ impl OnlineController {
     pub fn buffer_len(&self) -> usize {
         self.pairing.buffer().len()
     }
+    /// Per-state minimum and maximum over the rolling buffer (none when empty).
+    pub fn buffer_state_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        self.pairing.buffer().state_box()
+    }
     /// Capacity of the rolling buffer.
     pub fn buffer_capacity(&self) -> usize {
         self.pairing.buffer().capacity()
@@ -456,13 +496,25 @@ impl OnlineController {
     }
 
     /// A state message sampled at `now` (the caller subtracts the transport latency when it
-    /// knows it) arrived. Bad messages are counted and dropped.
+    /// knows it) arrived. Bad messages are counted and dropped; so is a state sampled before
+    /// the newest one taken ([`InputError::OutOfOrder`]).
     pub fn on_state(&mut self, now: f64, data: &[f64]) -> Result<(), InputError> {
-        if let Err(e) = check("state", data, self.state.x.len()) {
-            self.counters.rejected_messages += 1;
+        let mut checked = check("state", data, self.state.x.len());
+        if let (Ok(()), Some(last)) = (&checked, self.state.t) {
+            if now < last {
+                checked = Err(InputError::OutOfOrder {
+                    topic: "state",
+                    behind_s: last - now,
+                });
+            }
+        }
+        if let Err(e) = checked {
+            self.counters.rejected.count(e.cause());
             return Err(e);
         }
         self.state.x.copy_from_slice(data);
+        self.tracker.output(&self.state.x, &mut self.state.y);
+        self.state.data_box.update(&self.state.y);
         self.state.t = Some(now);
         self.state.seq += 1;
         // the trials of the paper's protocol are kept whole for the first fit
@@ -480,7 +532,7 @@ impl OnlineController {
     /// Checked as [`Self::on_state`].
     pub fn on_true_state(&mut self, now: f64, data: &[f64]) -> Result<(), InputError> {
         if let Err(e) = check("true_state", data, self.state.x.len()) {
-            self.counters.rejected_messages += 1;
+            self.counters.rejected.count(e.cause());
             return Err(e);
         }
         if self.phases.now == Phase::Track && self.tracker.ready() {
@@ -525,9 +577,10 @@ impl OnlineController {
     /// A reference message (k values, a setpoint held until the next).
     pub fn on_reference(&mut self, data: &[f64]) -> Result<(), InputError> {
         if let Err(e) = check("reference", data, self.report.reference.len()) {
-            self.counters.rejected_messages += 1;
+            self.counters.rejected.count(e.cause());
             return Err(e);
         }
+        self.note_outside_data(data);
         self.tracker.set_setpoint(&self.cfg, data);
         Ok(())
     }
@@ -560,9 +613,10 @@ impl OnlineController {
             _ => Ok(()),
         });
         if let Err(e) = checked {
-            self.counters.rejected_messages += 1;
+            self.counters.rejected.count(Reject::BadTrajectory);
             return Err(InputError::Trajectory(e));
         }
+        self.note_outside_data(&values);
         if self.state.t.is_some() {
             let mut y = vec![0.0; k];
             self.tracker.output(&self.state.x, &mut y);
@@ -578,9 +632,29 @@ impl OnlineController {
         Ok(())
     }
 
-    /// Count a message that could not even be decoded.
-    pub fn count_rejected(&mut self) {
-        self.counters.rejected_messages += 1;
+    /// Count a message refused before it reached the core (undecodable, another writer).
+    pub fn count_rejected(&mut self, why: Reject) {
+        self.counters.rejected.count(why);
+    }
+
+    /// Count an accepted state or reference worth a word (see [`InputNotes`]).
+    pub fn notes_mut(&mut self) -> &mut InputNotes {
+        &mut self.counters.inputs
+    }
+
+    /// Reference values (one point or row-major points) far outside the outputs seen in the
+    /// data ([`DataBox::far_outside`]) are counted; they are followed all the same, the
+    /// commands saturating in the input box.
+    fn note_outside_data(&mut self, values: &[f64]) {
+        if self.state.data_box.far_outside(values).is_some() {
+            self.counters.inputs.reference_outside_data += 1;
+        }
+    }
+
+    /// Where `values` is far outside the data: `(output, value, lo, hi)` (see
+    /// [`DataBox::far_outside`]).
+    pub fn outside_data(&self, values: &[f64]) -> Option<(usize, f64, f64, f64)> {
+        self.state.data_box.far_outside(values)
     }
 
     /// A reset request for the plant (trials mode), to send through its `~/reset_state`.

@@ -237,6 +237,25 @@ impl RollingBuffer {
         data
     }
 
+    /// Per-state minimum and maximum over all samples (none when empty): what the buffer holds,
+    /// for `/diagnostics` (allocates; not for the tick).
+    pub fn state_box(&self) -> Option<(Vec<f64>, Vec<f64>)> {
+        if self.len == 0 {
+            return None;
+        }
+        let n = self.n;
+        let (mut lo, mut hi) = (vec![f64::INFINITY; n], vec![f64::NEG_INFINITY; n]);
+        for k in 0..self.len {
+            let i = self.idx(k);
+            for j in 0..n {
+                let v = self.x[i * n + j];
+                lo[j] = lo[j].min(v);
+                hi[j] = hi[j].max(v);
+            }
+        }
+        Some((lo, hi))
+    }
+
     /// Per-state standard deviation over all samples (1 where it is 0).
     pub fn state_scale(&self) -> Vec<f64> {
         let n = self.n;

@@ -129,7 +129,7 @@ fn bad_states_are_counted_and_never_buffered() {
         _ => {}
     });
     let expected = 4 * (3000 / 50) as u64;
-    assert_eq!(oc.counters.rejected_messages, expected);
+    assert_eq!(oc.counters.rejected_messages(), expected);
     // every stored value is finite
     let data = oc
         .pairing
@@ -453,10 +453,10 @@ fn true_state_scores_the_noise_free_output_and_never_controls() {
         with.tracking.count_settled
     );
     let mut oc = with;
-    let before = oc.counters.rejected_messages;
+    let before = oc.counters.rejected_messages();
     assert!(oc.on_true_state(50.0, &[1.0]).is_err());
     assert!(oc.on_true_state(50.0, &[f64::NAN, 0.0]).is_err());
-    assert_eq!(oc.counters.rejected_messages, before + 2);
+    assert_eq!(oc.counters.rejected_messages(), before + 2);
 }
 
 /// The settled tracking error of the plant's true state, `h(x)` against `r` at the sample
@@ -763,12 +763,12 @@ fn trajectories_blend_from_the_output_refuse_the_past_and_align_turns() {
     // two and a bit turns counterclockwise so far
     let theta = 2.0 * std::f64::consts::TAU + 0.3;
     oc.on_state(10.0, &[1.0, 2.0, theta]).unwrap();
-    let before = oc.counters.rejected_messages;
+    let before = oc.counters.rejected_messages();
     let err = oc
         .on_trajectory(10.0, vec![8.0, 9.5], vec![0.0; 6], &[false; 3])
         .unwrap_err();
     assert!(err.to_string().contains("ended 0.500 s ago"), "{err}");
-    assert_eq!(oc.counters.rejected_messages, before + 1);
+    assert_eq!(oc.counters.rejected_messages(), before + 1);
     assert!(oc.tracker.trajectory.is_none());
     // starts 2 s ahead at (3, 4) heading 0.35 rad: from (1, 2, theta) now
     let values = vec![3.0, 4.0, 0.35, 5.0, 4.0, 0.4];
@@ -791,7 +791,7 @@ fn trajectories_blend_from_the_output_refuse_the_past_and_align_turns() {
     for (v, w) in values.iter().zip(want) {
         assert!((v - w).abs() < 1e-12, "{values:?} against {want:?}");
     }
-    assert_eq!(oc.counters.rejected_messages, before + 1);
+    assert_eq!(oc.counters.rejected_messages(), before + 1);
     // under way already: taken as it is (no blend)
     oc.on_trajectory(10.0, vec![9.0, 11.0], vec![0.0; 6], &[false; 3])
         .unwrap();
@@ -857,4 +857,54 @@ fn a_model_that_tracks_worse_after_a_swap_is_rolled_back() {
     assert!((&b_on + &b_off).norm() > 1e-9);
     assert!(mse_on < 1e-5, "{mse_on:e}");
     assert!(mse_off > 100.0 * mse_on, "{mse_off:e} vs {mse_on:e}");
+}
+
+#[test]
+fn states_from_the_past_are_refused_and_far_references_are_counted_and_saturate() {
+    let mut cfg = config("van_der_pol", "");
+    cfg.controller.reference = None;
+    let mut offered = 0;
+    let mut oc = run_observed(
+        &cfg,
+        None,
+        30.0,
+        0.0,
+        |_, _| {},
+        |oc, t, _| {
+            if t == 0.0 {
+                oc.on_reference(&[0.5]).unwrap();
+            }
+            // every half second a state sampled 0.3 s before the one just taken, far from the
+            // plant's: it must reach neither the buffer nor the law
+            if (t * 100.0).round() as u64 % 50 == 25 {
+                offered += 1;
+                let e = oc.on_state(t - 0.3, &[50.0, -50.0]).unwrap_err();
+                assert!(matches!(e, InputError::OutOfOrder { .. }), "{e}");
+            }
+        },
+    );
+    assert_eq!(oc.counters.rejected.out_of_order, offered);
+    assert_eq!(oc.counters.rejected_messages(), offered);
+    let (lo, hi) = oc.buffer_state_box().unwrap();
+    assert!(
+        lo.iter().chain(&hi).all(|v| v.abs() < 10.0),
+        "{lo:?} {hi:?}"
+    );
+    let settled = oc.tracking.mse_settled().unwrap();
+    assert!(settled < 2.5e-6, "{settled:e}");
+    // a setpoint inside the data is not counted; one of 1e6 is, and is followed with
+    // finite commands inside the input box
+    oc.on_reference(&[0.5]).unwrap();
+    assert_eq!(oc.counters.inputs.reference_outside_data, 0);
+    oc.on_reference(&[1e6]).unwrap();
+    assert_eq!(oc.counters.inputs.reference_outside_data, 1);
+    let (u_min, u_max) = (cfg.controller.u_min[0], cfg.controller.u_max[0]);
+    let t0 = 30.0;
+    for k in 0..100 {
+        let t = t0 + k as f64 * cfg.controller.dt();
+        oc.on_state(t, &[0.5, 0.0]).unwrap();
+        let u = oc.tick(t).u[0];
+        assert!(u.is_finite() && (u_min..=u_max).contains(&u), "{u}");
+    }
+    assert!(oc.counters.step_status[1] > 0, "saturated ticks");
 }

@@ -6,10 +6,12 @@
 //! lifecycle, and each handler says which of them it changes. Nothing else touches the core,
 //! so no locks are needed; fits run on the worker thread and only their verdicts come back.
 
+use super::inputs::{Admit, Arrivals, LogBudget, Say, StateSource};
 use super::outputs::{self, Outputs};
 use super::services::{self, ModelRequest};
 use super::{ControllerOptions, ControllerRun, TraceRow, REC_REFERENCE, REC_STATE, REC_TRUE_STATE};
 use crate::config::{Config, Trigger};
+use crate::online::inputs::Reject;
 use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
 use crate::ros::clock::{NodeClock, Sent};
 use crate::ros::lifecycle::{self as lc, Lifecycle, Primary};
@@ -44,7 +46,10 @@ pub(super) struct ControllerLoop {
     stats: LoopStats,
     timing: TickTiming,
     log: RunLog,
-    warn: WarnBudget,
+    /// The log's budget per kind of message.
+    say: LogBudget,
+    /// The writer followed and the arrival times of states and references.
+    guard: InputGuard,
     life: Lifecycle,
     fits: FitWorker,
     /// The message adapters of the state and the reference (`io.*`).
@@ -118,19 +123,12 @@ impl FitWorker {
     }
 }
 
-/// Rate-limits repeated warnings: the first 10, then one per 100.
+/// What the node keeps about its inputs ([`super::inputs`]).
 #[derive(Default)]
-struct WarnBudget {
-    count: u64,
-}
-
-impl WarnBudget {
-    fn warn(&mut self, node: &str, what: &str) {
-        self.count += 1;
-        if self.count <= 10 || self.count.is_multiple_of(100) {
-            warn!(node = %node, count = self.count, "{what}");
-        }
-    }
+struct InputGuard {
+    source: StateSource,
+    states: Arrivals,
+    references: Arrivals,
 }
 
 impl ControllerLoop {
@@ -181,7 +179,8 @@ impl ControllerLoop {
                 changes_logged: 0,
                 rollbacks_logged: 0,
             },
-            warn: WarnBudget::default(),
+            say: LogBudget::default(),
+            guard: InputGuard::default(),
             life: Lifecycle::new(),
             fits,
             codecs,
@@ -305,45 +304,99 @@ impl ControllerLoop {
     }
 
     /// A state message (or an undecodable one): decoded by the `io.state` adapter; a message
-    /// without a configured field is counted and refused like any bad state.
+    /// without a configured field is counted and refused like any bad state, and so is a
+    /// state of a second writer ([`StateSource`]).
     pub(super) fn on_state<E: std::fmt::Display>(&mut self, r: Result<(StateMsg, MessageInfo), E>) {
         let now = Instant::now();
-        match r {
-            Ok(_) if !self.active() => {}
-            Ok((msg, info)) => match self.codecs.state.decode(&msg) {
-                Ok((x, _)) if self.cfg.use_sim_time => {
-                    let x = x.to_vec();
-                    self.on_sim_state(x)
-                }
-                Ok((x, stamp)) => {
-                    let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
-                    let view = ArrayView::new(x);
-                    self.out
-                        .record(&self.clock, REC_STATE, Sent::Source(source_ns), &view);
-                    let st = self.clock.wall_state_time(now, source_ns, stamp);
-                    if let Some(l) = st.latency_s {
-                        self.core.set_actuation_latency(l);
-                    }
-                    let result = self.core.on_state(st.t, x);
-                    self.after_wall_state(now, st.sample_ns, result);
-                }
-                Err(e) => {
-                    self.core.count_rejected();
-                    self.warn.warn(&self.name, &e.to_string());
-                }
-            },
+        let (msg, info) = match r {
+            Ok(_) if !self.active() => return,
+            Ok(m) => m,
             Err(e) => {
-                self.core.count_rejected();
-                let what = format!("state: undecodable message: {e}");
-                self.warn.warn(&self.name, &what);
+                self.core.count_rejected(Reject::Undecodable);
+                let name = &self.name;
+                self.say.warn(name, Say::BadState, now, || {
+                    format!("state: undecodable message: {e}")
+                });
+                return;
             }
+        };
+        let writer = info.publisher_gid();
+        if !self.admit_writer(writer, now) {
+            return;
+        }
+        let (x, stamp) = match self.codecs.state.decode(&msg) {
+            Ok(d) => d,
+            Err(e) => {
+                self.core.count_rejected(Reject::Undecodable);
+                self.say
+                    .warn(&self.name, Say::BadState, now, || e.to_string());
+                return;
+            }
+        };
+        if self.cfg.use_sim_time {
+            let x = x.to_vec();
+            return self.on_sim_state(x, writer, now);
+        }
+        let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+        let st = self.clock.wall_state_time(now, source_ns, stamp);
+        let result = self.core.on_state(st.t, x);
+        if result.is_ok() {
+            self.guard.source.took(writer, now);
+            let view = ArrayView::new(x);
+            self.out
+                .record(&self.clock, REC_STATE, Sent::Source(source_ns), &view);
+            if let Some(l) = st.latency_s {
+                self.core.set_actuation_latency(l);
+            }
+            self.note_state_timing(now, st.stamp_off_s);
+        }
+        self.after_wall_state(now, st.sample_ns, result);
+    }
+
+    /// Whether a state of `writer` may be taken now; a second writer's is counted and said.
+    fn admit_writer(&mut self, writer: ros2_client::Gid, now: Instant) -> bool {
+        let timeout = std::time::Duration::from_secs_f64(self.cfg.controller.state_timeout_s);
+        match self.guard.source.admit(writer, now, timeout) {
+            Admit::Yes => true,
+            Admit::Switched => {
+                info!(node = %self.name, "state: following a new writer (the one before was silent for state_timeout_s)");
+                true
+            }
+            Admit::Foreign => {
+                self.core.count_rejected(Reject::ForeignWriter);
+                self.say.warn(&self.name, Say::ForeignState, now, || {
+                    "state: refused from a second writer while the one in use is alive \
+                     (two publishers on the state topic?)"
+                        .into()
+                });
+                false
+            }
+        }
+    }
+
+    /// Count (and say, budgeted) a state faster than the loop or with a stamp of another clock.
+    fn note_state_timing(&mut self, now: Instant, stamp_off_s: Option<f64>) {
+        if self.guard.states.too_soon(now, 0.5 * self.timing.period_s) {
+            self.core.notes_mut().state_over_rate += 1;
+        }
+        if let Some(off) = stamp_off_s {
+            self.core.notes_mut().stamp_unusable += 1;
+            self.say.warn(&self.name, Say::Stamp, now, || {
+                let dir = if off > 0.0 { "ahead of" } else { "behind" };
+                format!(
+                    "state: its stamp is {:.3} s {dir} this host's clock: the receive time is its \
+                     sample time (clocks not synchronised?)",
+                    off.abs()
+                )
+            });
         }
     }
 
     /// Simulated time: a state is stamped with the `/clock` of its step, so it waits for that
     /// clock; a repeat of the state already taken is dropped.
-    fn on_sim_state(&mut self, x: Vec<f64>) {
+    fn on_sim_state(&mut self, x: Vec<f64>, writer: ros2_client::Gid, now: Instant) {
         if self.clock.offer_sim_state(x) {
+            self.guard.source.took(writer, now);
             self.take_sim_state();
         } else if self.timing.last_tick_t.is_some() {
             // the plant says its state again: our command was lost (e.g. sent before its
@@ -369,7 +422,9 @@ impl ControllerLoop {
         match result {
             Ok(()) if self.cfg.controller.trigger == Trigger::State => self.tick(Instant::now()),
             Ok(()) => {}
-            Err(e) => self.warn.warn(&self.name, &e.to_string()),
+            Err(e) => self
+                .say
+                .warn(&self.name, Say::BadState, Instant::now(), || e.to_string()),
         }
     }
 
@@ -393,7 +448,9 @@ impl ControllerLoop {
                     self.tick(now);
                 }
             }
-            Err(e) => self.warn.warn(&self.name, &e.to_string()),
+            Err(e) => self
+                .say
+                .warn(&self.name, Say::BadState, now, || e.to_string()),
         }
     }
 
@@ -414,15 +471,19 @@ impl ControllerLoop {
                 let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
                 self.out
                     .record(&self.clock, REC_TRUE_STATE, Sent::Source(source_ns), &msg);
-                let t = self.clock.wall_true_time(Instant::now());
+                let now = Instant::now();
+                let t = self.clock.wall_true_time(now);
                 if let Err(e) = self.core.on_true_state(t, &msg.data) {
-                    self.warn.warn(&self.name, &e.to_string());
+                    self.say
+                        .warn(&self.name, Say::BadTrueState, now, || e.to_string());
                 }
             }
             Err(e) => {
-                self.core.count_rejected();
-                let what = format!("true_state: undecodable message: {e}");
-                self.warn.warn(&self.name, &what);
+                self.core.count_rejected(Reject::Undecodable);
+                self.say
+                    .warn(&self.name, Say::BadTrueState, Instant::now(), || {
+                        format!("true_state: undecodable message: {e}")
+                    });
             }
         }
     }
@@ -439,7 +500,10 @@ impl ControllerLoop {
         self.out
             .record(&self.clock, REC_TRUE_STATE, Sent::Source(None), &msg);
         if let Err(e) = self.core.on_true_state(ts, &msg.data) {
-            self.warn.warn(&self.name, &e.to_string());
+            self.say
+                .warn(&self.name, Say::BadTrueState, Instant::now(), || {
+                    e.to_string()
+                });
         }
     }
 
@@ -449,50 +513,81 @@ impl ControllerLoop {
         &mut self,
         r: Result<(ReferenceMsg, MessageInfo), E>,
     ) {
-        match r {
-            Ok((msg, info)) => {
-                let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
-                let decoded = self.codecs.reference.decode(&msg);
-                // the setpoint as received, or, through a mapping, the one it decodes to
-                // (a trajectory is not recorded)
-                let sent = Sent::Source(source_ns);
-                match (&msg, &decoded) {
-                    (ReferenceMsg::Array(a), _) if self.codecs.reference.passes_through() => {
-                        self.out.record(&self.clock, REC_REFERENCE, sent, a)
-                    }
-                    (_, Ok(RefUpdate::Setpoint(v))) => {
-                        self.out
-                            .record(&self.clock, REC_REFERENCE, sent, &ArrayView::new(v))
-                    }
-                    _ => {}
-                }
-                if self.cfg.controller.reference.is_some() {
-                    self.warn.warn(
-                        &self.name,
-                        "reference topic ignored: the config sets controller.reference",
-                    );
-                    return;
-                }
-                let result = match decoded {
-                    Ok(RefUpdate::Setpoint(v)) => self.core.on_reference(&v).map(|_| {
-                        info!(node = %self.name, reference = ?v, "new setpoint");
-                    }),
-                    Ok(RefUpdate::Trajectory(s)) => self.take_trajectory(s),
-                    Err(e) => {
-                        self.core.count_rejected();
-                        self.warn.warn(&self.name, &e.to_string());
-                        return;
-                    }
-                };
-                if let Err(e) = result {
-                    self.warn.warn(&self.name, &e.to_string());
-                }
-            }
+        let now = Instant::now();
+        let (msg, info) = match r {
+            Ok(m) => m,
             Err(e) => {
-                self.core.count_rejected();
-                let what = format!("reference: undecodable message: {e}");
-                self.warn.warn(&self.name, &what);
+                self.core.count_rejected(Reject::Undecodable);
+                self.say.warn(&self.name, Say::BadReference, now, || {
+                    format!("reference: undecodable message: {e}")
+                });
+                return;
             }
+        };
+        let source_ns = info.source_timestamp().map(|ts| ts.to_nanos());
+        let decoded = self.codecs.reference.decode(&msg);
+        // the setpoint as received, or, through a mapping, the one it decodes to
+        // (a trajectory is not recorded)
+        let sent = Sent::Source(source_ns);
+        match (&msg, &decoded) {
+            (ReferenceMsg::Array(a), _) if self.codecs.reference.passes_through() => {
+                self.out.record(&self.clock, REC_REFERENCE, sent, a)
+            }
+            (_, Ok(RefUpdate::Setpoint(v))) => {
+                self.out
+                    .record(&self.clock, REC_REFERENCE, sent, &ArrayView::new(v))
+            }
+            _ => {}
+        }
+        if self.cfg.controller.reference.is_some() {
+            self.say.warn(&self.name, Say::BadReference, now, || {
+                "reference topic ignored: the config sets controller.reference".into()
+            });
+            return;
+        }
+        match decoded {
+            Ok(update) => self.take_reference(now, update),
+            Err(e) => {
+                self.core.count_rejected(Reject::Undecodable);
+                self.say
+                    .warn(&self.name, Say::BadReference, now, || e.to_string());
+            }
+        }
+    }
+
+    /// A decoded reference: a setpoint or a trajectory for the core. One far outside the data
+    /// is followed and said; those faster than the loop are counted.
+    fn take_reference(&mut self, now: Instant, update: RefUpdate) {
+        if self
+            .guard
+            .references
+            .too_soon(now, 0.5 * self.timing.period_s)
+        {
+            self.core.notes_mut().reference_over_rate += 1;
+        }
+        let values = match &update {
+            RefUpdate::Setpoint(v) => v.as_slice(),
+            RefUpdate::Trajectory(s) => s.values.as_slice(),
+        };
+        if let Some((j, v, lo, hi)) = self.core.outside_data(values) {
+            self.say.warn(&self.name, Say::OutsideData, now, || {
+                format!(
+                    "reference: output {j} = {v} lies far outside the data ([{lo:.4}, {hi:.4}]): \
+                     the model extrapolates there and the commands will saturate"
+                )
+            });
+        }
+        let result = match update {
+            RefUpdate::Setpoint(v) => self.core.on_reference(&v).map(|_| {
+                let name = &self.name;
+                self.say
+                    .info(name, Say::Setpoint, now, || format!("new setpoint {v:?}"));
+            }),
+            RefUpdate::Trajectory(s) => self.take_trajectory(s),
+        };
+        if let Err(e) = result {
+            self.say
+                .warn(&self.name, Say::BadReference, now, || e.to_string());
         }
     }
 
@@ -559,6 +654,8 @@ impl ControllerLoop {
         match (h.from, h.to) {
             (Primary::Active, Primary::Inactive) | (Primary::Active, Primary::Finalized) => {
                 let _ = self.out.send_safe(&self.clock, self.core.safe_command());
+                // states that arrive while inactive are not read: any writer may be the plant
+                self.guard.source.reset();
             }
             (Primary::Inactive, Primary::Unconfigured) => {
                 let t = self.clock.core_time(Instant::now());
@@ -599,8 +696,9 @@ impl ControllerLoop {
             self.stats.state_age.record_s(self.clock.state_age_s(age));
         }
         if let Err(e) = published {
-            self.warn
-                .warn(&self.name, &format!("command publish failed: {e}"));
+            self.say.warn(&self.name, Say::Other, now, || {
+                format!("command publish failed: {e}")
+            });
         }
         self.log_phase_and_trace(t);
         self.periodic_outputs(now, t, compute);

@@ -15,6 +15,7 @@
 
 mod autosave;
 mod handlers;
+mod inputs;
 mod outputs;
 mod services;
 

@@ -300,7 +300,7 @@ fn fill_status(
     s.command.extend_from_slice(core.command());
     s.ticks = core.counters.ticks;
     s.missed_ticks = stats.missed_ticks;
-    s.rejected_messages = core.counters.rejected_messages;
+    s.rejected_messages = core.counters.rejected_messages();
     s.state_timeouts = core.counters.state_timeouts;
     s.model_version = core.model_version();
     if let Some(m) = core.model() {
@@ -381,7 +381,7 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
         ),
         kv(
             "rejected_messages",
-            core.counters.rejected_messages.to_string(),
+            core.counters.rejected_messages().to_string(),
         ),
         kv("state_timeouts", core.counters.state_timeouts.to_string()),
         kv("model_version", core.model_version().to_string()),
@@ -412,6 +412,25 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
     }
     if let Some(r) = core.last_rejection() {
         values.push(kv("last_rejection", r.to_string()));
+    }
+    let inputs = core
+        .counters
+        .rejected
+        .pairs()
+        .into_iter()
+        .map(|(k, n)| (k, n, "rejected_"));
+    let notes = core
+        .counters
+        .inputs
+        .pairs()
+        .into_iter()
+        .map(|(k, n)| (k, n, ""));
+    for (key, n, prefix) in inputs.chain(notes) {
+        values.push(kv(&format!("{prefix}{key}"), n.to_string()));
+    }
+    if let Some((lo, hi)) = core.buffer_state_box() {
+        values.push(kv("buffer_state_min", format!("{lo:?}")));
+        values.push(kv("buffer_state_max", format!("{hi:?}")));
     }
     if let Some(mse) = core.tracking.mse_settled() {
         values.push(kv("tracking_mse_settled", format!("{mse:.3e}")));
