@@ -131,7 +131,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         eprintln!(
             "{stem}: tracking_mse_settled {settled:.3e} (bound {bound:.3e}); tracking_mse {:.3e}; \
              state_age_us p50 {} p99 {}; period_jitter_us p99 {}; identifications {}; missed {}; \
-             changes detected {} at {}",
+             changes detected {} at {}; rollbacks {}",
             f(&s, "tracking_mse"),
             s["state_age_us"]["p50"],
             s["state_age_us"]["p99"],
@@ -140,6 +140,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
             s["missed_ticks"],
             s["changes_detected"],
             s["change_times_s"],
+            s["rollbacks"],
         );
         let need = need(c.example);
         let track_s = f(&s["details"], "track_s");
@@ -153,6 +154,10 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         // the plant does not change: the change monitor must stay quiet (issue 11)
         if s["changes_detected"] != 0 {
             failures.push(format!("{stem}: false alarm(s) at {}", s["change_times_s"]));
+        }
+        // nor the rollback rule (issue 13): no swap here makes tracking ten times worse
+        if s["rollbacks"] != 0 {
+            failures.push(format!("{stem}: {} rollback(s)", s["rollbacks"]));
         }
         ages.insert((c.example, c.trigger), f(&s["state_age_us"], "p50"));
     }
