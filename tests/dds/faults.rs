@@ -423,6 +423,12 @@ impl Rule {
         );
         Rule(spec)
     }
+
+    /// Drop incoming UDP datagrams at random with `probability` (e.g. "0.05").
+    fn udp_loss(probability: &str) -> Rule {
+        let spec = ["INPUT", "-p", "udp", "-m", "statistic", "--mode", "random"];
+        Rule::add(&[&spec[..], &["--probability", probability, "-j", "DROP"]].concat())
+    }
 }
 
 impl Drop for Rule {
@@ -470,35 +476,11 @@ fn packet_loss_and_cpu_hogs_keep_the_loop_tracking() {
     let base = run("none", 72, false);
     let cases: Vec<(&str, serde_json::Value)> = vec![
         ("5% of UDP packets dropped", {
-            let _r = Rule::add(&[
-                "INPUT",
-                "-p",
-                "udp",
-                "-m",
-                "statistic",
-                "--mode",
-                "random",
-                "--probability",
-                "0.05",
-                "-j",
-                "DROP",
-            ]);
+            let _r = Rule::udp_loss("0.05");
             run("loss5", 73, false)
         }),
         ("20% dropped", {
-            let _r = Rule::add(&[
-                "INPUT",
-                "-p",
-                "udp",
-                "-m",
-                "statistic",
-                "--mode",
-                "random",
-                "--probability",
-                "0.20",
-                "-j",
-                "DROP",
-            ]);
+            let _r = Rule::udp_loss("0.20");
             run("loss20", 74, false)
         }),
         ("three CPU hogs for 10 s", run("hogs", 75, true)),
