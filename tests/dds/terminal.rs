@@ -47,15 +47,24 @@ fn mismatched_pair(domain: u16, knr_log: Option<&str>) -> (String, String) {
     (read("ctl.log"), read("plant.log"))
 }
 
-/// Each warning carries the budget's running count: printed twice, a count would repeat.
+/// Each warning carries its kind's running count: printed twice, a count would repeat.
 fn assert_each_warning_once(text: &str) {
-    let counts: Vec<&str> = text
+    // (the budget counts each kind apart: state and true_state each have their own count)
+    let counts: Vec<(&str, &str)> = text
         .lines()
         .filter(|l| l.contains("expected 2 values, got 4"))
-        .filter_map(|l| l.split_whitespace().find(|w| w.starts_with("count=")))
+        .filter_map(|l| {
+            let mut words = l.split_whitespace();
+            let topic = words.find(|w| w.ends_with(':'))?;
+            Some((
+                topic,
+                l.split_whitespace().find(|w| w.starts_with("count="))?,
+            ))
+        })
         .collect();
-    let distinct: std::collections::BTreeSet<&&str> = counts.iter().collect();
-    assert!(counts.len() >= 10, "{} warnings:\n{text}", counts.len());
+    let distinct: std::collections::BTreeSet<&(&str, &str)> = counts.iter().collect();
+    // the 4 s run says it at once, then once a second (the log's time budget)
+    assert!(counts.len() >= 3, "{} warnings:\n{text}", counts.len());
     assert_eq!(
         distinct.len(),
         counts.len(),

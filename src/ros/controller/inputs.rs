@@ -102,6 +102,8 @@ const KINDS: usize = 8;
 pub(super) struct LogBudget {
     last: [Option<Instant>; KINDS],
     held: [u64; KINDS],
+    /// Lines of each kind so far, said or not.
+    count: [u64; KINDS],
 }
 
 impl LogBudget {
@@ -118,6 +120,7 @@ impl LogBudget {
     /// last one said. `what` is only formatted when said.
     fn allow(&mut self, kind: Say, now: Instant) -> Option<u64> {
         let i = kind as usize;
+        self.count[i] += 1;
         match self.last[i] {
             Some(t) if now.saturating_duration_since(t) < Self::period(kind) => {
                 self.held[i] += 1;
@@ -139,7 +142,8 @@ impl LogBudget {
         what: impl FnOnce() -> String,
     ) {
         if let Some(held) = self.allow(kind, now) {
-            warn!(node = %node, suppressed = held, "{}", what());
+            let count = self.count[kind as usize];
+            warn!(node = %node, count, suppressed = held, "{}", what());
         }
     }
 
@@ -152,7 +156,8 @@ impl LogBudget {
         what: impl FnOnce() -> String,
     ) {
         if let Some(held) = self.allow(kind, now) {
-            info!(node = %node, suppressed = held, "{}", what());
+            let count = self.count[kind as usize];
+            info!(node = %node, count, suppressed = held, "{}", what());
         }
     }
 }
