@@ -7,7 +7,7 @@
 //! [`Bag::recovered`] says why the rest is missing.
 
 use super::RecordError;
-use mcap::read::{LinearReader, MessageStream, Options};
+use mcap::read::{ChannelAccumulator, LinearReader, Options};
 use mcap::records::Record;
 use serde::de::DeserializeOwned;
 use std::collections::BTreeMap;
@@ -140,6 +140,53 @@ fn chunk_size_plausible(h: &mcap::records::ChunkHeader) -> bool {
     h.uncompressed_size <= MAX_CHUNK_BYTES.min(by_ratio)
 }
 
+/// The data section's messages, in file order, into `bag` (channels as they are first used);
+/// the map is channel id -> index into `bag.channels`. The first error ends the read and is
+/// kept in `stop` (a killed recording ends mid-chunk). Why not `mcap::MessageStream`: in
+/// mcap 0.26 it sets no record length limit, so a record inside a chunk claiming 1e18 bytes
+/// made it reserve that much and abort the process (72 files from `launch_scripts/fuzz.sh`,
+/// `fuzz/regressions/mcap/`). The linear reader built by `sans_magic` bounds every record,
+/// chunk and decompressed record by the file's size, and `ChannelAccumulator` keeps
+/// `MessageStream`'s checks (schema id 0, conflicting redefinitions, unknown channel).
+fn read_messages(buf: &[u8], bag: &mut Bag, stop: &mut Option<String>) -> BTreeMap<u16, usize> {
+    let mut ids: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut links = ChannelAccumulator::default();
+    for rec in LinearReader::sans_magic(&buf[8..]) {
+        let linked = match rec {
+            Ok(Record::Schema { header, data }) => links.add_schema(header, data),
+            Ok(Record::Channel(ch)) => links.add_channel(ch),
+            Ok(Record::Message { header, data }) => match links.get(header.channel_id) {
+                Some(ch) => {
+                    let idx = *ids.entry(ch.id).or_insert_with(|| {
+                        bag.channels.push(BagChannel::of(&ch));
+                        bag.channels.len() - 1
+                    });
+                    bag.messages.push(BagMessage {
+                        channel: idx,
+                        sequence: header.sequence,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: data.into_owned(),
+                    });
+                    Ok(())
+                }
+                None => Err(mcap::McapError::UnknownChannel(
+                    header.sequence,
+                    header.channel_id,
+                )),
+            },
+            Ok(Record::DataEnd(_)) | Ok(Record::Footer(_)) => break,
+            Ok(_) => Ok(()),
+            Err(e) => Err(e),
+        };
+        if let Err(e) = linked {
+            stop.get_or_insert(e.to_string());
+            break;
+        }
+    }
+    ids
+}
+
 impl Bag {
     /// Read a bag: an MCAP file, or a rosbag2 directory (all its files, as one bag).
     pub fn open(path: &Path) -> Result<Bag, RecordError> {
@@ -154,8 +201,7 @@ impl Bag {
     }
 
     /// Read a bag from its bytes (`name` for messages). A panic inside the mcap crate on a
-    /// malformed file (fuzzing found slice indexing past a record) comes back as an error;
-    /// an allocation it cannot make still aborts (`fuzz/known_crashes/mcap/`, README).
+    /// malformed file (fuzzing found slice indexing past a record) comes back as an error.
     pub fn from_bytes(name: &str, buf: &[u8]) -> Result<Bag, RecordError> {
         std::panic::catch_unwind(|| Self::parse(name, buf)).unwrap_or_else(|_| {
             Err(RecordError::Content(
@@ -211,34 +257,14 @@ impl Bag {
                 }
             }
         }
-        let mut ids: BTreeMap<u16, usize> = BTreeMap::new();
-        for m in MessageStream::new_with_options(buf, opts).map_err(mc)? {
-            let m = match m {
-                Ok(m) => m,
-                Err(e) => {
-                    stop.get_or_insert(e.to_string());
-                    break;
-                }
-            };
-            let ch = &m.channel;
-            let idx = *ids.entry(ch.id).or_insert_with(|| {
-                bag.channels.push(BagChannel::of(ch));
-                bag.channels.len() - 1
-            });
-            bag.messages.push(BagMessage {
-                channel: idx,
-                sequence: m.sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-                data: m.data.into_owned(),
-            });
-        }
+        let ids = read_messages(buf, &mut bag, &mut stop);
         if !complete {
             bag.recovered = Some(stop.unwrap_or_else(|| "no summary section".into()));
         }
         if bag.recovered.is_none() {
             // channels without messages are listed in the summary
             if let Ok(Some(s)) = mcap::read::Summary::read(buf) {
+                let mut ids = ids;
                 for (id, ch) in &s.channels {
                     if !ids.contains_key(id) {
                         ids.insert(*id, bag.channels.len());
