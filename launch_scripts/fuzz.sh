@@ -10,15 +10,22 @@
 # Sort crash files on the stable toolchain:
 #   KNR_FUZZ=mcap:FILE cargo test --release --lib fuzz::tests::replay_one -- --ignored
 # Prints one line per target: executions, corpus size, crashes; exits 1 if one crashed.
-# Runs inside isolated.sh's namespace (nothing it does needs the network).
+# On a fresh machine it first installs cargo-fuzz and builds the targets (crates from the
+# registry), then runs itself again inside isolated.sh's namespace: the fuzzing needs no network.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${KNR_ISOLATED:-}" != 1 ]; then
+  command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz@0.13.2
+  cargo +nightly fuzz build
+  cargo test --release --quiet --lib --no-run
+  exec launch_scripts/isolated.sh "$0" "$@"
+fi
+export CARGO_NET_OFFLINE=true
 SECS=${1:-300}
 shift || true
 TARGETS=("$@")
 [ ${#TARGETS[@]} -gt 0 ] || TARGETS=(expr params message mcap)
-command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz@0.13.2
-cargo test --release --quiet --lib fuzz::tests::write_fuzz_seeds -- --ignored >/dev/null
+cargo test --release --offline --quiet --lib fuzz::tests::write_fuzz_seeds -- --ignored >/dev/null
 # the recordings that seed the mcap target (kept apart: `cargo fuzz cmin` renames corpus files)
 mkdir -p fuzz/corpus/mcap && cp fuzz/seeds/mcap/*.mcap fuzz/corpus/mcap/
 status=0
