@@ -49,7 +49,7 @@ async fn measure(period: Duration, dur: f64, rt_priority: i32) -> TimerRun {
         let _ = knr::rt::set_realtime(rt_priority);
     }
     let start = Instant::now();
-    let mut ticker = Ticker::start(start, period, rt_priority);
+    let mut ticker = Ticker::start(start, period, rt_priority, None);
     let mut h = MicrosHistogram::default();
     let mut last: Option<Instant> = None;
     let mut ticks = 0u64;

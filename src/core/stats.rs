@@ -75,6 +75,8 @@ pub struct LoopStats {
     pub state_age: MicrosHistogram,
     /// Timer deadlines skipped because the loop was late.
     pub missed_ticks: u64,
+    /// Ticks at which the ticker's grid followed the states (`controller.phase_lock`).
+    pub phase_locked_ticks: u64,
 }
 
 /// Percentiles in microseconds.

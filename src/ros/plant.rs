@@ -271,7 +271,7 @@ impl PlantNode {
             // wall time: the ticker's deadlines are the sampling grid
             pl.sim.grid = Some((start, tick_period));
         }
-        let mut ticker = Ticker::start(start, tick_period, rt);
+        let mut ticker = Ticker::start(start, tick_period, rt, None);
         if rt > 0 {
             if let Err(e) = crate::rt::set_realtime(rt) {
                 warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");

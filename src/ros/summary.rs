@@ -24,6 +24,9 @@ pub struct Summary {
     pub ticks: u64,
     /// Timer deadlines skipped.
     pub missed_ticks: u64,
+    /// Ticks at which the tick grid was locked to the states (`controller.phase_lock`).
+    #[serde(default)]
+    pub phase_locked_ticks: u64,
     /// Period jitter (us).
     pub period_jitter_us: Percentiles,
     /// Tick compute time (us).
@@ -127,6 +130,7 @@ impl Summary {
         Summary {
             ticks: counters.ticks,
             missed_ticks: loop_stats.missed_ticks,
+            phase_locked_ticks: loop_stats.phase_locked_ticks,
             period_jitter_us: loop_stats.period_jitter.summary(),
             tick_compute_us: loop_stats.tick_compute.summary(),
             tracking_mse: tracking.mse(),

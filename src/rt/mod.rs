@@ -4,10 +4,11 @@
 //! Knows nothing of ROS; both nodes and the recorder use it. The policies need only libc; the
 //! ticker hands deadlines to a tokio event loop, so it comes with the `ros` feature.
 
+pub mod phase;
 #[cfg(feature = "ros")]
 mod ticker;
 #[cfg(feature = "ros")]
-pub use ticker::Ticker;
+pub use ticker::{PhaseHandle, Ticker};
 
 /// Ask for `SCHED_FIFO` at `priority` (1-99) for the calling thread. Needs `CAP_SYS_NICE` or an
 /// `rtprio` limit (e.g. `/etc/security/limits.d`), as ros2_control's real-time threads do;

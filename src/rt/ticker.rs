@@ -10,11 +10,17 @@
 //! when the next one is due is replaced and counted as missed, and deadlines the ticker itself
 //! woke too late for (by a whole period) are skipped and counted. After a stall the loop gets
 //! the newest deadline once and then the regular grid again.
+//!
+//! With a phase lock ([`super::phase`]) the grid moves, a bounded step per deadline, to just
+//! after the states arrive; the event loop reports each state through a [`PhaseHandle`] and
+//! this thread, the only owner of the grid, asks the lock for the next shift.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
+
+use super::phase::{Arrival, LockState, PhaseLock, PhaseLockSettings};
 
 /// What the ticker thread and its [`Ticker`] share.
 struct Shared {
@@ -28,6 +34,12 @@ struct Shared {
     done: AtomicBool,
     /// Deadlines skipped so far.
     missed: AtomicU64,
+    /// The phase lock, when asked for: fed by the event loop, asked by the ticker thread.
+    lock: Option<Mutex<PhaseLock>>,
+    /// Whether the lock held at the last deadline.
+    locked: AtomicBool,
+    /// The instant that nanoseconds on the lock's clock count from.
+    origin: Instant,
 }
 
 /// Receives deadlines; dropping it stops the thread.
@@ -38,14 +50,24 @@ pub struct Ticker {
 
 impl Ticker {
     /// Start ticking every `period` from `start + period`; with `rt_priority` > 0 the thread
-    /// asks for `SCHED_FIFO` at that priority (see [`super::set_realtime`]).
-    pub fn start(start: Instant, period: Duration, rt_priority: i32) -> Self {
+    /// asks for `SCHED_FIFO` at that priority (see [`super::set_realtime`]); with `lock` the
+    /// grid follows the states reported through [`Ticker::phase`].
+    pub fn start(
+        start: Instant,
+        period: Duration,
+        rt_priority: i32,
+        lock: Option<PhaseLockSettings>,
+    ) -> Self {
+        let period_ns = period.as_nanos().min(i64::MAX as u128) as i64;
         let shared = Arc::new(Shared {
             slot: Mutex::new(None),
             wake: Notify::new(),
             stop: AtomicBool::new(false),
             done: AtomicBool::new(false),
             missed: AtomicU64::new(0),
+            lock: lock.map(|s| Mutex::new(PhaseLock::new(period_ns, s))),
+            locked: AtomicBool::new(false),
+            origin: start,
         });
         let s = shared.clone();
         let thread = std::thread::Builder::new()
@@ -86,6 +108,60 @@ impl Ticker {
     pub fn missed(&self) -> u64 {
         self.shared.missed.load(Ordering::Relaxed)
     }
+
+    /// Where the event loop reports states to the phase lock.
+    pub fn phase(&self) -> PhaseHandle {
+        PhaseHandle(self.shared.clone())
+    }
+}
+
+/// The event loop's side of the phase lock (a no-op without one).
+#[derive(Clone)]
+pub struct PhaseHandle(Arc<Shared>);
+
+impl PhaseHandle {
+    /// A state sampled at `sampled` arrived at `arrived`.
+    pub fn observe(&self, sampled: Instant, arrived: Instant) {
+        if let Some(lock) = &self.0.lock {
+            let a = Arrival {
+                sampled_ns: self.0.ns(sampled),
+                arrived_ns: self.0.ns(arrived),
+            };
+            lock.lock().expect("phase lock").observe(a);
+        }
+    }
+
+    /// Whether the grid followed the states at the last deadline.
+    pub fn locked(&self) -> bool {
+        self.0.locked.load(Ordering::Relaxed)
+    }
+}
+
+impl Shared {
+    /// `t` in nanoseconds from the origin (negative before it).
+    fn ns(&self, t: Instant) -> i64 {
+        match t.checked_duration_since(self.origin) {
+            Some(d) => d.as_nanos().min(i64::MAX as u128) as i64,
+            None => -((self.origin - t).as_nanos().min(i64::MAX as u128) as i64),
+        }
+    }
+
+    /// The next deadline moved by the phase lock (unchanged without one).
+    fn locked_deadline(&self, next: Instant) -> Instant {
+        let Some(lock) = &self.lock else {
+            return next;
+        };
+        let mut lock = lock.lock().expect("phase lock");
+        let shift = lock.shift(self.ns(next), self.ns(Instant::now()));
+        self.locked
+            .store(lock.state() == LockState::Locked, Ordering::Relaxed);
+        let by = Duration::from_nanos(shift.unsigned_abs());
+        if shift >= 0 {
+            next + by
+        } else {
+            next - by
+        }
+    }
 }
 
 impl Drop for Ticker {
@@ -123,7 +199,7 @@ fn tick_loop(s: &Shared, start: Instant, period: Duration) {
             s.missed.fetch_add(1, Ordering::Relaxed);
         }
         s.wake.notify_one();
-        deadline += period;
+        deadline = s.locked_deadline(deadline + period);
         let now = Instant::now();
         if now > deadline {
             // late by more than a period: skip the missed deadlines
@@ -217,7 +293,7 @@ mod tests {
         rt.block_on(async {
             let period = Duration::from_millis(20);
             let start = Instant::now();
-            let mut ticker = Ticker::start(start, period, 0);
+            let mut ticker = Ticker::start(start, period, 0, None);
             let first = ticker.tick().await.expect("a deadline");
             // the event loop is busy for five and a half periods: five deadlines pass (the fifth
             // half a period before the loop looks; a stall of exactly five periods let the fifth

@@ -187,6 +187,10 @@ pub struct ControllerConfig {
     /// scheduling. Needs `CAP_SYS_NICE` or an rtprio limit; refused requests are
     /// logged and the node runs on.
     pub rt_priority: i32,
+    /// Timer trigger on wall time: keep the tick grid just after the states arrive (a phase
+    /// lock on their source timestamps; the rate is unchanged), so a tick uses a fresh state.
+    /// Lets go when states stop or come at another rate.
+    pub phase_lock: bool,
     /// Move the state forward by its age (time since it arrived) through the model before the
     /// NR step. Matters in timer mode, where a state is up to a period old.
     pub delay_compensation: bool,

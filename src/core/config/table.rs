@@ -177,6 +177,8 @@ pub static PARAMS: &[ParamDef] = &[
         Range::Any, false, "what starts a tick: the steady timer, or each new state"),
     def("controller.rt_priority", Kind::Int, Fallback::Int(0), "", Range::IntIn(0, 99), false,
         "`SCHED_FIFO` priority of the nodes' ticker and loop threads, 0 = off"),
+    def("controller.phase_lock", Kind::Bool, Fallback::Bool(false), "", Range::Any, false,
+        "timer trigger: move the ticks, a bounded step each, to just after the states arrive (rate unchanged)"),
     def("controller.delay_compensation", Kind::Bool, Fallback::Bool(true), "", Range::Any, true,
         "move the state forward by its age through the model before the NR step"),
     def("controller.safe_command", Kind::Choice(variants::<SafeCommand>), Fallback::Text("zero"),

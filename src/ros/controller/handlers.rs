@@ -75,6 +75,8 @@ struct TickTiming {
     sim_deadline: Option<f64>,
     last_diag: Instant,
     last_progress: Instant,
+    /// The ticker's phase lock, told of every state taken (`controller.phase_lock`).
+    phase: Option<crate::rt::PhaseHandle>,
 }
 
 /// What a run reports besides the summary.
@@ -132,6 +134,11 @@ struct InputGuard {
 }
 
 impl ControllerLoop {
+    /// Report the states taken to the ticker's phase lock.
+    pub(super) fn lock_phase(&mut self, phase: crate::rt::PhaseHandle) {
+        self.timing.phase = Some(phase);
+    }
+
     /// A controller about to run: steady time starts at `start`.
     pub(super) fn new(
         name: String,
@@ -171,6 +178,7 @@ impl ControllerLoop {
                 sim_deadline: None,
                 last_diag: start,
                 last_progress: start,
+                phase: None,
             },
             log: RunLog {
                 trace,
@@ -279,6 +287,9 @@ impl ControllerLoop {
     /// the state trigger only as a watchdog when states stopped driving the loop.
     pub(super) fn on_tick(&mut self, missed: u64) {
         self.stats.missed_ticks = missed;
+        if self.timing.phase.as_ref().is_some_and(|p| p.locked()) {
+            self.stats.phase_locked_ticks += 1;
+        }
         let now = Instant::now();
         let due = match self.cfg.controller.trigger {
             Trigger::Timer => true,
@@ -440,6 +451,9 @@ impl ControllerLoop {
         match result {
             Ok(()) => {
                 self.clock.state_taken(sample_ns);
+                if let Some(phase) = &self.timing.phase {
+                    phase.observe(sampled_at(now, sample_ns), now);
+                }
                 let rate_ok = self
                     .timing
                     .last_tick
@@ -835,4 +849,13 @@ impl ControllerLoop {
             track_began: self.log.track_began,
         }
     }
+}
+
+/// The steady instant a state received at `now` was sampled (`sample_ns`, system time);
+/// `now` when unknown or not within the second before.
+fn sampled_at(now: Instant, sample_ns: Option<i64>) -> Instant {
+    sample_ns
+        .map(|ns| super::super::system_time_ns() - ns)
+        .filter(|age| (0..1_000_000_000).contains(age))
+        .map_or(now, |age| now - std::time::Duration::from_nanos(age as u64))
 }

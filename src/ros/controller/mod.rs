@@ -303,6 +303,7 @@ impl ControllerNode {
         let (fits, fit_results) = FitWorker::start();
         let autostart = opts.autostart;
         let mut ctl = ControllerLoop::new(name.clone(), core, cfg, opts, out, start, fits);
+        ctl.lock_phase(ticker.phase());
         ctl.send_current_model();
         if autostart {
             for h in ctl.autostart().iter().flatten() {
@@ -456,7 +457,10 @@ async fn change_state(
 fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
     let period = Duration::from_secs_f64(cfg.controller.dt());
     let rt = cfg.controller.rt_priority;
-    let ticker = Ticker::start(start, period, rt);
+    let c = &cfg.controller;
+    let lock = (c.phase_lock && c.trigger == crate::config::Trigger::Timer && !cfg.use_sim_time)
+        .then(crate::rt::phase::PhaseLockSettings::default);
+    let ticker = Ticker::start(start, period, rt, lock);
     if rt > 0 {
         match crate::rt::set_realtime(rt) {
             Ok(()) => info!(node = %name, priority = rt, "SCHED_FIFO"),

@@ -366,6 +366,7 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
         kv("phase", format!("{:?}", core.phase())),
         kv("ticks", core.counters.ticks.to_string()),
         kv("missed_ticks", st.missed_ticks.to_string()),
+        kv("phase_locked_ticks", st.phase_locked_ticks.to_string()),
         kv(
             "period_jitter_p99_us",
             us(st.period_jitter.quantile_us(0.99)),
