@@ -138,6 +138,9 @@ fn true_errors(
         let sq = y.iter().zip(&r).map(|(a, b)| (a - b) * (a - b)).sum();
         out.push(ErrorSample { t, sq });
     }
+    // in sample-time order, as the score needs: the bag has them in arrival order, and a
+    // sample the reader got late (a repaired loss) would read as the run's last window
+    out.sort_by(|a, b| a.t.total_cmp(&b.t));
     Ok(out)
 }
 
@@ -171,7 +174,8 @@ mod tests {
     /// A Van der Pol run: tracking from t = 10 (x1 = r + err(t)), a detection at 30.2, model
     /// versions 1 -> 2 at 31, one command outside the box, stalls at 33 (3 ticks missed) and
     /// 34.04 (no true state from 34.00 to 34.03), below the stall level at 35 (one tick
-    /// missed) and 36.01 (the true state at 36.00 missing).
+    /// missed) and 36.01 (the true state at 36.00 missing from its place: it comes last, after
+    /// the run, as a sample delivered late does).
     fn write_bag(path: &std::path::Path, cfg: &Config, err: impl Fn(f64) -> f64) {
         let channels = vec![
             spec("/knr/status", MsgType::ControllerStatus),
@@ -208,6 +212,12 @@ mod tests {
             };
             assert!(rec.record(ChannelId(1), ns, ns, &x));
         }
+        r.eval(26.0, &mut rv);
+        let late = Float64MultiArray {
+            layout: Default::default(),
+            data: vec![rv[0] + err(36.0), 0.0],
+        };
+        assert!(rec.record(ChannelId(1), 40_000_000_000, 36_000_000_000, &late));
         assert_eq!(rec.finish().error, None);
     }
 
@@ -226,7 +236,11 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(s.rows, 4000);
         assert!((s.track_start.unwrap() - 10.0).abs() < 1e-6);
-        assert_eq!(s.errors.len(), 2995, "one sample per true state from t0 on");
+        assert_eq!(s.errors.len(), 2996, "one sample per true state from t0 on");
+        assert!(
+            s.errors.windows(2).all(|w| w[0].t <= w[1].t),
+            "errors in time order, the late sample in its place"
+        );
         let at = |t: f64| s.errors.iter().find(|e| (e.t - t).abs() < 1e-6).unwrap().sq;
         assert!((at(20.0) - 1e-6).abs() < 1e-12, "{}", at(20.0));
         assert!((at(35.0) - 1e-4).abs() < 1e-10, "{}", at(35.0));
