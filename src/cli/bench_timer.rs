@@ -4,7 +4,7 @@
 use super::node::runtime;
 use anyhow::{bail, Result};
 use clap::Args;
-use knr::rt::Ticker;
+use knr::rt::{RtSettings, Ticker};
 use knr::stats::{MicrosHistogram, Percentiles};
 use std::time::{Duration, Instant};
 
@@ -16,9 +16,15 @@ pub struct BenchTimerArgs {
     /// Seconds.
     #[arg(long, default_value_t = 30.0)]
     duration: f64,
-    /// SCHED_FIFO priority (0: normal scheduling).
+    /// SCHED_FIFO priority (0: normal scheduling), as the nodes' `controller.thread_priority`.
     #[arg(long, default_value_t = 0)]
-    rt_priority: i32,
+    thread_priority: i32,
+    /// CPUs to pin the ticker and the loop to (comma-separated), as `controller.cpu_affinity`.
+    #[arg(long, value_delimiter = ',')]
+    cpu_affinity: Vec<usize>,
+    /// Lock the process's memory, as `controller.lock_memory`.
+    #[arg(long)]
+    lock_memory: bool,
 }
 
 /// What one run measured.
@@ -36,7 +42,16 @@ pub fn run(a: BenchTimerArgs) -> Result<()> {
         bail!("--rate and --duration must be positive");
     }
     let period = Duration::from_secs_f64(1.0 / a.rate);
-    let r = runtime()?.block_on(measure(period, a.duration, a.rt_priority));
+    let rt = RtSettings {
+        priority: a.thread_priority,
+        cpus: a.cpu_affinity,
+        lock_memory: a.lock_memory,
+    };
+    let outcome = rt.apply();
+    for (setting, why) in outcome.refused() {
+        eprintln!("bench-timer: {setting} refused: {why}");
+    }
+    let r = runtime()?.block_on(measure(period, a.duration, &rt));
     println!(
         "{}",
         serde_json::json!({"rate_hz": a.rate, "ticks": r.ticks, "missed_ticks": r.missed, "period_jitter_us": r.jitter})
@@ -44,12 +59,9 @@ pub fn run(a: BenchTimerArgs) -> Result<()> {
     Ok(())
 }
 
-async fn measure(period: Duration, dur: f64, rt_priority: i32) -> TimerRun {
-    if rt_priority > 0 {
-        let _ = knr::rt::set_realtime(rt_priority);
-    }
+async fn measure(period: Duration, dur: f64, rt: &RtSettings) -> TimerRun {
     let start = Instant::now();
-    let mut ticker = Ticker::start(start, period, rt_priority, None);
+    let mut ticker = Ticker::start(start, period, rt, None);
     let mut h = MicrosHistogram::default();
     let mut last: Option<Instant> = None;
     let mut ticks = 0u64;

@@ -17,6 +17,7 @@ pub mod msgs;
 pub mod params;
 pub mod plant;
 pub mod qos;
+pub mod realtime;
 pub mod rosout;
 pub mod security;
 pub mod summary;

@@ -264,19 +264,15 @@ impl PlantNode {
         let announced = par.srv.announce(&par.store, pl.clock.stamp_ns());
         pl.record_event(&announced);
         let speed = pl.speed;
-        let rt = cfg.controller.rt_priority;
+        let rt = super::realtime::settings(&cfg);
         let period = Duration::from_secs_f64(pl.period_s);
         let tick_period = period.div_f64(speed);
         if pl.out.clock_pub.is_none() {
             // wall time: the ticker's deadlines are the sampling grid
             pl.sim.grid = Some((start, tick_period));
         }
-        let mut ticker = Ticker::start(start, tick_period, rt, None);
-        if rt > 0 {
-            if let Err(e) = crate::rt::set_realtime(rt) {
-                warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy");
-            }
-        }
+        let mut ticker = Ticker::start(start, tick_period, &rt, None);
+        let _ = super::realtime::enter(&name, &rt);
         let end = start
             + opts
                 .duration

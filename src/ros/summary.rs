@@ -3,7 +3,7 @@
 //! It lives with the node, not in the core, because it joins all three (README "summary.json").
 
 use crate::online::{Counters, TrackingStats};
-use crate::stats::{LoopStats, Percentiles, P50P99};
+use crate::stats::{LoopStats, Percentiles, Statistics, P50P99};
 use serde::Serialize;
 
 /// Model identification counts.
@@ -27,8 +27,17 @@ pub struct Summary {
     /// Ticks at which the tick grid was locked to the states (`controller.phase_lock`).
     #[serde(default)]
     pub phase_locked_ticks: u64,
+    /// Ticks after which deadlines had been skipped (ros2_control's overruns).
+    #[serde(default)]
+    pub overruns: u64,
     /// Period jitter (us).
     pub period_jitter_us: Percentiles,
+    /// The whole tick's time (us), as ros2_control's `execution_time` statistics.
+    #[serde(default)]
+    pub execution_time_us: Statistics,
+    /// The measured tick rate (Hz), as ros2_control's `periodicity` statistics.
+    #[serde(default)]
+    pub periodicity_hz: Statistics,
     /// Tick compute time (us).
     pub tick_compute_us: Percentiles,
     /// MSE over the whole track phase (null if it never tracked).
@@ -98,6 +107,9 @@ pub struct SummaryDetails {
     /// The recording (`--record`), when there was one.
     #[serde(default)]
     pub recording: Option<crate::record::RecordStats>,
+    /// What became of the real-time settings (`controller.thread_priority`, ...).
+    #[serde(default)]
+    pub realtime: Option<crate::ros::realtime::RtReport>,
 }
 
 /// Messages a controller published, per topic.
@@ -131,7 +143,10 @@ impl Summary {
             ticks: counters.ticks,
             missed_ticks: loop_stats.missed_ticks,
             phase_locked_ticks: loop_stats.phase_locked_ticks,
+            overruns: loop_stats.overruns,
             period_jitter_us: loop_stats.period_jitter.summary(),
+            execution_time_us: loop_stats.execution_time.summary(),
+            periodicity_hz: loop_stats.periodicity.summary(),
             tick_compute_us: loop_stats.tick_compute.summary(),
             tracking_mse: tracking.mse(),
             tracking_mse_settled: tracking.mse_settled(),
@@ -166,6 +181,7 @@ impl Summary {
                 tick_total_us: Some(loop_stats.tick_total.summary()),
                 published: Published::default(),
                 recording: None,
+                realtime: None,
             },
         }
     }

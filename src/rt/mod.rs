@@ -1,5 +1,10 @@
 //! Real-time scheduling: the steady ticker thread and the thread policies (`SCHED_FIFO` for the
-//! ticks, `SCHED_IDLE` for the recorder's writer, nice for fits).
+//! ticks, `SCHED_IDLE` for the recorder's writer, nice for fits), CPU pinning and locked memory.
+//!
+//! The three settings a real-time node takes are ros2_control_node's: `thread_priority`,
+//! `cpu_affinity` and `lock_memory` ([`RtSettings`]). Each is a request the OS may refuse
+//! (`CAP_SYS_NICE`, `RLIMIT_MEMLOCK`, a CPU outside the cgroup's set); a refusal is reported
+//! ([`RtOutcome`]) and the node runs on with what it got, as ros2_control does.
 //!
 //! Knows nothing of ROS; both nodes and the recorder use it. The policies need only libc; the
 //! ticker hands deadlines to a tokio event loop, so it comes with the `ros` feature.
@@ -9,6 +14,128 @@ pub mod phase;
 mod ticker;
 #[cfg(feature = "ros")]
 pub use ticker::{PhaseHandle, Ticker};
+
+/// How a node's real-time threads (the ticker's and the event loop's) run.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RtSettings {
+    /// `SCHED_FIFO` priority (1-99); 0: the normal policy.
+    pub priority: i32,
+    /// CPUs the threads may run on; empty: wherever the OS puts them.
+    pub cpus: Vec<usize>,
+    /// Lock all of the process's memory, present and future (`mlockall`), so a tick never
+    /// waits on a page fault.
+    pub lock_memory: bool,
+}
+
+/// What the OS granted of an [`RtSettings`] for one thread (the memory lock is process-wide):
+/// `None` where nothing was asked, else the result.
+#[derive(Clone, Debug, Default)]
+pub struct RtOutcome {
+    /// `SCHED_FIFO` at the priority asked.
+    pub priority: Option<Result<(), String>>,
+    /// Pinned to the CPUs asked.
+    pub cpus: Option<Result<(), String>>,
+    /// Memory locked.
+    pub lock_memory: Option<Result<(), String>>,
+}
+
+impl RtOutcome {
+    /// The refusals, as `(setting, reason)`.
+    pub fn refused(&self) -> impl Iterator<Item = (&'static str, &str)> {
+        [
+            ("thread_priority", &self.priority),
+            ("cpu_affinity", &self.cpus),
+            ("lock_memory", &self.lock_memory),
+        ]
+        .into_iter()
+        .filter_map(|(k, r)| match r {
+            Some(Err(e)) => Some((k, e.as_str())),
+            _ => None,
+        })
+    }
+}
+
+impl RtSettings {
+    /// Apply the thread settings (priority, CPUs) to the calling thread. The CPUs it had
+    /// before the first pinning are kept for the background threads ([`set_background`]).
+    pub fn apply_to_thread(&self) -> RtOutcome {
+        if !self.cpus.is_empty() {
+            if let Ok(cpus) = affinity() {
+                let _ = UNPINNED.set(cpus);
+            }
+        }
+        let text = |r: Result<(), std::io::Error>| r.map_err(|e| e.to_string());
+        RtOutcome {
+            priority: (self.priority > 0).then(|| text(set_realtime(self.priority))),
+            cpus: (!self.cpus.is_empty()).then(|| text(set_affinity(&self.cpus))),
+            lock_memory: None,
+        }
+    }
+
+    /// Apply everything to the calling thread and, with `lock_memory`, the process.
+    pub fn apply(&self) -> RtOutcome {
+        let mut out = self.apply_to_thread();
+        if self.lock_memory {
+            out.lock_memory = Some(lock_memory().map_err(|e| e.to_string()));
+        }
+        out
+    }
+}
+
+/// The CPUs of the first thread pinned, before its pinning: where background work may run.
+static UNPINNED: std::sync::OnceLock<Vec<usize>> = std::sync::OnceLock::new();
+
+/// Pin the calling thread to `cpus` (`sched_setaffinity`). A CPU number beyond what the
+/// kernel's set can hold, or a set with none the process may use, is refused.
+pub fn set_affinity(cpus: &[usize]) -> Result<(), std::io::Error> {
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let capacity = 8 * std::mem::size_of::<libc::cpu_set_t>();
+    for &c in cpus {
+        if c >= capacity {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("CPU {c} is beyond the {capacity} a CPU set holds"),
+            ));
+        }
+        // SAFETY: c < the set's capacity, checked above.
+        unsafe { libc::CPU_SET(c, &mut set) };
+    }
+    // SAFETY: pid 0 is the calling thread; set is a valid cpu_set_t of the size given.
+    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// The CPUs the calling thread may run on.
+pub fn affinity() -> Result<Vec<usize>, std::io::Error> {
+    // SAFETY: an all-zero cpu_set_t is the empty set, filled in by the call.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: pid 0 is the calling thread; set is a valid cpu_set_t of the size given.
+    let rc = unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    let capacity = 8 * std::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: c < the set's capacity.
+    Ok((0..capacity).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).collect())
+}
+
+/// Lock the process's pages in memory, those mapped now and those mapped later
+/// (`mlockall(MCL_CURRENT | MCL_FUTURE)`). Needs `CAP_IPC_LOCK` or a `memlock` limit above the
+/// process's size (ros2_control's docs set `memlock` in `/etc/security/limits.conf`).
+pub fn lock_memory() -> Result<(), std::io::Error> {
+    // SAFETY: mlockall takes flags only.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
 
 /// Ask for `SCHED_FIFO` at `priority` (1-99) for the calling thread. Needs `CAP_SYS_NICE` or an
 /// `rtprio` limit (e.g. `/etc/security/limits.d`), as ros2_control's real-time threads do;
@@ -30,6 +157,7 @@ pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
 /// that wakes preempts it at once. For work that may lag but must never delay a tick, such as
 /// the recorder's writer. Falls back to [`set_background`] if refused.
 pub fn set_idle() {
+    unpin();
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
     let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_IDLE, &param) };
@@ -47,8 +175,20 @@ pub fn set_normal() {
     let _ = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
 }
 
-/// Lower the calling thread's priority (nice), for background work such as fits.
+/// Give the calling thread back the CPUs the process had before a real-time thread was pinned
+/// (nothing if none was).
+fn unpin() {
+    if let Some(cpus) = UNPINNED.get() {
+        let _ = set_affinity(cpus);
+    }
+}
+
+/// Lower the calling thread's priority for background work such as fits: the normal policy
+/// (a thread started by a `SCHED_FIFO` thread inherits its policy, under which nice does
+/// nothing), nice 10, and the CPUs the process had before a real-time thread was pinned.
 pub fn set_background() {
+    set_normal();
+    unpin();
     // SAFETY: gettid has no preconditions; setpriority on our own thread id.
     unsafe {
         let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
@@ -67,5 +207,39 @@ pub fn return_large_allocations() {
     // SAFETY: mallopt only sets a malloc tunable; called before the node's threads start.
     unsafe {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thread_pinned_to_one_cpu_reports_that_cpu_and_an_impossible_cpu_is_refused() {
+        // a thread of its own, so the test runner's threads keep their CPUs
+        std::thread::spawn(|| {
+            let all = affinity().expect("affinity");
+            let one = *all.last().expect("at least one CPU");
+            let s = RtSettings {
+                cpus: vec![one],
+                ..Default::default()
+            };
+            let got = s.apply_to_thread();
+            assert!(matches!(got.cpus, Some(Ok(()))), "{got:?}");
+            assert!(got.priority.is_none() && got.lock_memory.is_none());
+            assert_eq!(affinity().unwrap(), vec![one]);
+            let bad = RtSettings {
+                cpus: vec![1 << 20],
+                ..Default::default()
+            };
+            let refused = bad.apply_to_thread();
+            let reasons: Vec<_> = refused.refused().collect();
+            assert_eq!(reasons.len(), 1, "{refused:?}");
+            assert_eq!(reasons[0].0, "cpu_affinity");
+            assert!(reasons[0].1.contains("beyond"), "{}", reasons[0].1);
+            assert_eq!(affinity().unwrap(), vec![one], "a refusal leaves the pinning");
+        })
+        .join()
+        .unwrap();
     }
 }

@@ -49,13 +49,13 @@ pub struct Ticker {
 }
 
 impl Ticker {
-    /// Start ticking every `period` from `start + period`; with `rt_priority` > 0 the thread
-    /// asks for `SCHED_FIFO` at that priority (see [`super::set_realtime`]); with `lock` the
-    /// grid follows the states reported through [`Ticker::phase`].
+    /// Start ticking every `period` from `start + period`; the thread takes `rt`'s priority
+    /// and CPUs (see [`super::RtSettings::apply_to_thread`]; a refusal leaves it as it was);
+    /// with `lock` the grid follows the states reported through [`Ticker::phase`].
     pub fn start(
         start: Instant,
         period: Duration,
-        rt_priority: i32,
+        rt: &super::RtSettings,
         lock: Option<PhaseLockSettings>,
     ) -> Self {
         let period_ns = period.as_nanos().min(i64::MAX as u128) as i64;
@@ -70,6 +70,7 @@ impl Ticker {
             origin: start,
         });
         let s = shared.clone();
+        let rt = rt.clone();
         let thread = std::thread::Builder::new()
             .name("knr-ticker".into())
             .spawn(move || {
@@ -78,9 +79,7 @@ impl Ticker {
                 unsafe {
                     libc::prctl(libc::PR_SET_TIMERSLACK, 1u64, 0u64, 0u64, 0u64);
                 }
-                if rt_priority > 0 {
-                    let _ = super::set_realtime(rt_priority);
-                }
+                let _ = rt.apply_to_thread();
                 tick_loop(&s, start, period);
             })
             .expect("spawn the ticker thread");
@@ -293,7 +292,7 @@ mod tests {
         rt.block_on(async {
             let period = Duration::from_millis(20);
             let start = Instant::now();
-            let mut ticker = Ticker::start(start, period, 0, None);
+            let mut ticker = Ticker::start(start, period, &Default::default(), None);
             let first = ticker.tick().await.expect("a deadline");
             // the event loop is busy for five and a half periods: five deadlines pass (the fifth
             // half a period before the loop looks; a stall of exactly five periods let the fifth

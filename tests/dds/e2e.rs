@@ -18,7 +18,7 @@
 //!   that parsed `state` as `timer` measured 1.33 ms for Van der Pol).
 //! - Crane and car (trials exploration over `~/reset_state`): within 2x of the worst of the
 //!   10 offline KNR runs (`mse_settled_max`) of `knr sim` with the same config over the same
-//!   tracking time, `max(sim.tf_s, 50 s)`: the car's whole path (130.7 s), 50 s of the crane.
+//!   tracking time, 50 s (the crane's `sim.tf_s` is 20 s; the car's path 130.7 s).
 //!   One online run is one draw of the same data protocol (its timing changes which data the
 //!   trials collect), so it is compared with the spread of the offline draws, not their mean;
 //!   a new draw exceeds the largest of 10 with probability 1/11, hence the factor 2 beyond it.
@@ -46,8 +46,8 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         ("van_der_pol", "state", 45.0),
         ("overhead_crane", "timer", 72.0),
         ("overhead_crane", "state", 72.0),
-        ("diff_drive", "timer", 153.0),
-        ("diff_drive", "state", 153.0),
+        ("diff_drive", "timer", 72.0),
+        ("diff_drive", "state", 72.0),
     ];
     let cases: Vec<Case> = cases
         .iter()
@@ -61,7 +61,7 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
         .collect();
     // the offline references first (CPU-heavy), then the loops
     let mut offline = std::collections::BTreeMap::new();
-    for (example, tf) in [("overhead_crane", 50.0), ("diff_drive", 130.6637)] {
+    for (example, tf) in [("overhead_crane", 50.0), ("diff_drive", 50.0)] {
         let r = &offline_knr(dir.path(), example, tf);
         offline.insert(
             example,
@@ -173,11 +173,11 @@ fn every_example_tracks_over_dds_in_both_trigger_modes() {
 }
 
 /// Seconds of tracking a run must have: the offline window of the trials examples, and for
-/// Van der Pol what is left of 45 s after about 20 s of exploration.
+/// Van der Pol what is left of 45 s after about 20 s of exploration. The car tracks the first
+/// 50 s of its 130.7 s path (its whole path took 2.5 of this test's 5 minutes in CI).
 fn need(example: &str) -> f64 {
     match example {
-        "overhead_crane" => 50.0,
-        "diff_drive" => 130.6637,
+        "overhead_crane" | "diff_drive" => 50.0,
         _ => 20.0,
     }
 }

@@ -431,6 +431,20 @@ impl Rule {
     }
 }
 
+/// Wait (up to 10 s) until the network interface `name` of this namespace is up.
+fn wait_for_link(name: &str) {
+    let up = poll(Duration::from_secs(10), Duration::from_millis(20), || {
+        let out = std::process::Command::new("ip")
+            .args(["-br", "link", "show", name])
+            .output()
+            .ok()?;
+        String::from_utf8_lossy(&out.stdout)
+            .contains("LOWER_UP")
+            .then_some(())
+    });
+    assert!(up.is_some(), "{name} never came up");
+}
+
 impl Drop for Rule {
     fn drop(&mut self) {
         let _ = std::process::Command::new("iptables")
@@ -441,17 +455,39 @@ impl Drop for Rule {
 }
 
 /// Van der Pol over DDS for 45 s under a fault: UDP packets dropped at random (iptables
-/// `statistic`, in this namespace only: every DDS datagram, discovery included) or three CPU
-/// hogs on the two cores for 10 s while it tracks. It must keep tracking: the settled MSE
-/// within the e2e bound, no state timeout (measured on this VM: none 1.1e-8, 5% 3.0e-8, 20%
-/// 9.7e-8, hogs 1.4e-8).
+/// `statistic`, in this namespace only: every DDS datagram, discovery included), three CPU
+/// hogs on the two cores for 10 s while it tracks, or the plant on a second host
+/// (`launch_scripts/second_host.sh`: a namespace of its own joined to this one by a veth pair,
+/// discovery across the link), without and with 5% of the link's UDP datagrams dropped each
+/// way. It must keep tracking: the settled MSE within the e2e bound, no state timeout
+/// (measured on this VM: none 1.1e-8, 5% 3.0e-8, 20% 9.7e-8, hogs 1.4e-8).
 #[test]
-fn packet_loss_and_cpu_hogs_keep_the_loop_tracking() {
+fn packet_loss_cpu_hogs_and_a_second_host_keep_the_loop_tracking() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
     let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
-    let run = |tag: &str, domain: u16, hogs: bool| -> serde_json::Value {
-        let plant = Node::plant(domain, &cfg, 52.0, &dir.path().join(format!("{tag}_p.log")));
+    // the plant as `knr plant`, on this host or through `second_host.sh` with its arguments
+    let run_on = |tag: &str, domain: u16, hogs: bool, host: Option<&[&str]>| {
+        let plog = dir.path().join(format!("{tag}_p.log"));
+        let plant = match host {
+            None => Node::plant(domain, &cfg, 52.0, &plog),
+            Some(link) => Node::spawn(
+                "knr plant on the second host",
+                domain,
+                std::process::Command::new(root().join("launch_scripts/second_host.sh"))
+                    .args(link)
+                    .arg(KNR)
+                    .args(["plant", "--duration", "52", "--config"])
+                    .arg(&cfg),
+                &plog,
+            ),
+        };
+        if let Some(link) = host {
+            // this host's end must exist before the controller's participant lists its
+            // interfaces, or it neither joins the link's multicast nor advertises its address
+            let n = link[link.iter().position(|a| *a == "--link").unwrap() + 1];
+            wait_for_link(&format!("knr{n}-a"));
+        }
         let sum = dir.path().join(format!("{tag}.json"));
         let log = dir.path().join(format!("{tag}_c.log"));
         let ctl = Node::controller(domain, &cfg, 45.0, &sum, &log);
@@ -473,8 +509,20 @@ fn packet_loss_and_cpu_hogs_keep_the_loop_tracking() {
         plant.terminate();
         summary(&sum)
     };
-    let base = run("none", 72, false);
+    let run = |tag: &str, domain: u16, hogs: bool| run_on(tag, domain, hogs, None);
+    // the one-host run and the two second-host runs at once (three pairs, as e2e runs them;
+    // the link's loss is in the second host's namespace only), then the faults of this one
+    let (base, veth, veth_loss) = std::thread::scope(|s| {
+        let base = s.spawn(|| run("none", 72, false));
+        let veth = s.spawn(|| run_on("veth", 76, false, Some(&["--link", "1"])));
+        let lossy = ["--link", "2", "--loss", "5"];
+        let veth_loss = s.spawn(move || run_on("veth_loss5", 77, false, Some(&lossy)));
+        let j = |h: std::thread::ScopedJoinHandle<'_, serde_json::Value>| h.join().unwrap();
+        (j(base), j(veth), j(veth_loss))
+    });
     let cases: Vec<(&str, serde_json::Value)> = vec![
+        ("the plant on a second host (veth), beside the run without faults", veth),
+        ("second host, 5% of the link's UDP datagrams dropped each way", veth_loss),
         ("5% of UDP packets dropped", {
             let _r = Rule::udp_loss("0.05");
             run("loss5", 73, false)

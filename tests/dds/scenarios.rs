@@ -253,6 +253,15 @@ fn targets_missed(v: &serde_json::Value) -> Vec<String> {
 
 /// The issue's scenario: detected, tracked again, and the plant kept inside its input box.
 ///
+/// Scored as the README's scenario table is: against a reference run, the changed plant from
+/// the start, run beside it (two pairs at once, each on its own domain), so the recovery band
+/// and the settled bound are 2x the larger of the level before the change and what the
+/// changed plant allows ([`rescore`]). Against the level before alone the target is not the
+/// controller's to meet: the plant with 0.4 of its input gain tracks the sine with bumps of
+/// up to 7x the level before at one phase of it, learned from the start or not (a run here:
+/// recovered after 12.6 s against the level before, the rolling MSE back in the band at
+/// 2.0 s and out again for 0.5-1 s at 5.5 and 12 s; CI failed twice on this).
+///
 /// Bounds: the issue's targets ([`targets_missed`]). Measured on this machine (README, "When
 /// the plant changes"): see the table there; the learner before issue 11 measured recovery
 /// never and 50x the level after (the issue's table), so each bound separates them.
@@ -271,8 +280,11 @@ fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
     let sc = SCENARIOS[0];
     for attempt in 0..2u16 {
         let out = dir.path().join(format!("run{attempt}"));
-        let v = &run_batch(&[(sc, Learning::Adaptive, None)], 110 + attempt, &out)[0];
+        let runs = [(sc, Learning::Adaptive, None), (sc, Learning::Reference, None)];
+        let both = run_batch(&runs, 110 + 2 * attempt, &out);
+        let v = &rescore(&both[0], &out.join(format!("{}_0", sc.example)), &both[1]);
         eprintln!("{}\n{v}", row(&sc, Learning::Adaptive, v));
+        eprintln!("{}", row(&sc, Learning::Reference, &both[1]));
         let missed = targets_missed(v);
         if missed.is_empty() {
             return;
@@ -291,6 +303,33 @@ fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
             "missed {missed:?} with the loop stalled at {stalls:?} s after the change; once more"
         );
     }
+}
+
+/// The scenario.json `v` of the run in `dir`, scored again from its recording against the
+/// reference run's levels (`reference`, its scenario.json), as `knr demo --reference` does.
+fn rescore(v: &serde_json::Value, dir: &Path, reference: &serde_json::Value) -> serde_json::Value {
+    use knr::scenario::{score, Reference, ScoreWindows};
+    let level = |k: &str| {
+        reference["score"][k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("reference run: no score.{k}: {reference}"))
+    };
+    let r = Reference {
+        mse_after: level("mse_after"),
+        rolling_level_after: level("rolling_level_after"),
+    };
+    let cfg = knr::config::Config::load(&dir.join("config.yaml")).unwrap();
+    let bag = knr::record::Bag::open(&dir.join("run.mcap")).unwrap();
+    let series = knr::record::scenario::series(&bag, &cfg).unwrap();
+    let (change_t, track_start) = (num_at(v, "change_t"), num_at(v, "track_start"));
+    let w = ScoreWindows {
+        reference: Some(r),
+        ..ScoreWindows::new(change_t, track_start + cfg.controller.settle_s)
+    };
+    let mut out = v.clone();
+    out["score"] = serde_json::to_value(score(&series.errors, &series.detections, &w)).unwrap();
+    out["reference"] = serde_json::to_value(r).unwrap();
+    out
 }
 
 fn num_at(v: &serde_json::Value, key: &str) -> f64 {

@@ -186,7 +186,13 @@ pub struct ControllerConfig {
     /// `SCHED_FIFO` priority (1-99) for the nodes' ticker and event-loop threads, 0 = normal
     /// scheduling. Needs `CAP_SYS_NICE` or an rtprio limit; refused requests are
     /// logged and the node runs on.
-    pub rt_priority: i32,
+    pub thread_priority: i32,
+    /// CPUs for the nodes' ticker and event-loop threads; empty: any.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cpu_affinity: Vec<usize>,
+    /// Lock the nodes' memory (`mlockall`); refused (no `CAP_IPC_LOCK`, a low `memlock`
+    /// limit): logged and the node runs on.
+    pub lock_memory: bool,
     /// Timer trigger on wall time: keep the tick grid just after the states arrive (a phase
     /// lock on their source timestamps; the rate is unchanged), so a tick uses a fresh state.
     /// Lets go when states stop or come at another rate.

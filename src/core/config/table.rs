@@ -69,6 +69,8 @@ pub enum Kind {
     Floats(Dim),
     /// Strings (names or expressions).
     Texts,
+    /// Integers (e.g. CPU numbers).
+    Ints,
     /// One of a serde enum's names.
     Choice(fn() -> &'static [&'static str]),
     /// The built-in plant's parameters, `name: number` (names and defaults: `plant::BUILTINS`).
@@ -175,8 +177,12 @@ pub static PARAMS: &[ParamDef] = &[
         "excluded from the settled MSE"),
     def("controller.trigger", Kind::Choice(variants::<Trigger>), Fallback::Text("timer"), "",
         Range::Any, false, "what starts a tick: the steady timer, or each new state"),
-    def("controller.rt_priority", Kind::Int, Fallback::Int(0), "", Range::IntIn(0, 99), false,
-        "`SCHED_FIFO` priority of the nodes' ticker and loop threads, 0 = off"),
+    def("controller.thread_priority", Kind::Int, Fallback::Int(0), "", Range::IntIn(0, 99), false,
+        "`SCHED_FIFO` priority of the nodes' ticker and loop threads, 0 = off (ros2_control_node's `thread_priority`)"),
+    def("controller.cpu_affinity", Kind::Ints, Fallback::Unset("any CPU"), "", Range::NonNegative,
+        false, "CPUs the nodes' ticker and loop threads run on (ros2_control_node's `cpu_affinity`)"),
+    def("controller.lock_memory", Kind::Bool, Fallback::Bool(false), "", Range::Any, false,
+        "lock the nodes' memory (`mlockall`), so no tick waits on a page fault (ros2_control_node's `lock_memory`)"),
     def("controller.phase_lock", Kind::Bool, Fallback::Bool(false), "", Range::Any, false,
         "timer trigger: move the ticks, a bounded step each, to just after the states arrive (rate unchanged)"),
     def("controller.delay_compensation", Kind::Bool, Fallback::Bool(true), "", Range::Any, true,
@@ -556,6 +562,7 @@ fn kind_text(k: Kind) -> String {
         Kind::Floats(Dim::States) => "n numbers".into(),
         Kind::Floats(Dim::Inputs) => "m numbers".into(),
         Kind::Texts => "strings".into(),
+        Kind::Ints => "integers".into(),
         Kind::Choice(names) => {
             let names: Vec<String> = names().iter().map(|n| format!("`{n}`")).collect();
             names.join(", ")

@@ -247,6 +247,7 @@ fn parse(d: &ParamDef, key: &str, v: &Value) -> VResult<Value> {
         Kind::Text => typed::<String>(key, v)?,
         Kind::Floats(_) => typed::<Vec<f64>>(key, v)?,
         Kind::Texts => typed::<Vec<String>>(key, v)?,
+        Kind::Ints => typed::<Vec<i64>>(key, v)?,
         Kind::PlantParams => typed::<BTreeMap<String, f64>>(key, v)?,
         Kind::Choice(names) => {
             let s = typed::<String>(key, v)?;

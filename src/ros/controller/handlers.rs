@@ -56,6 +56,8 @@ pub(super) struct ControllerLoop {
     codecs: Codecs,
     /// `koopman.autosave_s`.
     autosave: super::autosave::Autosave,
+    /// What became of the real-time settings (for the summary).
+    pub(super) realtime: crate::ros::realtime::RtReport,
 }
 
 /// The decoders of the ports the controller reads.
@@ -193,6 +195,7 @@ impl ControllerLoop {
             fits,
             codecs,
             autosave: super::autosave::Autosave::new(),
+            realtime: Default::default(),
         }
     }
 
@@ -286,6 +289,9 @@ impl ControllerLoop {
     /// A steady-clock deadline (`missed` skipped so far): ticks with the timer trigger; with
     /// the state trigger only as a watchdog when states stopped driving the loop.
     pub(super) fn on_tick(&mut self, missed: u64) {
+        if missed > self.stats.missed_ticks {
+            self.stats.overruns += 1;
+        }
         self.stats.missed_ticks = missed;
         if self.timing.phase.as_ref().is_some_and(|p| p.locked()) {
             self.stats.phase_locked_ticks += 1;
@@ -695,6 +701,7 @@ impl ControllerLoop {
             self.stats
                 .period_jitter
                 .record_s((p - self.timing.period_s).abs());
+            self.stats.periodicity.record(1.0 / p);
             if p > 2.0 * self.timing.period_s {
                 debug!(node = %self.name, t = self.clock.steady_s(now), period_s = p, "long period");
             }
@@ -716,7 +723,9 @@ impl ControllerLoop {
         }
         self.log_phase_and_trace(t);
         self.periodic_outputs(now, t, compute);
-        self.stats.tick_total.record_s(now.elapsed().as_secs_f64());
+        let total = now.elapsed().as_secs_f64();
+        self.stats.tick_total.record_s(total);
+        self.stats.execution_time.record(total * 1e6);
         self.hand_out_fit(t);
         let model = self.core.model().map(|m| (m, self.core.model_version()));
         let k = &self.cfg.koopman;
@@ -825,6 +834,7 @@ impl ControllerLoop {
             core.model_version(),
         );
         summary.details.published = self.out.published.clone();
+        summary.details.realtime = Some(self.realtime.clone());
         summary.true_tracking_mse = core.true_tracking.mse();
         summary.true_tracking_mse_settled = core.true_tracking.mse_settled();
         summary.changes_detected = core.changes_detected();

@@ -19,6 +19,7 @@ mod inputs;
 mod outputs;
 mod services;
 
+use crate::ros::realtime::RtReport;
 use super::io::{ReferenceSub, StateSub};
 use super::lifecycle::LifecycleServices;
 use super::msgs::{self, *};
@@ -297,13 +298,14 @@ impl ControllerNode {
         srv.params.announce(&params, stamp);
         let name = node.fully_qualified_name();
         let start = Instant::now();
-        let ticker = start_ticker(&name, &cfg, start);
+        let (ticker, realtime) = start_ticker(&name, &cfg, start);
         info!("{startup}");
         let end = opts.duration.filter(|_| !cfg.use_sim_time);
         let (fits, fit_results) = FitWorker::start();
         let autostart = opts.autostart;
         let mut ctl = ControllerLoop::new(name.clone(), core, cfg, opts, out, start, fits);
         ctl.lock_phase(ticker.phase());
+        ctl.realtime = realtime;
         ctl.send_current_model();
         if autostart {
             for h in ctl.autostart().iter().flatten() {
@@ -452,30 +454,23 @@ async fn change_state(
     flow
 }
 
-/// Start the ticker at the controller's rate; with `rt_priority` the event loop (which runs
-/// the ticks) asks for the same `SCHED_FIFO` policy as the ticker thread.
-fn start_ticker(name: &str, cfg: &Config, start: Instant) -> Ticker {
+/// Start the ticker at the controller's rate; the event loop (which runs the ticks) takes the
+/// same real-time settings as the ticker thread ([`crate::ros::realtime`]).
+fn start_ticker(name: &str, cfg: &Config, start: Instant) -> (Ticker, RtReport) {
     let period = Duration::from_secs_f64(cfg.controller.dt());
-    let rt = cfg.controller.rt_priority;
+    let rt = crate::ros::realtime::settings(cfg);
     let c = &cfg.controller;
     let lock = (c.phase_lock && c.trigger == crate::config::Trigger::Timer && !cfg.use_sim_time)
         .then(crate::rt::phase::PhaseLockSettings::default);
-    let ticker = Ticker::start(start, period, rt, lock);
-    if rt > 0 {
-        match crate::rt::set_realtime(rt) {
-            Ok(()) => info!(node = %name, priority = rt, "SCHED_FIFO"),
-            Err(e) => {
-                warn!(node = %name, error = %e, "SCHED_FIFO refused; running with the normal policy")
-            }
-        }
-    }
+    let ticker = Ticker::start(start, period, &rt, lock);
+    let report = crate::ros::realtime::enter(name, &rt);
     for advice in cfg.ignored_warning().into_iter().chain(cfg.advisories()) {
         warn!(node = %name, "{advice}");
     }
     if cfg.use_sim_time {
         info!(node = %name, "use_sim_time: waiting for /clock");
     }
-    ticker
+    (ticker, report)
 }
 
 /// Channel ids of a controller's recording (the order of the channel list in
