@@ -428,10 +428,29 @@ fn hostile_traffic_is_refused_counted_and_the_loop_keeps_its_box() {
     eprintln!("| case | hostile peer | commands | counted (summary) | status rejected | log | memory | buffer | settled MSE |");
     // KNR_HOSTILE_CASE=TEXT runs only the cases whose name contains it
     let only = std::env::var("KNR_HOSTILE_CASE").unwrap_or_default();
-    for (i, case) in CASES.iter().enumerate() {
-        if !case.name.contains(&only) {
-            continue;
-        }
-        run_case(case, 90 + i as u16, dir.path());
+    let chosen: Vec<(u16, &Case)> = (90..)
+        .zip(CASES)
+        .filter(|(_, c)| c.name.contains(&only))
+        .collect();
+    // the floods and the huge arrays load the two cores (a 10 kHz Python peer, 8 MB
+    // samples): one at a time; the 100 Hz cases two at a time, each on its own domain
+    let (alone, paired): (Vec<_>, Vec<_>) = chosen.into_iter().partition(|(_, c)| heavy(c));
+    for (domain, case) in alone {
+        run_case(case, domain, dir.path());
     }
+    let d = dir.path();
+    for two in paired.chunks(2) {
+        std::thread::scope(|s| {
+            for &(domain, case) in two {
+                s.spawn(move || run_case(case, domain, d));
+            }
+        });
+    }
+}
+
+/// Whether a case's attack loads the machine: more than 100 messages a second, or big ones.
+fn heavy(c: &Case) -> bool {
+    let arg = |k: &str| c.attack.iter().position(|a| *a == k).map(|i| c.attack[i + 1]);
+    let rate: f64 = arg("--rate").map_or(0.0, |r| r.parse().unwrap());
+    rate > 100.0 || arg("--size").is_some()
 }
