@@ -201,9 +201,17 @@ mod tests {
         let s = r.summary();
         assert_eq!(s.count, 10_000);
         // relative tolerances: a sum of 1e4 values of 1e6 carries about 1e-15 of them
-        assert!((s.average - mean).abs() < 1e-12 * mean, "{} {mean}", s.average);
+        assert!(
+            (s.average - mean).abs() < 1e-12 * mean,
+            "{} {mean}",
+            s.average
+        );
         let sd = var.sqrt();
-        assert!((s.standard_deviation - sd).abs() < 1e-9 * sd, "{} {sd}", s.standard_deviation);
+        assert!(
+            (s.standard_deviation - sd).abs() < 1e-9 * sd,
+            "{} {sd}",
+            s.standard_deviation
+        );
         assert_eq!(s.min, xs.iter().cloned().fold(f64::INFINITY, f64::min));
         assert_eq!(s.max, xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max));
     }

@@ -82,7 +82,10 @@ mod tests {
             lock_memory: None,
         };
         let r = RtReport::new(&rt, &got);
-        assert_eq!(r.thread_priority, "refused: Operation not permitted (os error 1)");
+        assert_eq!(
+            r.thread_priority,
+            "refused: Operation not permitted (os error 1)"
+        );
         assert_eq!(r.cpu_affinity, "[0, 1]");
         assert_eq!(r.lock_memory, "off");
         assert!(r.any_granted());

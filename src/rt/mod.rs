@@ -115,13 +115,16 @@ pub fn affinity() -> Result<Vec<usize>, std::io::Error> {
     // SAFETY: an all-zero cpu_set_t is the empty set, filled in by the call.
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     // SAFETY: pid 0 is the calling thread; set is a valid cpu_set_t of the size given.
-    let rc = unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    let rc =
+        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
     if rc != 0 {
         return Err(std::io::Error::last_os_error());
     }
     let capacity = 8 * std::mem::size_of::<libc::cpu_set_t>();
     // SAFETY: c < the set's capacity.
-    Ok((0..capacity).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).collect())
+    Ok((0..capacity)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect())
 }
 
 /// Lock the process's pages in memory, those mapped now and those mapped later
@@ -237,7 +240,11 @@ mod tests {
             assert_eq!(reasons.len(), 1, "{refused:?}");
             assert_eq!(reasons[0].0, "cpu_affinity");
             assert!(reasons[0].1.contains("beyond"), "{}", reasons[0].1);
-            assert_eq!(affinity().unwrap(), vec![one], "a refusal leaves the pinning");
+            assert_eq!(
+                affinity().unwrap(),
+                vec![one],
+                "a refusal leaves the pinning"
+            );
         })
         .join()
         .unwrap();

@@ -521,8 +521,14 @@ fn packet_loss_cpu_hogs_and_a_second_host_keep_the_loop_tracking() {
         (j(base), j(veth), j(veth_loss))
     });
     let cases: Vec<(&str, serde_json::Value)> = vec![
-        ("the plant on a second host (veth), beside the run without faults", veth),
-        ("second host, 5% of the link's UDP datagrams dropped each way", veth_loss),
+        (
+            "the plant on a second host (veth), beside the run without faults",
+            veth,
+        ),
+        (
+            "second host, 5% of the link's UDP datagrams dropped each way",
+            veth_loss,
+        ),
         ("5% of UDP packets dropped", {
             let _r = Rule::udp_loss("0.05");
             run("loss5", 73, false)

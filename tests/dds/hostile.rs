@@ -450,7 +450,12 @@ fn hostile_traffic_is_refused_counted_and_the_loop_keeps_its_box() {
 
 /// Whether a case's attack loads the machine: more than 100 messages a second, or big ones.
 fn heavy(c: &Case) -> bool {
-    let arg = |k: &str| c.attack.iter().position(|a| *a == k).map(|i| c.attack[i + 1]);
+    let arg = |k: &str| {
+        c.attack
+            .iter()
+            .position(|a| *a == k)
+            .map(|i| c.attack[i + 1])
+    };
     let rate: f64 = arg("--rate").map_or(0.0, |r| r.parse().unwrap());
     rate > 100.0 || arg("--size").is_some()
 }

@@ -287,3 +287,77 @@ for name in ["command"]:
     assert!(line("command").contains("TransientLocal"), "{text}");
     assert!(line("command").contains("BestEffort"), "{text}");
 }
+
+/// The real-time settings (ros2_control_node's three) reach the node and are applied or
+/// refused by name in the summary; the loop statistics in ros2_control's form are there; a
+/// negative CPU is a one-line error naming the key.
+#[test]
+fn realtime_settings_are_applied_or_refused_by_name() {
+    require_isolation();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "vdp.yaml", &config_text("van_der_pol"));
+    let summary = dir.path().join("s.json");
+    let run = |params: &[&str]| {
+        let st = Command::new(KNR)
+            .env("ROS_DOMAIN_ID", "93")
+            .args(["controller", "--config"])
+            .arg(&cfg)
+            .args(["--duration", "2", "--summary"])
+            .arg(&summary)
+            .arg("--ros-args")
+            .args(params)
+            .output()
+            .unwrap();
+        (
+            st.status.success(),
+            String::from_utf8_lossy(&st.stderr).to_string(),
+        )
+    };
+    let (ok, err) = run(&[]);
+    assert!(ok, "{err}");
+    let s = crate::common::summary(&summary);
+    let rt = &s["details"]["realtime"];
+    for k in ["thread_priority", "cpu_affinity", "lock_memory"] {
+        assert_eq!(rt[k], "off", "{k}: {rt}");
+    }
+    let cpu = *knr::rt::affinity().unwrap().last().unwrap();
+    let pin = format!("controller.cpu_affinity:=[{cpu}]");
+    let (ok, err) = run(&[
+        "-p",
+        "controller.thread_priority:=10",
+        "-p",
+        &pin,
+        "-p",
+        "controller.lock_memory:=true",
+    ]);
+    assert!(ok, "{err}");
+    let s = crate::common::summary(&summary);
+    let rt = &s["details"]["realtime"];
+    eprintln!("realtime: {rt}");
+    for (k, granted) in [
+        ("thread_priority", "SCHED_FIFO 10".to_string()),
+        ("cpu_affinity", format!("[{cpu}]")),
+        ("lock_memory", "locked".to_string()),
+    ] {
+        let v = rt[k].as_str().unwrap();
+        assert!(v == granted || v.starts_with("refused: "), "{k}: {v}");
+    }
+    // ros2_control's statistics: one execution time per tick, one period between ticks
+    let ticks = s["ticks"].as_u64().unwrap();
+    assert_eq!(s["execution_time_us"]["count"].as_u64(), Some(ticks), "{s}");
+    assert_eq!(
+        s["periodicity_hz"]["count"].as_u64(),
+        Some(ticks - 1),
+        "{s}"
+    );
+    assert!(s["overruns"].as_u64().unwrap() <= s["missed_ticks"].as_u64().unwrap());
+    assert!(
+        s["period_jitter_us"]["p999"].as_f64().unwrap()
+            <= s["period_jitter_us"]["max"].as_f64().unwrap()
+    );
+    let (ok, err) = run(&["-p", "controller.cpu_affinity:=[0, -1]"]);
+    assert!(!ok);
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(lines[0].contains("controller.cpu_affinity[1]"), "{err}");
+}

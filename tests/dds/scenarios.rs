@@ -280,7 +280,10 @@ fn a_van_der_pol_input_gain_drop_is_detected_and_tracked_again() {
     let sc = SCENARIOS[0];
     for attempt in 0..2u16 {
         let out = dir.path().join(format!("run{attempt}"));
-        let runs = [(sc, Learning::Adaptive, None), (sc, Learning::Reference, None)];
+        let runs = [
+            (sc, Learning::Adaptive, None),
+            (sc, Learning::Reference, None),
+        ];
         let both = run_batch(&runs, 110 + 2 * attempt, &out);
         let v = &rescore(&both[0], &out.join(format!("{}_0", sc.example)), &both[1]);
         eprintln!("{}\n{v}", row(&sc, Learning::Adaptive, v));

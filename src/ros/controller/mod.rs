@@ -19,7 +19,6 @@ mod inputs;
 mod outputs;
 mod services;
 
-use crate::ros::realtime::RtReport;
 use super::io::{ReferenceSub, StateSub};
 use super::lifecycle::LifecycleServices;
 use super::msgs::{self, *};
@@ -30,6 +29,7 @@ use crate::config::Config;
 use crate::koopman::KoopmanModel;
 use crate::online::{FitOutcome, OnlineController};
 use crate::record::ChannelId;
+use crate::ros::realtime::RtReport;
 use crate::rt::Ticker;
 use futures::StreamExt;
 use handlers::{ControllerLoop, FitWorker, Flow};

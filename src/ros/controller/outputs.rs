@@ -380,10 +380,16 @@ fn diagnostic_values(core: &OnlineController, st: &LoopStats) -> Vec<KeyValue> {
         kv("overruns", st.overruns.to_string()),
         kv("tick_compute_p99_us", us(st.tick_compute.quantile_us(0.99))),
         kv("execution_time_average_us", us(exec.average)),
-        kv("execution_time_standard_deviation_us", us(exec.standard_deviation)),
+        kv(
+            "execution_time_standard_deviation_us",
+            us(exec.standard_deviation),
+        ),
         kv("execution_time_max_us", us(exec.max)),
         kv("periodicity_average_hz", format!("{:.2}", per.average)),
-        kv("periodicity_standard_deviation_hz", format!("{:.2}", per.standard_deviation)),
+        kv(
+            "periodicity_standard_deviation_hz",
+            format!("{:.2}", per.standard_deviation),
+        ),
         kv("periodicity_min_hz", format!("{:.2}", per.min)),
         kv("periodicity_max_hz", format!("{:.2}", per.max)),
         kv("state_age_p50_us", us(st.state_age.quantile_us(0.5))),
