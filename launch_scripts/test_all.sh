@@ -10,11 +10,13 @@ echo "== test dependencies (Python DDS peers)"
 launch_scripts/install_test_deps.sh
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
-echo "== cargo clippy --all-targets -- -D warnings"
-cargo clippy --all-targets -- -D warnings
+# clippy and the core check in the release profile: their build scripts and proc macros are then
+# the ones `cargo build --release` uses, built once
+echo "== cargo clippy --release --all-targets -- -D warnings"
+cargo clippy --release --all-targets -- -D warnings
 echo "== the numeric core builds without the I/O crates (cargo check --lib --no-default-features)"
-cargo check --lib --no-default-features
-cargo clippy --lib --no-default-features -- -D warnings
+cargo check --release --lib --no-default-features
+cargo clippy --release --lib --no-default-features -- -D warnings
 echo "== build (release, all targets)"
 cargo build --release --all-targets
 echo "== tests (isolated network namespace, offline)"
