@@ -20,8 +20,35 @@ cargo clippy --release --lib --no-default-features -- -D warnings
 echo "== build (release, all targets)"
 cargo build --release --all-targets
 echo "== tests (isolated network namespace, offline)"
-# one test at a time: the real-time DDS tests must not load each other on two cores
-RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --all-targets
+# Two shards at once, each in its own network namespace (so neither sees the other's DDS
+# traffic, domains or iptables rules), one test at a time within each. The first holds the
+# tests whose figures depend on timing (tracking against offline bounds, faults, floods,
+# changing plants, the demo, tracking under DDS Security's crypto) and every non-DDS test; the
+# second the ROS 2 behaviour tests (names, QoS, parameters, lifecycle, bags, keystore refusals,
+# interop), whose processes are light. A name pattern below picks the second shard in every
+# test binary (lib, bins, tests); the first skips exactly those, then runs the criterion benches
+# once each (they take no test filters). A first try with the secured tracking test in the
+# second shard failed it: 5 states refused as out of order under the extra load.
+ROS_SHARD=(adapters:: fleet:: interop:: lifecycle:: observers:: params:: plant_changes::
+  record_bags::a_plant_side record_bags::identify_reproduces record_bags::record_dir
+  record_bags::sigint ros_args:: security::a_ services:: simtime:: terminal::)
+skips=()
+for p in "${ROS_SHARD[@]}"; do skips+=(--skip "$p"); done
+RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --lib --bins --tests \
+  -- "${ROS_SHARD[@]}" > target/test_ros_shard.log 2>&1 &
+ros_shard=$!
+rt_status=0
+RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --lib --bins --tests \
+  -- "${skips[@]}" || rt_status=$?
+[ "$rt_status" != 0 ] || launch_scripts/isolated.sh cargo test --release --offline --benches || rt_status=$?
+ros_status=0
+wait "$ros_shard" || ros_status=$?
+echo "== tests, ROS 2 behaviour shard (ran beside the above; target/test_ros_shard.log)"
+cat target/test_ros_shard.log
+if [ "$rt_status" != 0 ] || [ "$ros_status" != 0 ]; then
+  echo "tests failed: timing shard exit $rt_status, ROS 2 behaviour shard exit $ros_status" >&2
+  exit 1
+fi
 launch_scripts/isolated.sh cargo test --release --offline --doc
 echo "== colcon package (colcon-ros-cargo): build and install tree"
 launch_scripts/isolated.sh launch_scripts/colcon_check.sh

@@ -1,7 +1,9 @@
 //! The DDS integration tests, one binary (one link) for all. Each runs real processes or
 //! ros2-client participants, and refuses to run outside the private network namespace of
 //! `launch_scripts/isolated.sh` (`common::require_isolation`). Run them one at a time
-//! (`RUST_TEST_THREADS=1`): the real-time tests must not load each other on two cores.
+//! (`RUST_TEST_THREADS=1`): the real-time tests must not load each other on two cores. CI runs
+//! the light ROS 2 behaviour tests (`ROS_SHARD` in `launch_scripts/test_all.sh`) beside the
+//! others, in a second namespace: tests may share a domain ID, never a namespace at once.
 //!
 //! Run one part with
 //! `RUST_TEST_THREADS=1 ./launch_scripts/isolated.sh cargo test --release --offline --test dds e2e::`.
