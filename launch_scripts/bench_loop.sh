@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Loop benchmark (not a test): knr plant + knr controller over DDS (Van der Pol) at 100 Hz and
-# 1 kHz, timer and state trigger, DURATION s each (default 60), one pair at a time, inside the
-# private network namespace; then 1 kHz timer with the real-time settings (SCHED_FIFO 80,
-# controller pinned to CPU 1 and plant to CPU 0, memory locked) against the bare ticker with
-# the same settings. Each rate's baseline is `knr bench-timer` run just before it. Prints a
-# Markdown table from each run's summary.json, with the ratios to the baseline.
+# 1 kHz, timer and state trigger and timer with `controller.phase_lock`, DURATION s each
+# (default 60), one pair at a time, inside the private network namespace; then 1 kHz timer
+# with the real-time settings (SCHED_FIFO 80, controller pinned to CPU 1 and plant to CPU 0,
+# memory locked) against the bare ticker with the same settings. Each rate's baseline is
+# `knr bench-timer` run just before it. Prints a Markdown table from each run's summary.json,
+# with the ratios to the baseline.
 #   launch_scripts/bench_loop.sh [DURATION] [OUTDIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,14 +19,15 @@ if [ "${KNR_ISOLATED:-}" != 1 ]; then
 fi
 RT_CTL=(-p controller.thread_priority:=80 -p "controller.cpu_affinity:=[1]" -p controller.lock_memory:=true)
 RT_PLANT=(-p controller.thread_priority:=80 -p "controller.cpu_affinity:=[0]" -p controller.lock_memory:=true)
-# one pair: TAG RATE TRIGGER [rt]
+# one pair: TAG RATE TRIGGER [rt|lock]
 pair() {
   local tag=$1 rate=$2 trig=$3 rt=${4:-}
   local cfg="$OUT/vdp_${rate}_${trig}.yaml"
   sed -e "s/^      rate_hz: .*/      rate_hz: ${rate}.0/" \
       -e "s/^    controller:/    controller:\n      trigger: ${trig}/" config/van_der_pol.yaml > "$cfg"
   local pargs=() cargs=()
-  if [ -n "$rt" ]; then pargs=(--ros-args "${RT_PLANT[@]}"); cargs=(--ros-args "${RT_CTL[@]}"); fi
+  if [ "$rt" = rt ]; then pargs=(--ros-args "${RT_PLANT[@]}"); cargs=(--ros-args "${RT_CTL[@]}"); fi
+  if [ "$rt" = lock ]; then cargs=(--ros-args -p controller.phase_lock:=true); fi
   "$K" plant --config "$cfg" --duration $((DUR + 5)) "${pargs[@]}" 2> "$OUT/$tag.plant.log" &
   local P=$!
   "$K" controller --config "$cfg" --duration "$DUR" --summary "$OUT/$tag.json" "${cargs[@]}" \
@@ -39,6 +41,7 @@ for rate in 100 1000; do
   for trig in timer state; do
     pair "vdp_${rate}_${trig}" "$rate" "$trig"
   done
+  pair "vdp_${rate}_timer_lock" "$rate" timer lock
 done
 "$K" bench-timer --rate 1000 --duration "$DUR" --thread-priority 80 --cpu-affinity 1 --lock-memory \
   > "$OUT/baseline_1000_rt.json"
@@ -57,9 +60,11 @@ for rate, suffix, label in ((100, "", ""), (1000, "", ""), (1000, "_rt", " real-
     b = load(f"baseline_{rate}{suffix}.json")
     bj = b["period_jitter_us"]
     print(f"| {rate} Hz | baseline: ticker alone{label} | {b['ticks']} | {b['missed_ticks']} | {jit(bj)} | - | - | - | - |")
-    trigs = ("timer", "state") if not suffix else ("timer",)
+    trigs = ("timer", "state", "timer_lock") if not suffix else ("timer",)
     for trig in trigs:
         s = load(f"vdp_{rate}_{trig}{suffix}.json")
+        if trig == "timer_lock":
+            trig = f"timer, phase lock (locked {s.get('phase_locked_ticks', 0)} ticks)"
         j, c, a = s["period_jitter_us"], s["tick_compute_us"], s["state_age_us"]
         mse = s["tracking_mse_settled"]
         rt = s["details"].get("realtime") or {}

@@ -27,13 +27,14 @@ echo "== tests (isolated network namespace, offline)"
 # second the ROS 2 behaviour tests (names, QoS, parameters, lifecycle, bags, keystore refusals,
 # interop), whose processes are light. A name pattern below picks the second shard in every
 # test binary (lib, bins, tests); the first skips exactly those, then runs the criterion benches
-# once each (they take no test filters). A first try with the secured tracking test in the
-# second shard failed it: 5 states refused as out of order under the extra load.
+# once each (they take no test filters). The DDS `hostile::` floods run last, alone: beside the
+# second shard, decoding 1e6-element arrays cost the controller a state timeout (a CI run), as
+# the secured tracking test in the second shard had 5 states refused as out of order.
 ROS_SHARD=(adapters:: fleet:: interop:: lifecycle:: observers:: params:: plant_changes::
   record_bags::a_plant_side record_bags::identify_reproduces record_bags::record_dir
   record_bags::sigint ros_args:: security::a_ services:: simtime:: terminal::)
 skips=()
-for p in "${ROS_SHARD[@]}"; do skips+=(--skip "$p"); done
+for p in "${ROS_SHARD[@]}" hostile::; do skips+=(--skip "$p"); done
 RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --lib --bins --tests \
   -- "${ROS_SHARD[@]}" > target/test_ros_shard.log 2>&1 &
 ros_shard=$!
@@ -45,6 +46,9 @@ ros_status=0
 wait "$ros_shard" || ros_status=$?
 echo "== tests, ROS 2 behaviour shard (ran beside the above; target/test_ros_shard.log)"
 cat target/test_ros_shard.log
+echo "== tests, DDS hostile traffic (alone)"
+RUST_TEST_THREADS=1 launch_scripts/isolated.sh cargo test --release --offline --test dds hostile:: \
+  || rt_status=$?
 if [ "$rt_status" != 0 ] || [ "$ros_status" != 0 ]; then
   echo "tests failed: timing shard exit $rt_status, ROS 2 behaviour shard exit $ros_status" >&2
   exit 1

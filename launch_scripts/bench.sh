@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# Every benchmark comparison in one command (not a test; about 12 minutes with the defaults):
+# 1. the control loop over DDS against the bare ticker (`knr bench-timer`) run just before it,
+#    at 100 Hz and 1 kHz, timer and state trigger, and 1 kHz with the real-time settings
+#    (launch_scripts/bench_loop.sh, inside the private network namespace);
+# 2. whole offline runs against the numpy implementation of the same algorithm
+#    (launch_scripts/bench_offline.sh).
+# Each ratio is to a baseline measured in this same run. The tables replace the section between
+# the `bench.sh` markers at the top of BENCHMARKS.md, headed with the date, commit and command.
+#   launch_scripts/bench.sh [LOOP_S (30)] [KNR_RUNS (20)] [NUMPY_RUNS (1)] [OUTDIR (out/bench)]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DUR=${1:-30}
+RUNS=${2:-20}
+NRUNS=${3:-1}
+OUT=${4:-out/bench}
+mkdir -p "$OUT"
+echo "== the control loop over DDS against the bare ticker (${DUR} s per row)" >&2
+launch_scripts/bench_loop.sh "$DUR" "$OUT/loop" > "$OUT/loop.md"
+echo "== offline runs against numpy (${RUNS} knr runs, ${NRUNS} numpy runs per row)" >&2
+launch_scripts/bench_offline.sh "$RUNS" "$NRUNS" "$OUT/offline" > "$OUT/offline.md"
+python3 - "$OUT" "$DUR $RUNS $NRUNS" "$(git rev-parse --short HEAD)$(git diff --quiet || echo '+changes')" <<'PY'
+import datetime, sys
+out, args, commit = sys.argv[1:4]
+begin, end = "<!-- bench.sh: begin -->", "<!-- bench.sh: end -->"
+when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+body = f"""{begin}
+## Latest `launch_scripts/bench.sh {args}` ({when}, commit {commit})
+
+Written by the command itself; every ratio is to a baseline of this same run. The sections
+below it are earlier runs, kept with their analysis.
+
+### The control loop over DDS against the bare ticker (`bench_loop.sh`)
+
+{open(f"{out}/loop.md").read().strip()}
+
+### Whole offline runs against numpy (`bench_offline.sh`)
+
+{open(f"{out}/offline.md").read().strip()}
+{end}"""
+text = open("BENCHMARKS.md").read()
+if begin in text and end in text:
+    text = text[: text.index(begin)] + body + text[text.index(end) + len(end):]
+else:
+    cut = text.index("\n## ")  # after the introduction, before the first section
+    text = text[:cut] + "\n\n" + body + "\n" + text[cut:]
+open("BENCHMARKS.md", "w").write(text)
+print(f"BENCHMARKS.md: the bench.sh section rewritten ({when}, commit {commit})", file=sys.stderr)
+PY
