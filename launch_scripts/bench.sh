@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every benchmark comparison in one command (not a test; about 12 minutes with the defaults):
+# Every benchmark comparison in one command (not a test; about 8 minutes with the defaults):
 # 1. the control loop over DDS against the bare ticker (`knr bench-timer`) run just before it,
 #    at 100 Hz and 1 kHz, timer and state trigger, and 1 kHz with the real-time settings
 #    (launch_scripts/bench_loop.sh, inside the private network namespace);
