@@ -21,13 +21,13 @@ RT_CTL=(-p controller.thread_priority:=80 -p "controller.cpu_affinity:=[1]" -p c
 RT_PLANT=(-p controller.thread_priority:=80 -p "controller.cpu_affinity:=[0]" -p controller.lock_memory:=true)
 # one pair: TAG RATE TRIGGER [rt|lock]
 pair() {
-  local tag=$1 rate=$2 trig=$3 rt=${4:-}
+  local tag=$1 rate=$2 trig=$3 mode=${4:-}
   local cfg="$OUT/vdp_${rate}_${trig}.yaml"
   sed -e "s/^      rate_hz: .*/      rate_hz: ${rate}.0/" \
       -e "s/^    controller:/    controller:\n      trigger: ${trig}/" config/van_der_pol.yaml > "$cfg"
   local pargs=() cargs=()
-  if [ "$rt" = rt ]; then pargs=(--ros-args "${RT_PLANT[@]}"); cargs=(--ros-args "${RT_CTL[@]}"); fi
-  if [ "$rt" = lock ]; then cargs=(--ros-args -p controller.phase_lock:=true); fi
+  if [ "$mode" = rt ]; then pargs=(--ros-args "${RT_PLANT[@]}"); cargs=(--ros-args "${RT_CTL[@]}"); fi
+  if [ "$mode" = lock ]; then cargs=(--ros-args -p controller.phase_lock:=true); fi
   "$K" plant --config "$cfg" --duration $((DUR + 5)) "${pargs[@]}" 2> "$OUT/$tag.plant.log" &
   local P=$!
   "$K" controller --config "$cfg" --duration "$DUR" --summary "$OUT/$tag.json" "${cargs[@]}" \
