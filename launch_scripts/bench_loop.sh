@@ -67,8 +67,9 @@ for rate, suffix, label in ((100, "", ""), (1000, "", ""), (1000, "_rt", " real-
             trig = f"timer, phase lock (locked {s.get('phase_locked_ticks', 0)} ticks)"
         j, c, a = s["period_jitter_us"], s["tick_compute_us"], s["state_age_us"]
         mse = s["tracking_mse_settled"]
+        mse = "-" if mse is None else f"{mse:.2e}"  # none when the run never settled (too short)
         rt = s["details"].get("realtime") or {}
         note = f" ({', '.join(f'{k} {v}' for k, v in rt.items() if v != 'off')})" if suffix else ""
         print(f"| {rate} Hz | {trig}{label}{note} | {s['ticks']} | {s['missed_ticks']} ({ratio(s['missed_ticks'], b['missed_ticks'])}) | {jit(j)} | "
-              f"{ratio(j['p99'], bj['p99'])} | {c['p50']:.0f} / {c['p99']:.0f} | {a['p50']:.0f} / {a['p99']:.0f} | {mse:.2e} |")
+              f"{ratio(j['p99'], bj['p99'])} | {c['p50']:.0f} / {c['p99']:.0f} | {a['p50']:.0f} / {a['p99']:.0f} | {mse} |")
 PY
