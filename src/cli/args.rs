@@ -4,6 +4,7 @@
 //! * [`NodeArgs`]: `--config` and the trailing `--ros-args` of the two ROS nodes.
 //! * [`RecordArgs`]: `--record` and its split limits (controller, plant).
 //! * [`LiveArgs`]: `--foxglove` (controller, plant, demo).
+//! * [`InstanceArgs`]: `--instances` and `--namespaces` (controller, plant).
 //! * [`OutputArgs`]: `--json` and `--plot` of the offline runs (sim, paper).
 //!
 //! Checks that clap cannot express (positive numbers) are methods here, so each subcommand
@@ -35,6 +36,66 @@ pub struct NodeArgs {
         display_order = ROS_ARGS_LAST
     )]
     pub ros_args: Vec<String>,
+}
+
+/// Many independent nodes of one kind in one process, on one DDS participant.
+#[derive(Args)]
+pub struct InstanceArgs {
+    /// Run N independent loops in this process on one DDS participant, in the namespaces
+    /// NS_0 ... NS_{N-1} (NS: the node's namespace, `/knr` unless `__ns:=` renames it).
+    #[arg(long, value_name = "N", conflicts_with = "namespaces")]
+    pub instances: Option<usize>,
+    /// Run one loop per namespace of this comma-separated list (`/arm,/base`), in this
+    /// process on one DDS participant.
+    #[arg(long, value_name = "NS,...", value_delimiter = ',')]
+    pub namespaces: Vec<String>,
+}
+
+impl InstanceArgs {
+    /// The namespaces of the instances, or `None` for a single node in `base` (the node's
+    /// namespace: `/knr` or `__ns`).
+    pub fn namespaces(&self, base: &str) -> Result<Option<Vec<String>>> {
+        let list: Vec<String> = match self.instances {
+            None if self.namespaces.is_empty() => return Ok(None),
+            Some(0) => bail!("--instances must be at least 1"),
+            Some(n) => {
+                let base = base.trim_end_matches('/');
+                (0..n).map(|i| format!("{base}_{i}")).collect()
+            }
+            None if base != "/knr" => {
+                bail!("--namespaces names every namespace: drop __ns:={base}, which it would override")
+            }
+            None => self
+                .namespaces
+                .iter()
+                .map(|s| s.trim().to_string())
+                .collect(),
+        };
+        let mut seen = std::collections::BTreeSet::new();
+        for ns in &list {
+            if !ns.starts_with('/') || ns.len() < 2 {
+                bail!("--namespaces: {ns:?} is not an absolute namespace (/name)");
+            }
+            if !seen.insert(ns) {
+                bail!("--namespaces: {ns} is listed twice");
+            }
+        }
+        Ok(Some(list))
+    }
+
+    /// Refuse the options that belong to one node (`(flag, given)`) when several run.
+    pub fn refuse_with_many(&self, single_only: &[(&str, bool)]) -> Result<()> {
+        if self.instances.is_none() && self.namespaces.is_empty() {
+            return Ok(());
+        }
+        if let Some((flag, _)) = single_only.iter().find(|(_, given)| *given) {
+            bail!(
+                "{flag} takes one node: run it without --instances/--namespaces, or one \
+                 process per namespace"
+            );
+        }
+        Ok(())
+    }
 }
 
 /// An MCAP recording of a node's run. The `--record` help below is the controller's; the plant

@@ -1,20 +1,27 @@
 //! `knr controller`: the controller daemon. Builds its options from the command line, runs the
 //! node until `--duration`, `--track-duration` or a signal, then writes the summary and trace.
 
-use super::args::{self, LiveArgs, NodeArgs, RecordArgs};
+use super::args::{self, InstanceArgs, LiveArgs, NodeArgs, RecordArgs};
 use super::node::{runtime, shutdown_signal, NodeSetup};
 use super::write_file;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use knr::koopman::KoopmanModel;
 use knr::record::writer::Split;
-use knr::ros::controller::{ControllerNode, ControllerOptions, ControllerRun, TraceRow};
+use knr::ros::controller::{ControllerNode, ControllerOptions, ControllerRun, FitPool, TraceRow};
+use knr::ros::summary::FleetSummary;
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
 pub struct ControllerArgs {
     #[command(flatten)]
     pub node: NodeArgs,
+    #[command(flatten)]
+    instances: InstanceArgs,
+    /// Threads the instances' re-identifications share (default: one per CPU, at most one
+    /// per instance); a fit waits for a free thread, a tick never waits for a fit.
+    #[arg(long, value_name = "K")]
+    fit_workers: Option<usize>,
     /// Start in track with this saved model (YAML, knr-koopman-v1).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -59,8 +66,14 @@ pub struct TraceFile {
 }
 
 pub fn run(a: ControllerArgs) -> Result<()> {
-    let record_split = a.record.split()?;
     let setup = a.node.setup("controller")?;
+    if let Some(namespaces) = a.instances.namespaces(&setup.namespace)? {
+        return run_many(&a, &namespaces);
+    }
+    if a.fit_workers.is_some() {
+        bail!("--fit-workers is for --instances/--namespaces (one controller has one fit thread)");
+    }
+    let record_split = a.record.split()?;
     let opts = options(&a, &setup, record_split)?;
     knr::rt::return_large_allocations();
     let rt = runtime()?;
@@ -68,6 +81,72 @@ pub fn run(a: ControllerArgs) -> Result<()> {
     let node = ControllerNode::new(&ctx, &setup.cfg, opts)?;
     let run = rt.block_on(node.run(shutdown_signal()));
     write_outputs(&a, &setup, run)
+}
+
+/// `--instances`/`--namespaces`: one controller per namespace on one runtime thread, one DDS
+/// participant and one fit pool; each keeps its own ticker, so each has its own rate, phase
+/// and statistics.
+fn run_many(a: &ControllerArgs, namespaces: &[String]) -> Result<()> {
+    a.instances.refuse_with_many(&[
+        ("--trace", a.trace.is_some()),
+        ("--record", a.record.record.is_some()),
+        ("--foxglove", a.live.foxglove.is_some()),
+    ])?;
+    let workers = match a.fit_workers {
+        Some(0) => bail!("--fit-workers must be at least 1"),
+        Some(k) => k,
+        None => FitPool::default_workers(namespaces.len()),
+    };
+    let setups = namespaces
+        .iter()
+        .map(|ns| a.node.setup_in("controller", Some(ns)))
+        .collect::<Result<Vec<_>>>()?;
+    knr::rt::return_large_allocations();
+    let rt = runtime()?;
+    let ctx = knr::ros::context(setups[0].enclave.as_deref())?;
+    let pool = FitPool::new(workers);
+    let mut nodes = Vec::with_capacity(setups.len());
+    for s in &setups {
+        let mut opts = options(a, s, Split::default())?;
+        opts.fits = Some(pool.clone());
+        let node = ControllerNode::new(&ctx, &s.cfg, opts)
+            .with_context(|| format!("controller in {}", s.namespace))?;
+        nodes.push(node);
+    }
+    drop(pool);
+    tracing::info!(
+        instances = nodes.len(),
+        fit_workers = workers,
+        "controllers in one process on one DDS participant"
+    );
+    let stop = futures::FutureExt::shared(Box::pin(shutdown_signal()));
+    let runs = rt.block_on(futures::future::join_all(
+        nodes.into_iter().map(|n| n.run(stop.clone())),
+    ));
+    let fleet = FleetSummary::new(
+        namespaces
+            .iter()
+            .cloned()
+            .zip(runs.into_iter().map(|r| r.summary))
+            .collect(),
+    );
+    let text = serde_json::to_string_pretty(&fleet)? + "\n";
+    if let Some(p) = &a.summary {
+        write_file(p, &text)?;
+    }
+    let t = &fleet.fleet;
+    tracing::info!(
+        instances = t.instances,
+        tracking = t.tracking,
+        missed_ticks = t.missed_ticks,
+        jitter_p99_max_us = t.period_jitter_p99_max_us,
+        mse_settled_median = ?t.tracking_mse_settled_median,
+        "fleet done"
+    );
+    if a.progress && a.summary.is_none() {
+        print!("{text}");
+    }
+    Ok(())
 }
 
 fn options(
@@ -96,6 +175,7 @@ fn options(
         record: a.record.record.clone(),
         record_split,
         foxglove: a.live.foxglove,
+        fits: None,
     })
 }
 

@@ -24,8 +24,17 @@ impl NodeArgs {
     /// The layers in rcl's order (`--config`, `--params-file`s, `-p`s) for the node
     /// `default_node` (unless `__node` renames it) in `/knr` (unless `__ns`).
     pub fn setup(&self, default_node: &str) -> Result<NodeSetup> {
+        self.setup_in(default_node, None)
+    }
+
+    /// [`Self::setup`] in `namespace` instead of `/knr` or `__ns` (one of several instances:
+    /// its params-file keys are those of `namespace`/node).
+    pub fn setup_in(&self, default_node: &str, namespace: Option<&str>) -> Result<NodeSetup> {
         let args = RosArgs::parse(&self.ros_args)?;
-        let (namespace, node_name) = args.node_identity("/knr", default_node);
+        let (namespace, node_name) = match (args.node_identity("/knr", default_node), namespace) {
+            ((_, node), Some(ns)) => (ns.to_string(), node),
+            (identity, None) => identity,
+        };
         let mut layers: Vec<Layer> = self.config.iter().map(|p| Layer::File(p.clone())).collect();
         layers.extend(args.params_files.iter().cloned().map(Layer::File));
         if layers.is_empty() {

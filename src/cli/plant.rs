@@ -1,9 +1,9 @@
 //! `knr plant`: the companion plant simulator node, on wall time or (with `--clock`) on the
 //! simulated time it publishes itself.
 
-use super::args::{self, LiveArgs, NodeArgs, RecordArgs};
+use super::args::{self, InstanceArgs, LiveArgs, NodeArgs, RecordArgs};
 use super::node::{runtime, shutdown_signal};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use knr::ros::changes::{PlantChange, Schedule};
 use knr::ros::plant::{PlantNode, PlantOptions};
@@ -16,6 +16,8 @@ const RECORD_HELP: &str = "Record state (published) and command (received) into 
 pub struct PlantArgs {
     #[command(flatten)]
     pub node: NodeArgs,
+    #[command(flatten)]
+    instances: InstanceArgs,
     /// Stop after this many seconds (simulated seconds with --clock).
     #[arg(long)]
     duration: Option<f64>,
@@ -53,24 +55,48 @@ pub fn run(a: PlantArgs) -> Result<()> {
     }
     knr::rt::return_large_allocations();
     let setup = a.node.setup("plant")?;
-    let changes = changes(&setup.cfg, &a.changes)?;
-    let opts = PlantOptions {
-        namespace: setup.namespace,
-        node_name: setup.node_name,
-        duration: args::duration(a.duration)?,
-        remaps: setup.remaps,
-        clock: a.clock,
-        speed: a.speed,
-        lockstep: a.lockstep,
-        record: a.record.record,
-        record_split,
-        foxglove: a.live.foxglove,
-        changes,
+    let namespaces = a.instances.namespaces(&setup.namespace)?;
+    a.instances.refuse_with_many(&[
+        // one /clock per ROS graph
+        ("--clock", a.clock),
+        ("--record", a.record.record.is_some()),
+        ("--foxglove", a.live.foxglove.is_some()),
+    ])?;
+    let setups = match &namespaces {
+        None => vec![setup],
+        Some(list) => list
+            .iter()
+            .map(|ns| a.node.setup_in("plant", Some(ns)))
+            .collect::<Result<_>>()?,
     };
     let rt = runtime()?;
-    let ctx = knr::ros::context(setup.enclave.as_deref())?;
-    let node = PlantNode::new(&ctx, &setup.cfg, opts)?;
-    rt.block_on(node.run(shutdown_signal()));
+    let ctx = knr::ros::context(setups[0].enclave.as_deref())?;
+    let mut nodes = Vec::with_capacity(setups.len());
+    for setup in setups {
+        let changes = changes(&setup.cfg, &a.changes)?;
+        let namespace = setup.namespace.clone();
+        let opts = PlantOptions {
+            namespace: setup.namespace,
+            node_name: setup.node_name,
+            duration: args::duration(a.duration)?,
+            remaps: setup.remaps,
+            clock: a.clock,
+            speed: a.speed,
+            lockstep: a.lockstep,
+            record: a.record.record.clone(),
+            record_split,
+            foxglove: a.live.foxglove,
+            changes,
+        };
+        let node = PlantNode::new(&ctx, &setup.cfg, opts)
+            .with_context(|| format!("plant in {namespace}"))?;
+        nodes.push(node);
+    }
+    // one plant, or each of the instances' loops on this one runtime thread
+    let stop = futures::FutureExt::shared(Box::pin(shutdown_signal()));
+    rt.block_on(futures::future::join_all(
+        nodes.into_iter().map(|n| n.run(stop.clone())),
+    ));
     Ok(())
 }
 

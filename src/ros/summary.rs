@@ -186,3 +186,134 @@ impl Summary {
         }
     }
 }
+
+/// The `summary.json` of several controllers in one process (`knr controller --instances`):
+/// each one's summary and what a fleet's operator asks first, in [`FleetTotals`].
+#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
+pub struct FleetSummary {
+    /// The totals over the instances.
+    pub fleet: FleetTotals,
+    /// Each instance, in the order given.
+    pub instances: Vec<InstanceSummary>,
+}
+
+/// One instance of a [`FleetSummary`].
+#[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
+pub struct InstanceSummary {
+    /// Its namespace.
+    pub namespace: String,
+    /// Its summary.
+    pub summary: Summary,
+}
+
+/// Totals and worst cases over a fleet's instances.
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize, PartialEq)]
+pub struct FleetTotals {
+    /// Instances run.
+    pub instances: usize,
+    /// Instances that reached the track phase and have a settled MSE.
+    pub tracking: usize,
+    /// Missed ticks, summed.
+    pub missed_ticks: u64,
+    /// The largest instance's missed ticks.
+    pub missed_ticks_max: u64,
+    /// The largest p99 period jitter of an instance (us).
+    pub period_jitter_p99_max_us: f64,
+    /// The largest p99 tick compute time of an instance (us).
+    pub tick_compute_p99_max_us: f64,
+    /// Median over the tracking instances of their settled MSE (null if none tracked).
+    pub tracking_mse_settled_median: Option<f64>,
+    /// The largest settled MSE of a tracking instance.
+    pub tracking_mse_settled_max: Option<f64>,
+    /// Refused input messages, summed.
+    pub rejected_messages: u64,
+    /// Times a state went stale, summed.
+    pub state_timeouts: u64,
+}
+
+impl FleetSummary {
+    /// The summary of `runs` (namespace, summary).
+    pub fn new(runs: Vec<(String, Summary)>) -> Self {
+        let mut t = FleetTotals {
+            instances: runs.len(),
+            ..Default::default()
+        };
+        let mut settled: Vec<f64> = Vec::new();
+        for (_, s) in &runs {
+            t.missed_ticks += s.missed_ticks;
+            t.missed_ticks_max = t.missed_ticks_max.max(s.missed_ticks);
+            t.period_jitter_p99_max_us = t.period_jitter_p99_max_us.max(s.period_jitter_us.p99);
+            t.tick_compute_p99_max_us = t.tick_compute_p99_max_us.max(s.tick_compute_us.p99);
+            t.rejected_messages += s.rejected_messages;
+            t.state_timeouts += s.state_timeouts;
+            settled.extend(s.tracking_mse_settled.filter(|m| m.is_finite()));
+        }
+        settled.sort_by(f64::total_cmp);
+        t.tracking = settled.len();
+        t.tracking_mse_settled_median = median(&settled);
+        t.tracking_mse_settled_max = settled.last().copied();
+        let instances = runs
+            .into_iter()
+            .map(|(namespace, summary)| InstanceSummary { namespace, summary })
+            .collect();
+        Self {
+            fleet: t,
+            instances,
+        }
+    }
+}
+
+/// The median of sorted `v`.
+fn median(v: &[f64]) -> Option<f64> {
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(missed: u64, jitter_p99: f64, settled: Option<f64>) -> Summary {
+        let loop_stats = LoopStats {
+            missed_ticks: missed,
+            ..Default::default()
+        };
+        let mut s = Summary::new(
+            &loop_stats,
+            &Counters::default(),
+            &TrackingStats::default(),
+            None,
+            "timer",
+            100.0,
+            1.0,
+            0.0,
+            0,
+        );
+        s.period_jitter_us.p99 = jitter_p99;
+        s.tracking_mse_settled = settled;
+        s
+    }
+
+    #[test]
+    fn fleet_totals_sum_counts_and_take_worst_cases() {
+        let f = FleetSummary::new(vec![
+            ("/a".into(), summary(2, 300.0, Some(3e-7))),
+            ("/b".into(), summary(5, 900.0, None)),
+            ("/c".into(), summary(0, 100.0, Some(1e-7))),
+            ("/d".into(), summary(1, 200.0, Some(2e-6))),
+        ]);
+        let t = &f.fleet;
+        assert_eq!((t.instances, t.tracking), (4, 3));
+        assert_eq!((t.missed_ticks, t.missed_ticks_max), (8, 5));
+        assert_eq!(t.period_jitter_p99_max_us, 900.0);
+        assert_eq!(t.tracking_mse_settled_median, Some(3e-7));
+        assert_eq!(t.tracking_mse_settled_max, Some(2e-6));
+        assert_eq!(f.instances[1].namespace, "/b");
+        assert_eq!(median(&[1.0, 3.0]), Some(2.0));
+        assert_eq!(median(&[]), None);
+    }
+}

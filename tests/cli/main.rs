@@ -8,4 +8,5 @@ mod changes;
 mod config_errors;
 mod config_layers;
 mod core_purity;
+mod instances;
 mod sim;

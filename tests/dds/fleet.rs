@@ -1,79 +1,64 @@
-//! Two controllers in one process on one DDS participant (one `Context`), each with its own
-//! plant process in its own namespace: a controller is a value, not a process. Runs inside the
-//! private network namespace.
+//! Several controllers in one process on one DDS participant, against several plants in one
+//! process (`--instances`): a controller is a value, not a process. Runs inside the private
+//! network namespace.
 
 use crate::common::*;
-use knr::ros::controller::{ControllerNode, ControllerOptions};
-use std::process::Command;
 use std::time::Duration;
 
+/// `knr plant --instances 3` and `knr controller --instances 3 --fit-workers 1`: three loops
+/// in /knr_0, /knr_1, /knr_2, whose first fits queue for one shared fit thread (their
+/// explorations end together); every one tracks, none refuses or misses a state.
 #[test]
-fn two_controllers_share_one_participant() {
+fn instances_share_a_participant_and_a_fit_pool() {
     require_isolation();
     let dir = tempfile::tempdir().unwrap();
     let domain = 80;
     let text = set_key(&config_text("van_der_pol"), "explore_s", "10.0");
-    let cfg_path = write(dir.path(), "vdp.yaml", &text);
-    let cfg = knr::config::Config::load(&cfg_path).unwrap();
-    let plants: Vec<Node> = ["/r1", "/r2"]
+    let cfg = write(dir.path(), "vdp.yaml", &text);
+    let plants = Node::spawn(
+        "knr plant --instances 3",
+        domain,
+        std::process::Command::new(KNR)
+            .args(["plant", "--instances", "3", "--duration", "40", "--config"])
+            .arg(&cfg),
+        &dir.path().join("plants.log"),
+    );
+    let sum = dir.path().join("summary.json");
+    let ctl = controller_with(
+        domain,
+        &cfg,
+        30.0,
+        &sum,
+        &["--instances", "3", "--fit-workers", "1"],
+        &dir.path().join("controllers.log"),
+    );
+    let ok = ctl.wait(Duration::from_secs(60));
+    plants.terminate();
+    assert!(ok, "{}", tail(&dir.path().join("controllers.log")));
+    let s = summary(&sum);
+    let fleet = &s["fleet"];
+    eprintln!("fleet: {fleet}");
+    let instances = s["instances"].as_array().unwrap();
+    let names: Vec<&str> = instances
         .iter()
-        .map(|ns| {
-            Node::spawn(
-                "knr plant",
-                domain,
-                Command::new(KNR)
-                    .args(["plant", "--config"])
-                    .arg(&cfg_path)
-                    .args(["--duration", "40", "--ros-args", "-r"])
-                    .arg(format!("__ns:={ns}")),
-                &dir.path().join(format!("plant{}.log", &ns[1..])),
-            )
-        })
+        .map(|i| i["namespace"].as_str().unwrap())
         .collect();
-    let ctx =
-        ros2_client::Context::with_options(ros2_client::ContextOptions::new().domain_id(domain))
-            .unwrap();
-    let make = |ns: &str| {
-        ControllerNode::new(
-            &ctx,
-            &cfg,
-            ControllerOptions {
-                namespace: ns.into(),
-                duration: Some(Duration::from_secs(30)),
-                ..Default::default()
-            },
-        )
-        .unwrap()
-    };
-    let (a, b) = (make("/r1"), make("/r2"));
-    assert_eq!(a.name(), "/r1/controller");
-    assert_eq!(b.name(), "/r2/controller");
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let (ra, rb) = rt.block_on(async {
-        tokio::join!(
-            a.run(std::future::pending::<()>()),
-            b.run(std::future::pending::<()>())
-        )
-    });
-    for p in plants {
-        p.terminate();
-    }
-    for (ns, r) in [("/r1", &ra), ("/r2", &rb)] {
-        let s = &r.summary;
+    assert_eq!(names, ["/knr_0", "/knr_1", "/knr_2"]);
+    for i in instances {
+        let (ns, s) = (&i["namespace"], &i["summary"]);
+        let settled = f(s, "tracking_mse_settled");
         eprintln!(
-            "{ns}: ticks {}, settled MSE {:?}, identifications {:?}",
-            s.ticks, s.tracking_mse_settled, s.identifications
+            "{ns}: ticks {}, settled MSE {settled:e}, identifications {}",
+            s["ticks"], s["identifications"]
         );
-        let settled = s.tracking_mse_settled.expect("tracked");
-        // measured 1.2e-7 and 1.6e-7; 20x, not 10x: the loops run in real time on a loaded
-        // 2-core VM (BENCHMARKS.md saw 1.3e-6 once for one pair). A tick 9 ms late without
-        // delay compensation (7.2e-6 in process) fails; compensation off at this test's few
-        // ms of state age does not (6.4e-7 and 3.2e-7): online::tests guards that
+        // measured 1.2e-7 and 1.6e-7 for two controllers in one process; 20x, not 10x: the
+        // loops run in real time on a loaded 2-core VM (BENCHMARKS.md saw 1.3e-6 once for one
+        // pair). A tick 9 ms late without delay compensation (7.2e-6 in process) fails
         assert!(settled <= 3e-6, "{ns}: {settled:e}");
-        assert_eq!(s.rejected_messages, 0);
-        assert_eq!(s.state_timeouts, 0);
+        assert_eq!(f(s, "rejected_messages"), 0.0, "{ns}");
+        assert_eq!(f(s, "state_timeouts"), 0.0, "{ns}");
+        assert!(f(&s["identifications"], "accepted") >= 1.0, "{ns}");
     }
+    assert_eq!(f(fleet, "instances"), 3.0);
+    assert_eq!(f(fleet, "tracking"), 3.0);
 }

@@ -4,15 +4,16 @@
 //! loose variables. Here the mutable state of a running controller is one value made of the
 //! core, the clock, the outputs, the statistics, the tick timing, the run log and the
 //! lifecycle, and each handler says which of them it changes. Nothing else touches the core,
-//! so no locks are needed; fits run on the worker thread and only their verdicts come back.
+//! so no locks are needed; fits run on the fit pool's threads and only their verdicts come back.
 
+use super::fits::FitWorker;
 use super::inputs::{Admit, Arrivals, LogBudget, Say, StateSource};
 use super::outputs::{self, Outputs};
 use super::services::{self, ModelRequest};
 use super::{ControllerOptions, ControllerRun, TraceRow, REC_REFERENCE, REC_STATE, REC_TRUE_STATE};
 use crate::config::{Config, Trigger};
 use crate::online::inputs::Reject;
-use crate::online::{FitJob, FitOutcome, OnlineController, Phase, Verdict};
+use crate::online::{FitOutcome, OnlineController, Phase, Verdict};
 use crate::ros::clock::{NodeClock, Sent};
 use crate::ros::lifecycle::{self as lc, Lifecycle, Primary};
 use crate::ros::msgs::{Clock, Float64MultiArray, TriggerResponse};
@@ -92,39 +93,6 @@ struct RunLog {
     changes_logged: u64,
     /// Rollbacks already logged.
     rollbacks_logged: u64,
-}
-
-/// The fit worker thread: jobs in, outcomes out (to the loop's receiver); it ends when the
-/// job sender is dropped.
-pub(super) struct FitWorker {
-    jobs: std::sync::mpsc::Sender<FitJob>,
-    thread: std::thread::JoinHandle<()>,
-}
-
-impl FitWorker {
-    /// Start the thread at background priority; the receiver of its outcomes.
-    pub(super) fn start() -> (Self, tokio::sync::mpsc::UnboundedReceiver<FitOutcome>) {
-        let (jobs, job_rx) = std::sync::mpsc::channel::<FitJob>();
-        let (out_tx, out_rx) = tokio::sync::mpsc::unbounded_channel::<FitOutcome>();
-        let thread = std::thread::Builder::new()
-            .name("knr-fit".into())
-            .spawn(move || {
-                crate::rt::set_background();
-                while let Ok(job) = job_rx.recv() {
-                    if out_tx.send(crate::online::run_fit_job(job)).is_err() {
-                        break;
-                    }
-                }
-            })
-            .expect("spawn the fit thread");
-        (Self { jobs, thread }, out_rx)
-    }
-
-    /// Let the thread finish its job and end.
-    fn stop(self) {
-        drop(self.jobs);
-        let _ = self.thread.join();
-    }
 }
 
 /// What the node keeps about its inputs ([`super::inputs`]).
@@ -800,8 +768,8 @@ impl ControllerLoop {
                         .send_model(&self.clock, &m, self.core.model_version());
                 }
             }
-        } else if self.fits.jobs.send(job).is_err() {
-            warn!(node = %self.name, "fit worker is gone");
+        } else if !self.fits.send(job) {
+            warn!(node = %self.name, "fit pool is gone");
         }
     }
 
@@ -809,7 +777,6 @@ impl ControllerLoop {
     /// the recording; the run's summary.
     pub(super) fn finish(mut self) -> ControllerRun {
         let _ = self.out.send_safe(&self.clock, self.core.safe_command());
-        self.fits.stop();
         let run_s = self.clock.start().elapsed().as_secs_f64();
         // in the controller's own time (ROS time with use_sim_time)
         let t_end = self.clock.core_time(Instant::now());

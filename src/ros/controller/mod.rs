@@ -4,8 +4,9 @@
 //! One event loop (one `tokio::select!`) per node serves the ticker, the state, reference and
 //! `/clock` subscriptions, fit results, the lifecycle, parameter and model services and the
 //! reset-service reply; each branch is one call of a handler in [`handlers`], so the loop reads
-//! as the list of events a controller answers. Fits run on a worker thread of their own; the
-//! loop only hands out a job and later swaps in the verdict, so a tick never waits for a fit.
+//! as the list of events a controller answers. Fits run on a [`FitPool`] (a thread of the
+//! controller's own, or a pool the process's controllers share); the loop only hands out a job
+//! and later swaps in the verdict, so a tick never waits for a fit.
 //! A controller is a value: create as many as you like on one [`Context`] (one DDS
 //! participant) and run them side by side.
 //!
@@ -14,6 +15,7 @@
 //! - [`services`]: the model services and the reset client.
 
 mod autosave;
+mod fits;
 mod handlers;
 mod inputs;
 mod outputs;
@@ -31,8 +33,9 @@ use crate::online::{FitOutcome, OnlineController};
 use crate::record::ChannelId;
 use crate::ros::realtime::RtReport;
 use crate::rt::Ticker;
+pub use fits::FitPool;
 use futures::StreamExt;
-use handlers::{ControllerLoop, FitWorker, Flow};
+use handlers::{ControllerLoop, Flow};
 use outputs::Outputs;
 use ros2_client::{Context, Node, ServiceMapping, Subscription};
 use services::{ModelServices, ResetCall, ResetClient};
@@ -69,6 +72,9 @@ pub struct ControllerOptions {
     pub record_split: crate::record::writer::Split,
     /// Serve the live view (Foxglove WebSocket) at this address.
     pub foxglove: Option<std::net::SocketAddr>,
+    /// Run fits on this pool, shared with the process's other controllers (default: a pool
+    /// of one thread of the controller's own).
+    pub fits: Option<FitPool>,
 }
 
 impl Default for ControllerOptions {
@@ -86,6 +92,7 @@ impl Default for ControllerOptions {
             record: None,
             record_split: Default::default(),
             foxglove: None,
+            fits: None,
         }
     }
 }
@@ -301,7 +308,9 @@ impl ControllerNode {
         let (ticker, realtime) = start_ticker(&name, &cfg, start);
         info!("{startup}");
         let end = opts.duration.filter(|_| !cfg.use_sim_time);
-        let (fits, fit_results) = FitWorker::start();
+        let pool = opts.fits.clone().unwrap_or_else(|| FitPool::new(1));
+        let (fits, fit_results) = pool.worker();
+        drop(pool); // the last handle (the loop's) ends an own pool's thread
         let autostart = opts.autostart;
         let mut ctl = ControllerLoop::new(name.clone(), core, cfg, opts, out, start, fits);
         ctl.lock_phase(ticker.phase());
