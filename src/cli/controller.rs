@@ -84,8 +84,8 @@ pub fn run(a: ControllerArgs) -> Result<()> {
 }
 
 /// `--instances`/`--namespaces`: one controller per namespace on one runtime thread, one DDS
-/// participant and one fit pool; each keeps its own ticker, so each has its own rate, phase
-/// and statistics.
+/// participant, one fit pool and one ticker thread; each keeps its own ticker on that thread,
+/// so each has its own rate, phase lock and statistics.
 fn run_many(a: &ControllerArgs, namespaces: &[String]) -> Result<()> {
     a.instances.refuse_with_many(&[
         ("--trace", a.trace.is_some()),
@@ -105,15 +105,19 @@ fn run_many(a: &ControllerArgs, namespaces: &[String]) -> Result<()> {
     let rt = runtime()?;
     let ctx = knr::ros::context(setups[0].enclave.as_deref())?;
     let pool = FitPool::new(workers);
+    // one ticker thread for all (the first instance's real-time settings): they tick together
+    let rt_settings = knr::ros::realtime::settings(&setups[0].cfg);
+    let tickers = knr::rt::TickerGroup::for_loops(&rt_settings, setups.len());
     let mut nodes = Vec::with_capacity(setups.len());
     for s in &setups {
         let mut opts = options(a, s, Split::default())?;
         opts.fits = Some(pool.clone());
+        opts.tickers = Some(tickers.clone());
         let node = ControllerNode::new(&ctx, &s.cfg, opts)
             .with_context(|| format!("controller in {}", s.namespace))?;
         nodes.push(node);
     }
-    drop(pool);
+    drop((pool, tickers));
     tracing::info!(
         instances = nodes.len(),
         fit_workers = workers,
@@ -176,6 +180,7 @@ fn options(
         record_split,
         foxglove: a.live.foxglove,
         fits: None,
+        tickers: None,
     })
 }
 

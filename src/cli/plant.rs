@@ -71,6 +71,10 @@ pub fn run(a: PlantArgs) -> Result<()> {
     };
     let rt = runtime()?;
     let ctx = knr::ros::context(setups[0].enclave.as_deref())?;
+    // several plants tick together on one thread (the first one's real-time settings)
+    let tickers = namespaces.is_some().then(|| {
+        knr::rt::TickerGroup::for_loops(&knr::ros::realtime::settings(&setups[0].cfg), setups.len())
+    });
     let mut nodes = Vec::with_capacity(setups.len());
     for setup in setups {
         let changes = changes(&setup.cfg, &a.changes)?;
@@ -87,11 +91,13 @@ pub fn run(a: PlantArgs) -> Result<()> {
             record_split,
             foxglove: a.live.foxglove,
             changes,
+            tickers: tickers.clone(),
         };
         let node = PlantNode::new(&ctx, &setup.cfg, opts)
             .with_context(|| format!("plant in {namespace}"))?;
         nodes.push(node);
     }
+    drop(tickers);
     // one plant, or each of the instances' loops on this one runtime thread
     let stop = futures::FutureExt::shared(Box::pin(shutdown_signal()));
     rt.block_on(futures::future::join_all(

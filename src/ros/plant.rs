@@ -71,6 +71,9 @@ pub struct PlantOptions {
     pub foxglove: Option<std::net::SocketAddr>,
     /// Scheduled parameter changes (`--change`), validated when the node is created.
     pub changes: Vec<super::changes::PlantChange>,
+    /// Tick on this thread, shared with the process's other plants (default: a ticker thread
+    /// of the plant's own).
+    pub tickers: Option<crate::rt::TickerGroup>,
 }
 
 impl Default for PlantOptions {
@@ -87,6 +90,7 @@ impl Default for PlantOptions {
             record_split: Default::default(),
             foxglove: None,
             changes: Vec::new(),
+            tickers: None,
         }
     }
 }
@@ -267,11 +271,14 @@ impl PlantNode {
         let rt = super::realtime::settings(&cfg);
         let period = Duration::from_secs_f64(pl.period_s);
         let tick_period = period.div_f64(speed);
+        let mut ticker = match &opts.tickers {
+            Some(g) => g.add(start, tick_period, None),
+            None => Ticker::start(start, tick_period, &rt, None),
+        };
         if pl.out.clock_pub.is_none() {
             // wall time: the ticker's deadlines are the sampling grid
-            pl.sim.grid = Some((start, tick_period));
+            pl.sim.grid = Some((ticker.origin(), tick_period));
         }
-        let mut ticker = Ticker::start(start, tick_period, &rt, None);
         let _ = super::realtime::enter(&name, &rt);
         let end = start
             + opts

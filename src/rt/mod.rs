@@ -13,7 +13,7 @@ pub mod phase;
 #[cfg(feature = "ros")]
 mod ticker;
 #[cfg(feature = "ros")]
-pub use ticker::{PhaseHandle, Ticker};
+pub use ticker::{PhaseHandle, Ticker, TickerGroup};
 
 /// How a node's real-time threads (the ticker's and the event loop's) run.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]

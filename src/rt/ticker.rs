@@ -14,9 +14,12 @@
 //! With a phase lock ([`super::phase`]) the grid moves, a bounded step per deadline, to just
 //! after the states arrive; the event loop reports each state through a [`PhaseHandle`] and
 //! this thread, the only owner of the grid, asks the lock for the next shift.
+//!
+//! Several tickers can share one thread (a [`TickerGroup`]: the loops of `--instances`), each
+//! with its own slot, counts and lock; the thread sleeps to the earliest of their deadlines.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::Notify;
 
@@ -42,51 +45,35 @@ struct Shared {
     origin: Instant,
 }
 
-/// Receives deadlines; dropping it stops the thread.
+/// Receives deadlines; dropping it stops its ticking (and the thread, if it was the thread's
+/// last ticker).
 pub struct Ticker {
     shared: Arc<Shared>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    /// Its deadlines are `origin + k period`.
+    origin: Instant,
+    /// The thread that serves it (its own, or shared with the tickers of a [`TickerGroup`]);
+    /// held so that the thread outlives it.
+    _group: TickerGroup,
 }
 
 impl Ticker {
-    /// Start ticking every `period` from `start + period`; the thread takes `rt`'s priority
-    /// and CPUs (see [`super::RtSettings::apply_to_thread`]; a refusal leaves it as it was);
-    /// with `lock` the grid follows the states reported through [`Ticker::phase`].
+    /// Start ticking every `period` from `start + period` on a thread of its own; the thread
+    /// takes `rt`'s priority and CPUs (see [`super::RtSettings::apply_to_thread`]; a refusal
+    /// leaves it as it was); with `lock` the grid follows the states reported through
+    /// [`Ticker::phase`].
     pub fn start(
         start: Instant,
         period: Duration,
         rt: &super::RtSettings,
         lock: Option<PhaseLockSettings>,
     ) -> Self {
-        let period_ns = period.as_nanos().min(i64::MAX as u128) as i64;
-        let shared = Arc::new(Shared {
-            slot: Mutex::new(None),
-            wake: Notify::new(),
-            stop: AtomicBool::new(false),
-            done: AtomicBool::new(false),
-            missed: AtomicU64::new(0),
-            lock: lock.map(|s| Mutex::new(PhaseLock::new(period_ns, s))),
-            locked: AtomicBool::new(false),
-            origin: start,
-        });
-        let s = shared.clone();
-        let rt = rt.clone();
-        let thread = std::thread::Builder::new()
-            .name("knr-ticker".into())
-            .spawn(move || {
-                let _done = Done(s.clone());
-                // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
-                unsafe {
-                    libc::prctl(libc::PR_SET_TIMERSLACK, 1u64, 0u64, 0u64, 0u64);
-                }
-                let _ = rt.apply_to_thread();
-                tick_loop(&s, start, period);
-            })
-            .expect("spawn the ticker thread");
-        Self {
-            shared,
-            thread: Some(thread),
-        }
+        TickerGroup::new_at(rt, start, 1).add(start, period, lock)
+    }
+
+    /// The instant its deadlines count from: they are `origin + k period` (before the phase
+    /// lock moves them).
+    pub fn origin(&self) -> Instant {
+        self.origin
     }
 
     /// The next deadline (the instant it was due); `None` once the thread has ended.
@@ -165,49 +152,250 @@ impl Shared {
 
 impl Drop for Ticker {
     fn drop(&mut self) {
+        // the thread lets it go at its next wake-up; the group's last handle joins the thread
         self.shared.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// One thread serving the deadlines of several tickers, so that `knr controller --instances
+/// 100` wakes once a period for all of its loops instead of a hundred threads a hundred times
+/// (context switches were the largest cost of a hundred loops in one process).
+///
+/// Tickers of a group tick in `slots` batches: the k-th ticker added gets the group's grid
+/// moved by `(k mod slots) / slots` of its period, so tickers of the same period in one slot
+/// share every deadline and one wake-up serves them all, while the slots spread the batches
+/// over the period (a hundred loops ticking at one instant run one after the other: the last
+/// one a hundred ticks late). A phase lock moves its own ticker's deadlines only. The thread
+/// takes the group's real-time settings, not each ticker's.
+#[derive(Clone)]
+pub struct TickerGroup(Arc<Group>);
+
+impl std::fmt::Debug for TickerGroup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TickerGroup").finish_non_exhaustive()
+    }
+}
+
+/// Loops that tick at one instant in [`TickerGroup::for_loops`]. A controller's tick with its
+/// publications takes 20-60 us on this project's 2-core VM (summary `tick_compute_us` of
+/// `bench_fleet.sh`), so ten in a row end within about half a millisecond of their deadline,
+/// well inside the 1 ms jitter a 100 Hz loop allows, while a hundred loops wake the thread ten
+/// times a period instead of a hundred.
+pub const LOOPS_PER_SLOT: usize = 10;
+
+/// The thread of a group; the last handle stops and joins it.
+struct Group {
+    queue: Arc<Queue>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    /// Grids count from here.
+    origin: Instant,
+    /// Batches per period.
+    slots: u32,
+    /// Tickers added so far.
+    added: std::sync::atomic::AtomicU32,
+}
+
+/// What a group's thread and its handles share.
+struct Queue {
+    /// Tickers added and not yet taken by the thread.
+    added: Mutex<Vec<Entry>>,
+    /// Wakes the thread when it has no ticker to serve.
+    idle: Condvar,
+    /// Set when the group's last handle drops (its tickers are gone too: each holds a handle).
+    stop: AtomicBool,
+}
+
+/// A ticker as its thread keeps it.
+struct Entry {
+    shared: Arc<Shared>,
+    period: Duration,
+    deadline: Instant,
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        self.queue.stop.store(true, Ordering::Relaxed);
+        self.queue.idle.notify_all();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
     }
 }
 
-/// Marks the ticker thread ended when it returns or unwinds.
-struct Done(Arc<Shared>);
+impl TickerGroup {
+    /// A group of `slots` batches a period (at least one) whose thread takes `rt`'s priority
+    /// and CPUs (a refusal leaves it as it was).
+    pub fn new(rt: &super::RtSettings, slots: u32) -> Self {
+        Self::new_at(rt, Instant::now(), slots)
+    }
 
-impl Drop for Done {
-    fn drop(&mut self) {
-        self.0.done.store(true, Ordering::Release);
-        self.0.wake.notify_one();
+    /// The group of `n` loops of one process: [`LOOPS_PER_SLOT`] to a slot.
+    pub fn for_loops(rt: &super::RtSettings, n: usize) -> Self {
+        let slots = n.div_ceil(LOOPS_PER_SLOT).clamp(1, u32::MAX as usize);
+        Self::new(rt, slots as u32)
+    }
+
+    fn new_at(rt: &super::RtSettings, origin: Instant, slots: u32) -> Self {
+        let queue = Arc::new(Queue {
+            added: Mutex::new(Vec::new()),
+            idle: Condvar::new(),
+            stop: AtomicBool::new(false),
+        });
+        let q = queue.clone();
+        let rt = rt.clone();
+        let thread = std::thread::Builder::new()
+            .name("knr-ticker".into())
+            .spawn(move || {
+                // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
+                unsafe {
+                    libc::prctl(libc::PR_SET_TIMERSLACK, 1u64, 0u64, 0u64, 0u64);
+                }
+                let _ = rt.apply_to_thread();
+                serve(&q);
+            })
+            .expect("spawn the ticker thread");
+        Self(Arc::new(Group {
+            queue,
+            thread: Some(thread),
+            origin,
+            slots: slots.max(1),
+            added: Default::default(),
+        }))
+    }
+
+    /// A ticker on this group's thread: a deadline every `period` on the group's grid moved
+    /// to its slot, the first within two periods after `start`; with `lock` its grid follows
+    /// the states reported through [`Ticker::phase`].
+    pub fn add(&self, start: Instant, period: Duration, lock: Option<PhaseLockSettings>) -> Ticker {
+        let k = self.0.added.fetch_add(1, Ordering::Relaxed) % self.0.slots;
+        let origin = grid_origin(self.0.origin, start, period) + period * k / self.0.slots;
+        let period_ns = period.as_nanos().min(i64::MAX as u128) as i64;
+        let shared = Arc::new(Shared {
+            slot: Mutex::new(None),
+            wake: Notify::new(),
+            stop: AtomicBool::new(false),
+            done: AtomicBool::new(false),
+            missed: AtomicU64::new(0),
+            lock: lock.map(|s| Mutex::new(PhaseLock::new(period_ns, s))),
+            locked: AtomicBool::new(false),
+            origin,
+        });
+        let entry = Entry {
+            shared: shared.clone(),
+            period,
+            deadline: origin + period,
+        };
+        self.0.queue.added.lock().expect("ticker queue").push(entry);
+        self.0.queue.idle.notify_one();
+        Ticker {
+            shared,
+            origin,
+            _group: self.clone(),
+        }
     }
 }
 
-/// The ticker thread's loop: sleep to each deadline, hand it over, skip what was missed.
-fn tick_loop(s: &Shared, start: Instant, period: Duration) {
-    let clock = MonotonicBase::now();
-    let mut deadline = start + period;
-    while !s.stop.load(Ordering::Relaxed) {
-        clock.sleep_until(deadline);
-        if s.slot
-            .lock()
-            .expect("ticker slot")
-            .replace(deadline)
-            .is_some()
-        {
-            // the loop did not take the previous one in time: it is skipped, not queued
-            s.missed.fetch_add(1, Ordering::Relaxed);
-        }
-        s.wake.notify_one();
-        deadline = s.locked_deadline(deadline + period);
-        let now = Instant::now();
-        if now > deadline {
-            // late by more than a period: skip the missed deadlines
-            let late = (now - deadline).as_secs_f64() / period.as_secs_f64();
-            let k = late.floor() as u64 + 1;
-            s.missed.fetch_add(k, Ordering::Relaxed);
-            deadline += period * k as u32;
+/// The latest point of the grid `group + k period` at or before `start` (`start` itself if it
+/// is before the group began).
+fn grid_origin(group: Instant, start: Instant, period: Duration) -> Instant {
+    let Some(since) = start.checked_duration_since(group) else {
+        return start;
+    };
+    let p = period.as_nanos().max(1);
+    let k = since.as_nanos() / p;
+    group + Duration::from_nanos((k * p).min(u64::MAX as u128) as u64)
+}
+
+impl Shared {
+    /// This ticker has ended: its [`Ticker::tick`] returns `None`.
+    fn finish(&self) {
+        self.done.store(true, Ordering::Release);
+        self.wake.notify_one();
+    }
+}
+
+/// The tickers a thread serves; whatever way the thread ends (also a panic), they end.
+struct Served(Vec<Entry>);
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        for e in &self.0 {
+            e.shared.finish();
         }
     }
+}
+
+/// A group's thread: sleep to the earliest deadline, hand over every deadline that is due,
+/// take in added tickers and let go of dropped ones.
+fn serve(q: &Queue) {
+    let clock = MonotonicBase::now();
+    let mut served = Served(Vec::new());
+    while !q.stop.load(Ordering::Relaxed) {
+        take_added(q, &mut served.0);
+        served.0.retain(|e| {
+            let stop = e.shared.stop.load(Ordering::Relaxed);
+            if stop {
+                e.shared.finish();
+            }
+            !stop
+        });
+        let Some(next) = served.0.iter().map(|e| e.deadline).min() else {
+            let added = q.added.lock().expect("ticker queue");
+            if added.is_empty() && !q.stop.load(Ordering::Relaxed) {
+                let _ = q.idle.wait_timeout(added, Duration::from_millis(100));
+            }
+            continue;
+        };
+        clock.sleep_until(next);
+        let now = Instant::now();
+        for e in served.0.iter_mut().filter(|e| e.deadline <= now) {
+            fire(e);
+        }
+    }
+}
+
+/// Move the added tickers to `served`. One added while the thread slept past its first
+/// deadline (a ticker of a shorter period than the others) starts at its next grid point:
+/// it was not running yet, so nothing was missed.
+fn take_added(q: &Queue, served: &mut Vec<Entry>) {
+    let mut added = q.added.lock().expect("ticker queue");
+    if added.is_empty() {
+        return;
+    }
+    let now = Instant::now();
+    for mut e in added.drain(..) {
+        if e.deadline < now {
+            let behind = (now - e.deadline).as_nanos() / e.period.as_nanos().max(1);
+            e.deadline += e.period * (behind as u32 + 1);
+        }
+        served.push(e);
+    }
+}
+
+/// Hand the due deadline of `e` over, then set its next one: moved by its phase lock, and
+/// past the deadlines it woke too late for (skipped and counted).
+fn fire(e: &mut Entry) {
+    let s = &e.shared;
+    if s.slot
+        .lock()
+        .expect("ticker slot")
+        .replace(e.deadline)
+        .is_some()
+    {
+        // the loop did not take the previous one in time: it is skipped, not queued
+        s.missed.fetch_add(1, Ordering::Relaxed);
+    }
+    s.wake.notify_one();
+    let mut deadline = s.locked_deadline(e.deadline + e.period);
+    let now = Instant::now();
+    if now > deadline {
+        // late by more than a period: skip the missed deadlines
+        let late = (now - deadline).as_secs_f64() / e.period.as_secs_f64();
+        let k = late.floor() as u64 + 1;
+        s.missed.fetch_add(k, Ordering::Relaxed);
+        deadline += e.period * k as u32;
+    }
+    e.deadline = deadline;
 }
 
 /// One reference point pairing an [`Instant`] with `CLOCK_MONOTONIC` (the clock `Instant` reads

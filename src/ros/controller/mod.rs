@@ -75,6 +75,9 @@ pub struct ControllerOptions {
     /// Run fits on this pool, shared with the process's other controllers (default: a pool
     /// of one thread of the controller's own).
     pub fits: Option<FitPool>,
+    /// Tick on this thread, shared with the process's other controllers (default: a ticker
+    /// thread of the controller's own).
+    pub tickers: Option<crate::rt::TickerGroup>,
 }
 
 impl Default for ControllerOptions {
@@ -93,6 +96,7 @@ impl Default for ControllerOptions {
             record_split: Default::default(),
             foxglove: None,
             fits: None,
+            tickers: None,
         }
     }
 }
@@ -305,7 +309,7 @@ impl ControllerNode {
         srv.params.announce(&params, stamp);
         let name = node.fully_qualified_name();
         let start = Instant::now();
-        let (ticker, realtime) = start_ticker(&name, &cfg, start);
+        let (ticker, realtime) = start_ticker(&name, &cfg, opts.tickers.as_ref(), start);
         info!("{startup}");
         let end = opts.duration.filter(|_| !cfg.use_sim_time);
         let pool = opts.fits.clone().unwrap_or_else(|| FitPool::new(1));
@@ -465,13 +469,21 @@ async fn change_state(
 
 /// Start the ticker at the controller's rate; the event loop (which runs the ticks) takes the
 /// same real-time settings as the ticker thread ([`crate::ros::realtime`]).
-fn start_ticker(name: &str, cfg: &Config, start: Instant) -> (Ticker, RtReport) {
+fn start_ticker(
+    name: &str,
+    cfg: &Config,
+    group: Option<&crate::rt::TickerGroup>,
+    start: Instant,
+) -> (Ticker, RtReport) {
     let period = Duration::from_secs_f64(cfg.controller.dt());
     let rt = crate::ros::realtime::settings(cfg);
     let c = &cfg.controller;
     let lock = (c.phase_lock && c.trigger == crate::config::Trigger::Timer && !cfg.use_sim_time)
         .then(crate::rt::phase::PhaseLockSettings::default);
-    let ticker = Ticker::start(start, period, &rt, lock);
+    let ticker = match group {
+        Some(g) => g.add(start, period, lock),
+        None => Ticker::start(start, period, &rt, lock),
+    };
     let report = crate::ros::realtime::enter(name, &rt);
     for advice in cfg.ignored_warning().into_iter().chain(cfg.advisories()) {
         warn!(node = %name, "{advice}");
