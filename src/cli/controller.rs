@@ -109,24 +109,39 @@ fn run_many(a: &ControllerArgs, namespaces: &[String]) -> Result<()> {
     let rt_settings = knr::ros::realtime::settings(&setups[0].cfg);
     let tickers = knr::rt::TickerGroup::for_loops(&rt_settings, setups.len());
     let mut nodes = Vec::with_capacity(setups.len());
+    // on wall time --duration ends every loop at one instant (from when all are set up): a
+    // loop that stopped on its own while the others ran would tear its node down under
+    // their ticks; on simulated time each loop ends on its own /clock
+    let sim_time = setups.iter().any(|s| s.cfg.use_sim_time);
+    let common_end = args::duration(a.duration)?.filter(|_| !sim_time);
     for s in &setups {
         let mut opts = options(a, s, Split::default())?;
+        if common_end.is_some() {
+            opts.duration = None;
+        }
         opts.fits = Some(pool.clone());
         opts.tickers = Some(tickers.clone());
         let node = ControllerNode::new(&ctx, &s.cfg, opts)
             .with_context(|| format!("controller in {}", s.namespace))?;
         nodes.push(node);
     }
-    drop((pool, tickers));
+    drop(pool);
     tracing::info!(
         instances = nodes.len(),
         fit_workers = workers,
         "controllers in one process on one DDS participant"
     );
-    let stop = futures::FutureExt::shared(Box::pin(shutdown_signal()));
-    let runs = rt.block_on(futures::future::join_all(
-        nodes.into_iter().map(|n| n.run(stop.clone())),
-    ));
+    let stop = futures::FutureExt::shared(Box::pin(fleet_stop(
+        common_end.map(|d| std::time::Instant::now() + d),
+    )));
+    let runs = rt.block_on(async {
+        // every loop set up before any ticks: the tickers wait for the last one
+        tickers.hold();
+        let running: Vec<_> = nodes.into_iter().map(|n| n.start()).collect();
+        tickers.release();
+        drop(tickers);
+        futures::future::join_all(running.into_iter().map(|r| r.serve(stop.clone()))).await
+    });
     let fleet = FleetSummary::new(
         namespaces
             .iter()
@@ -151,6 +166,19 @@ fn run_many(a: &ControllerArgs, namespaces: &[String]) -> Result<()> {
         print!("{text}");
     }
     Ok(())
+}
+
+/// A signal, or `end` if given.
+async fn fleet_stop(end: Option<std::time::Instant>) {
+    match end {
+        Some(end) => {
+            tokio::select! {
+                _ = shutdown_signal() => {}
+                _ = tokio::time::sleep_until(end.into()) => {}
+            }
+        }
+        None => shutdown_signal().await,
+    }
 }
 
 fn options(

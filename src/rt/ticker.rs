@@ -203,6 +203,8 @@ struct Queue {
     idle: Condvar,
     /// Set when the group's last handle drops (its tickers are gone too: each holds a handle).
     stop: AtomicBool,
+    /// While set, added tickers wait ([`TickerGroup::hold`]).
+    held: AtomicBool,
 }
 
 /// A ticker as its thread keeps it.
@@ -229,6 +231,22 @@ impl TickerGroup {
         Self::new_at(rt, Instant::now(), slots)
     }
 
+    /// Hold the tickers added from now on until [`Self::release`]: they start at their first
+    /// grid point after it, with nothing counted missed. For a process that starts many loops
+    /// one after the other: the first one's deadlines would otherwise pass while the runtime
+    /// thread starts the others.
+    pub fn hold(&self) {
+        self.0.queue.held.store(true, Ordering::Release);
+    }
+
+    /// Let the held tickers start.
+    pub fn release(&self) {
+        // under the queue's lock: the thread looks at `held` and waits under it
+        let _added = self.0.queue.added.lock().expect("ticker queue");
+        self.0.queue.held.store(false, Ordering::Release);
+        self.0.queue.idle.notify_all();
+    }
+
     /// The group of `n` loops of one process: [`LOOPS_PER_SLOT`] to a slot.
     pub fn for_loops(rt: &super::RtSettings, n: usize) -> Self {
         let slots = n.div_ceil(LOOPS_PER_SLOT).clamp(1, u32::MAX as usize);
@@ -240,6 +258,7 @@ impl TickerGroup {
             added: Mutex::new(Vec::new()),
             idle: Condvar::new(),
             stop: AtomicBool::new(false),
+            held: AtomicBool::new(false),
         });
         let q = queue.clone();
         let rt = rt.clone();
@@ -331,7 +350,9 @@ fn serve(q: &Queue) {
     let clock = MonotonicBase::now();
     let mut served = Served(Vec::new());
     while !q.stop.load(Ordering::Relaxed) {
-        take_added(q, &mut served.0);
+        if !q.held.load(Ordering::Acquire) {
+            take_added(q, &mut served.0);
+        }
         served.0.retain(|e| {
             let stop = e.shared.stop.load(Ordering::Relaxed);
             if stop {
@@ -341,7 +362,8 @@ fn serve(q: &Queue) {
         });
         let Some(next) = served.0.iter().map(|e| e.deadline).min() else {
             let added = q.added.lock().expect("ticker queue");
-            if added.is_empty() && !q.stop.load(Ordering::Relaxed) {
+            let waiting = added.is_empty() || q.held.load(Ordering::Acquire);
+            if waiting && !q.stop.load(Ordering::Relaxed) {
                 let _ = q.idle.wait_timeout(added, Duration::from_millis(100));
             }
             continue;

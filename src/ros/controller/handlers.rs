@@ -670,7 +670,7 @@ impl ControllerLoop {
                 .period_jitter
                 .record_s((p - self.timing.period_s).abs());
             self.stats.periodicity.record(1.0 / p);
-            if p > 2.0 * self.timing.period_s {
+            if p > 1.5 * self.timing.period_s {
                 debug!(node = %self.name, t = self.clock.steady_s(now), period_s = p, "long period");
             }
         }

@@ -289,6 +289,14 @@ impl ControllerNode {
 
     /// Run until `stop` resolves or the duration is over; returns the summary.
     pub async fn run(self, stop: impl Future<Output = ()>) -> ControllerRun {
+        self.start().serve(stop).await
+    }
+
+    /// Start the ticker, announce the parameters and the lifecycle state: the part of
+    /// [`Self::run`] before the event loop, so that a process with many controllers can start
+    /// them all before any of them serves (their tickers held, [`crate::rt::TickerGroup::hold`]).
+    /// Call it inside the async runtime.
+    pub fn start(self) -> RunningController {
         let ControllerNode {
             node,
             core,
@@ -299,7 +307,7 @@ impl ControllerNode {
             services: srv,
             startup,
         } = self;
-        let mut params = Params::new(&cfg);
+        let params = Params::new(&cfg);
         // on ROS time the clock is 0 until the first /clock, as rclcpp's
         let stamp = if cfg.use_sim_time {
             0
@@ -326,11 +334,43 @@ impl ControllerNode {
             }
         }
         debug!(node = %name, state = ?ctl.lifecycle().state, "lifecycle");
-        let mut wake = Wakeups {
+        let wake = Wakeups {
             ticker,
             fit_results,
             end: end.map(|d| start + d),
         };
+        RunningController {
+            node,
+            ctl,
+            inputs,
+            srv,
+            params,
+            wake,
+        }
+    }
+}
+
+/// A started controller ([`ControllerNode::start`]), ready to serve its events.
+pub struct RunningController {
+    node: Node,
+    ctl: ControllerLoop,
+    inputs: Inputs,
+    srv: Services,
+    params: Params,
+    wake: Wakeups,
+}
+
+impl RunningController {
+    /// Serve events until `stop` resolves or the duration is over; returns the summary.
+    pub async fn serve(self, stop: impl Future<Output = ()>) -> ControllerRun {
+        let RunningController {
+            node,
+            mut ctl,
+            inputs,
+            srv,
+            mut params,
+            mut wake,
+        } = self;
         serve(&mut ctl, &inputs, &srv, &mut params, &mut wake, stop).await;
         let run = ctl.finish();
         drop(node);
