@@ -12,6 +12,10 @@ PROC_NS = [int(n) for n in PROC_NS.split()]
 CONFIG = "config/van_der_pol.yaml"
 # 10 s of exploration, so a 40 s run tracks for 30 s
 CTL_PARAMS = ["--ros-args", "-p", "koopman.explore_s:=10.0"]
+# the real-time settings (ros2_control's thread_priority) for the loops of both processes, and
+# the bare ticker with the same
+RT_PARAMS = ["-p", "controller.thread_priority:=80"]
+RT_TIMER = ["--thread-priority", "80"]
 
 
 def start(args, log):
@@ -30,24 +34,26 @@ def stop(p):
     return reap(p)
 
 
-def baseline(n):
-    path = f"{OUT}/baseline_{n}.json"
+def baseline(n, rt):
+    path = f"{OUT}/baseline_{n}{'_rt' if rt else ''}.json"
     with open(path, "w") as f:
-        subprocess.run([KNR, "bench-timer", "--rate", "100", "--duration", str(DUR)], stdout=f, check=True)
+        subprocess.run([KNR, "bench-timer", "--rate", "100", "--duration", str(DUR)] + (RT_TIMER if rt else []),
+                       stdout=f, check=True)
     return json.load(open(path))
 
 
-def plants(n, tag):
-    return start(["plant", "--config", CONFIG, "--instances", str(n), "--duration", str(DUR + 30)],
-                 f"{OUT}/{tag}.plant.log")
+def plants(n, tag, rt=False):
+    return start(["plant", "--config", CONFIG, "--instances", str(n), "--duration", str(DUR + 30)]
+                 + (["--ros-args"] + RT_PARAMS if rt else []), f"{OUT}/{tag}.plant.log")
 
 
-def one_process(n):
-    tag = f"one_{n}"
-    pl = plants(n, tag)
+def one_process(n, rt=False):
+    tag = f"one_{n}{'_rt' if rt else ''}"
+    pl = plants(n, tag, rt)
     t0 = time.monotonic()
     c = start(["controller", "--config", CONFIG, "--instances", str(n), "--duration", str(DUR),
-               "--summary", f"{OUT}/{tag}.json"] + CTL_PARAMS, f"{OUT}/{tag}.controller.log")
+               "--summary", f"{OUT}/{tag}.json"] + CTL_PARAMS + (RT_PARAMS if rt else []),
+              f"{OUT}/{tag}.controller.log")
     ctl_cpu = reap(c)
     wall = time.monotonic() - t0
     plant_cpu = stop(pl)
@@ -94,9 +100,12 @@ def row(n, mode, r, b):
 
 rows = []
 for n in NS:
-    b = baseline(n)
+    b = baseline(n, False)
     print(f"bench_fleet: N={n}, one process", file=sys.stderr)
     rows.append(row(n, "one process", one_process(n), b))
+    b_rt = baseline(n, True)
+    print(f"bench_fleet: N={n}, one process, real-time settings", file=sys.stderr)
+    rows.append(row(n, "one process, SCHED_FIFO 80", one_process(n, True), b_rt))
     if n in PROC_NS:
         print(f"bench_fleet: N={n}, {n} processes", file=sys.stderr)
         rows.append(row(n, "N processes", processes(n), b))
@@ -114,16 +123,17 @@ for r in rows:
           f"{r['compute_p99_max']:.0f} | {e(r['mse_median'])} / {e(r['mse_max'])} | {r['timeouts']} |")
 
 
-def chart(title, key, unit):
-    ok = [r for r in rows if not r["failed"] and r["mode"] == "one process" and r.get(key) is not None]
+def chart(title, key, unit, mode="one process"):
+    ok = [r for r in rows if not r["failed"] and r["mode"] == mode and r.get(key) is not None]
     if not ok:
         return
     xs = ", ".join(str(r["n"]) for r in ok)
     ys = ", ".join(f"{r[key]:.4g}" for r in ok)
-    print(f"\n```mermaid\nxychart-beta\n  title \"{title} (one process)\"\n  x-axis \"N controllers\" [{xs}]\n"
+    print(f"\n```mermaid\nxychart-beta\n  title \"{title} ({mode})\"\n  x-axis \"N controllers\" [{xs}]\n"
           f"  y-axis \"{unit}\"\n  line [{ys}]\n```")
 
 
 chart("Controller CPU against N", "ctl_cpu", "cores")
 chart("Worst instance's p99 period jitter against N", "jitter_p99_max", "us")
+chart("Worst instance's p99 period jitter against N", "jitter_p99_max", "us", "one process, SCHED_FIFO 80")
 chart("Median settled MSE against N", "mse_median", "MSE")

@@ -5,7 +5,9 @@
 # run just before; for the N of PROC_NS also N separate `knr controller` processes against the
 # same one-process plants (what a user does otherwise). Inside the private network namespace.
 # Prints a Markdown table (CPU from each process's rusage, worst instance's missed ticks and
-# p99 jitter, settled MSE) and Mermaid charts of N against CPU, jitter and MSE.
+# p99 jitter, settled MSE) and Mermaid charts of N against CPU, jitter and MSE. Each N runs twice
+# in one process: default scheduling, and the loops at SCHED_FIFO 80 (controller.thread_priority,
+# both processes) against the bare ticker with the same.
 #   launch_scripts/bench_fleet.sh [DURATION (40)] [NS ("1 10 25 50 100")] [PROC_NS ("1 10 25")] [OUTDIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -530,6 +530,44 @@ mod tests {
         });
     }
 
+    /// Tickers of one group: in the same slot they share deadlines, in the next slot they are
+    /// a slot later; held ones start after the release with nothing missed; dropping one
+    /// leaves the others ticking.
+    #[test]
+    fn a_group_ticks_its_slots_together_and_holds_until_released() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .expect("runtime");
+        rt.block_on(async {
+            let period = Duration::from_millis(20);
+            let group = TickerGroup::new(&Default::default(), 2);
+            group.hold();
+            let t0 = Instant::now();
+            let mut a = group.add(t0, period, None); // slot 0
+            let mut b = group.add(t0 + Duration::from_millis(3), period, None); // slot 1
+            let mut c = group.add(t0 + Duration::from_millis(7), period, None); // slot 0
+            assert_eq!(a.origin(), c.origin(), "same slot, same grid");
+            assert_eq!(b.origin() - a.origin(), period / 2, "the next slot half a period on");
+            // held for three periods: no deadline comes, none is counted missed
+            std::thread::sleep(period * 3);
+            assert!(a.tick().now_or_never().is_none(), "a held ticker ticked");
+            let released = Instant::now();
+            group.release();
+            let (da, dc) = (a.tick().await.unwrap(), c.tick().await.unwrap());
+            assert_eq!(da, dc, "one slot's deadlines coincide");
+            assert!(da >= released, "a deadline from before the release");
+            let db = b.tick().await.unwrap();
+            assert!(on_grid(b.origin(), period, db), "off b's grid");
+            assert_eq!([a.missed(), b.missed(), c.missed()], [0, 0, 0]);
+            drop(c);
+            for _ in 0..3 {
+                let d = a.tick().await.expect("a still ticks");
+                assert!(on_grid(a.origin(), period, d));
+                b.tick().await.expect("b still ticks");
+            }
+        });
+    }
+
     #[test]
     fn absolute_deadlines_convert_through_one_reference() {
         let base = MonotonicBase::now();
