@@ -27,6 +27,12 @@ with a warning on stderr and the old input is kept.
 where ``u`` is the input held at the tick instant (the one in effect at the end of the
 interval that ended there).
 
+``--latency FILE`` writes, at exit, JSON with the state -> command latency: for each state
+published, the time from just after its write to the take of the first command after it
+(monotonic clock; a state answered by no command before the next one is counted in
+``unanswered``): ``{"count", "unanswered", "p50_us", "p99_us", "max_us", "mean_us"}``.
+``launch_scripts/bench_latency.sh`` uses it against ``knr bench-echo`` and ``knr controller``.
+
 Exits 0 after ``--duration`` seconds (the last tick published is the one at t <= duration),
 or on SIGINT / SIGTERM.
 
@@ -120,6 +126,8 @@ def parse_args(argv=None):
     p.add_argument("--x0", type=knr_dds.parse_floats, default=[0.0, 0.0],
                    help="initial state a,b (default 0,0)")
     p.add_argument("--log", default=None, help="write JSON lines {t, x, u} per published state")
+    p.add_argument("--latency", default=None,
+                   help="write the state -> command latency percentiles (JSON) here at exit")
     p.add_argument("--quiet", action="store_true", help="no start/stop messages on stderr")
     p.add_argument("--stamp-faults", type=int, default=0, metavar="EVERY",
                    help="a faulty clock: of every EVERY states one is stamped (DDS source "
@@ -138,6 +146,16 @@ def parse_args(argv=None):
     if a.duration is not None and not a.duration >= 0:
         p.error("--duration must be >= 0")
     return a
+
+
+def write_latency(path, latencies_ns, unanswered):
+    """The latency percentiles (us) of `latencies_ns` into `path` as JSON."""
+    v = sorted(x / 1000.0 for x in latencies_ns)
+    q = lambda p: v[min(len(v) - 1, int(p * len(v)))] if v else None
+    out = {"count": len(v), "unanswered": unanswered, "p50_us": q(0.5), "p99_us": q(0.99),
+           "max_us": v[-1] if v else None, "mean_us": sum(v) / len(v) if v else None}
+    with open(path, "w") as f:
+        json.dump(out, f)
 
 
 def main(argv=None):
@@ -163,6 +181,10 @@ def main(argv=None):
     waitset.attach(fresh)
 
     log = open(args.log, "w", buffering=1) if args.log else None
+    # the newest state's write time (monotonic ns) while no command has answered it
+    waiting = {"sent_ns": None}
+    latencies_ns = []
+    unanswered = 0
     period = 1.0 / args.rate
     model = VanDerPol(args.mu, args.x0, period, args.substeps)
     t0 = time.monotonic()
@@ -182,7 +204,7 @@ def main(argv=None):
                   flush=True)
 
     def tick(kk):
-        nonlocal published, stamped_back, stamped_ahead
+        nonlocal published, stamped_back, stamped_ahead, unanswered
         t_tick = t0 + kk * period
         plant.advance_to(t_tick)
         every = args.stamp_faults
@@ -194,6 +216,10 @@ def main(argv=None):
             stamped_back += 1
         else:
             writer.write(knr_dds.make_msg(model.x))
+        if args.latency:
+            if waiting["sent_ns"] is not None:
+                unanswered += 1
+            waiting["sent_ns"] = time.monotonic_ns()
         published += 1
         if log is not None:
             log.write(json.dumps({"t": round(kk * period, 9), "x": model.x, "u": model.u}) + "\n")
@@ -223,6 +249,9 @@ def main(argv=None):
             samples = reader.take(N=64, condition=fresh)
             if not samples:
                 continue
+            if waiting["sent_ns"] is not None:
+                latencies_ns.append(time.monotonic_ns() - waiting["sent_ns"])
+                waiting["sent_ns"] = None
             tau = time.monotonic()
             # ticks due before the arrival come first, with the old input
             due_ticks(tau)
@@ -247,6 +276,8 @@ def main(argv=None):
         knr_dds.wait_for_acks(writer, 0.5)
         if log is not None:
             log.close()
+        if args.latency:
+            write_latency(args.latency, latencies_ns, unanswered)
         if not args.quiet:
             print(f"plant: stopped after {time.monotonic() - t0:.3f} s: {published} states "
                   f"published, {skipped} ticks skipped, {accepted} commands accepted, "

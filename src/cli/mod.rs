@@ -14,6 +14,7 @@
 //! could not catch, like clap's own).
 
 mod args;
+mod bench_echo;
 mod bench_timer;
 mod children;
 mod controller;
@@ -59,6 +60,10 @@ enum Command {
     /// DURATION s; prints missed ticks and period jitter as JSON.
     #[command(name = "bench-timer")]
     BenchTimer(bench_timer::BenchTimerArgs),
+    /// Benchmark baseline: ros2-client alone answering each state with a command, on the
+    /// controller's topics and QoS, with no controller; prints the count as JSON.
+    #[command(name = "bench-echo")]
+    BenchEcho(bench_echo::BenchEchoArgs),
     /// The main job: plant and controller as two processes over DDS; prints progress, writes
     /// DIR/summary.json and DIR/tracking.png.
     Demo(demo::DemoArgs),
@@ -98,6 +103,7 @@ impl Command {
             Command::Controller(a) => controller::run(a),
             Command::Plant(a) => plant::run(a),
             Command::BenchTimer(a) => bench_timer::run(a),
+            Command::BenchEcho(a) => bench_echo::run(a),
             Command::Demo(a) => demo::run(a),
             Command::Identify(a) => identify::run(a),
             Command::Plot(a) => plot::run(a),

@@ -547,7 +547,11 @@ mod tests {
             let mut b = group.add(t0 + Duration::from_millis(3), period, None); // slot 1
             let mut c = group.add(t0 + Duration::from_millis(7), period, None); // slot 0
             assert_eq!(a.origin(), c.origin(), "same slot, same grid");
-            assert_eq!(b.origin() - a.origin(), period / 2, "the next slot half a period on");
+            assert_eq!(
+                b.origin() - a.origin(),
+                period / 2,
+                "the next slot half a period on"
+            );
             // held for three periods: no deadline comes, none is counted missed
             std::thread::sleep(period * 3);
             assert!(a.tick().now_or_never().is_none(), "a held ticker ticked");
