@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every benchmark comparison in one command (not a test; about 16 minutes with the defaults):
+# Every benchmark comparison in one command (not a test; about 19 minutes with the defaults):
 # 1. the control loop over DDS against the bare ticker (`knr bench-timer`) run just before it,
 #    at 100 Hz and 1 kHz, timer and state trigger, and 1 kHz with the real-time settings
 #    (launch_scripts/bench_loop.sh, inside the private network namespace);
@@ -7,7 +7,9 @@
 #    (launch_scripts/bench_offline.sh);
 # 3. many controllers per process (`--instances N`, N of FLEET_NS, default "1 50 100") against
 #    the bare ticker and against N processes (N of FLEET_PROC_NS, default "1 25")
-#    (launch_scripts/bench_fleet.sh; about 8 more minutes with the defaults).
+#    (launch_scripts/bench_fleet.sh; about 8 more minutes with the defaults);
+# 4. state -> command latency with a Cyclone DDS plant peer: `knr controller` (state trigger)
+#    against `knr bench-echo`, ros2-client alone (launch_scripts/bench_latency.sh).
 # Each ratio is to a baseline measured in this same run. The tables replace the section between
 # the `bench.sh` markers at the top of BENCHMARKS.md, headed with the date, commit and command.
 #   launch_scripts/bench.sh [LOOP_S (30)] [KNR_RUNS (20)] [NUMPY_RUNS (1)] [OUTDIR (out/bench)]
@@ -24,6 +26,8 @@ echo "== offline runs against numpy (${RUNS} knr runs, ${NRUNS} numpy runs per r
 launch_scripts/bench_offline.sh "$RUNS" "$NRUNS" "$OUT/offline" > "$OUT/offline.md"
 echo "== many controllers per process (${DUR} s per row)" >&2
 launch_scripts/bench_fleet.sh "$DUR" "${FLEET_NS:-1 50 100}" "${FLEET_PROC_NS:-1 25}" "$OUT/fleet" > "$OUT/fleet.md"
+echo "== state -> command latency against ros2-client alone (${DUR} s per row)" >&2
+launch_scripts/bench_latency.sh "$DUR" 100 "$OUT/latency" > "$OUT/latency.md"
 python3 - "$OUT" "$DUR $RUNS $NRUNS" "$(git rev-parse --short HEAD)$(git diff --quiet || echo '+changes')" <<'PY'
 import datetime, sys
 out, args, commit = sys.argv[1:4]
@@ -46,6 +50,10 @@ below it are earlier runs, kept with their analysis.
 ### Many controllers per process against the bare ticker and N processes (`bench_fleet.sh`)
 
 {open(f"{out}/fleet.md").read().strip()}
+
+### State -> command latency against ros2-client alone (`bench_latency.sh`)
+
+{open(f"{out}/latency.md").read().strip()}
 {end}"""
 text = open("BENCHMARKS.md").read()
 if begin in text and end in text:
