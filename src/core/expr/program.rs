@@ -8,11 +8,17 @@ use super::ExprError;
 /// with [`ExprError::TooDeep`].
 pub const MAX_STACK: usize = 64;
 
+/// Most shared subexpressions of one program (see [`Program`]); beyond them a repeated call is
+/// computed where it occurs, as before.
+const MAX_SHARED: usize = 16;
+
 /// One tape instruction. Operands are popped from / results pushed onto the evaluation stack.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Op {
     Const(f64),
     Var(u32),
+    /// A shared subexpression, computed once per evaluation.
+    Shared(u32),
     Add,
     Sub,
     Mul,
@@ -44,7 +50,7 @@ impl Op {
     /// Net change of the stack pointer.
     fn stack_effect(self) -> isize {
         match self {
-            Op::Const(_) | Op::Var(_) => 1,
+            Op::Const(_) | Op::Var(_) | Op::Shared(_) => 1,
             Op::Neg
             | Op::Square
             | Op::PowI(_)
@@ -80,6 +86,10 @@ enum Slot {
 ///
 /// Immutable, `Send + Sync`, cheap to clone. Evaluation never allocates and never fails
 /// (domain errors such as `log(-1)` yield NaN like the corresponding `f64` methods).
+///
+/// A function call (`sin`, `exp`, ...) that occurs more than once among the outputs and their
+/// derivatives is computed once per evaluation and shared: the crane's basis has `sin(theta)`
+/// and `cos(theta)` three times each, and each costs more than the rest of its expression.
 #[derive(Clone, Debug)]
 pub struct Program {
     sources: Vec<String>,
@@ -88,6 +98,10 @@ pub struct Program {
     /// Simplified tree of each output.
     asts: Vec<Ast>,
     ops: Vec<Op>,
+    /// The shared subexpressions' tapes, in order: each reads only those before it.
+    shared: Vec<Slot>,
+    /// Their trees, while compiling.
+    shared_asts: Vec<Ast>,
     outputs: Vec<Slot>,
     /// Row-major `n_outputs x n_diff`.
     jac: Vec<Slot>,
@@ -104,6 +118,16 @@ impl Program {
         vars: &[&str],
         diff_vars: &[&str],
     ) -> Result<Program, ExprError> {
+        Self::compile_with(sources, vars, diff_vars, true)
+    }
+
+    /// [`Self::compile`], sharing repeated calls or not (the reference of the tests).
+    fn compile_with(
+        sources: &[&str],
+        vars: &[&str],
+        diff_vars: &[&str],
+        share: bool,
+    ) -> Result<Program, ExprError> {
         check_var_lists(vars, diff_vars)?;
         let mut asts = Vec::with_capacity(sources.len());
         for (index, src) in sources.iter().enumerate() {
@@ -113,7 +137,7 @@ impl Program {
             asts.push(ast);
         }
         let texts = sources.iter().map(|s| s.to_string()).collect();
-        Self::build(&asts, texts, vars, diff_vars)
+        Self::build(&asts, texts, vars, diff_vars, share)
     }
 
     /// Like [`compile`](Self::compile) for already parsed trees. Unknown variables are reported
@@ -130,7 +154,7 @@ impl Program {
             ast.visit_vars(&mut |n| used.push((n.to_string(), 0)));
             check_vars(&used, vars).map_err(|e| in_expr(index, &texts[index], e))?;
         }
-        Self::build(asts, texts, vars, diff_vars)
+        Self::build(asts, texts, vars, diff_vars, true)
     }
 
     fn build(
@@ -138,6 +162,7 @@ impl Program {
         sources: Vec<String>,
         vars: &[&str],
         diff_vars: &[&str],
+        share: bool,
     ) -> Result<Program, ExprError> {
         let mut p = Program {
             sources,
@@ -145,23 +170,68 @@ impl Program {
             diff_vars: diff_vars.iter().map(|s| s.to_string()).collect(),
             asts: Vec::with_capacity(asts.len()),
             ops: Vec::new(),
+            shared: Vec::new(),
+            shared_asts: Vec::new(),
             outputs: Vec::with_capacity(asts.len()),
             jac: Vec::with_capacity(asts.len() * diff_vars.len()),
         };
-        for (index, ast) in asts.iter().enumerate() {
-            let text = p.sources[index].clone();
-            let wrap = |e| in_expr(index, &text, e);
+        // every tree first (outputs, each followed by its derivatives), to find what repeats
+        let mut trees = Vec::with_capacity(asts.len() * (1 + diff_vars.len()));
+        for ast in asts {
             let simplified = ast.simplify();
-            let slot = p.add(&simplified).map_err(wrap)?;
-            p.outputs.push(slot);
             for name in diff_vars {
-                let d = simplified.derivative(name);
-                let slot = p.add(&d).map_err(wrap)?;
-                p.jac.push(slot);
+                trees.push(simplified.derivative(name));
             }
             p.asts.push(simplified);
         }
+        if share {
+            p.share_repeated_calls(&trees);
+        }
+        let d = diff_vars.len();
+        for index in 0..asts.len() {
+            let text = p.sources[index].clone();
+            let wrap = |e| in_expr(index, &text, e);
+            let out = p.asts[index].clone();
+            let slot = p.add(&out).map_err(wrap)?;
+            p.outputs.push(slot);
+            for tree in &trees[index * d..(index + 1) * d] {
+                let slot = p.add(tree).map_err(wrap)?;
+                p.jac.push(slot);
+            }
+        }
+        p.shared_asts = Vec::new();
         Ok(p)
+    }
+
+    /// Make each function call that occurs at least twice in the outputs and `derivatives` a
+    /// shared subexpression (at most [`MAX_SHARED`]), shorter ones first so that each reads
+    /// only those before it. A tape that fails to compile leaves the call unshared.
+    fn share_repeated_calls(&mut self, derivatives: &[Ast]) {
+        let mut seen: Vec<(Ast, usize)> = Vec::new();
+        for tree in self.asts.iter().chain(derivatives) {
+            count_calls(tree, &mut seen);
+        }
+        let mut repeated: Vec<Ast> = seen
+            .into_iter()
+            .filter(|(_, n)| *n >= 2)
+            .map(|(a, _)| a)
+            .collect();
+        repeated.sort_by_key(|a| a.to_string().len());
+        for call in repeated.into_iter().take(MAX_SHARED) {
+            if let Ok(slot) = self.add_shared(&call) {
+                self.shared.push(slot);
+                self.shared_asts.push(call);
+            }
+        }
+    }
+
+    /// The tape of shared call `ast` itself: its arguments may use the earlier shared ones.
+    fn add_shared(&mut self, ast: &Ast) -> Result<Slot, ExprError> {
+        let start = self.ops.len();
+        let mut ops = std::mem::take(&mut self.ops);
+        let res = self.emit_node(ast, &mut ops);
+        self.ops = ops;
+        self.finish_tape(start, res)
     }
 
     /// Compiles one simplified tree into a slot (appending to the tape if needed).
@@ -176,6 +246,11 @@ impl Program {
         let mut ops = std::mem::take(&mut self.ops);
         let res = self.emit(ast, &mut ops);
         self.ops = ops;
+        self.finish_tape(start, res)
+    }
+
+    /// The tape `ops[start..]` just emitted with result `res`, checked for its stack depth.
+    fn finish_tape(&mut self, start: usize, res: Result<(), ExprError>) -> Result<Slot, ExprError> {
         if let Err(e) = res {
             self.ops.truncate(start);
             return Err(e);
@@ -204,7 +279,17 @@ impl Program {
             })
     }
 
+    /// Emit `ast`, reading a shared subexpression where it is one.
     fn emit(&self, ast: &Ast, ops: &mut Vec<Op>) -> Result<(), ExprError> {
+        if let Some(k) = self.shared_asts.iter().position(|s| s == ast) {
+            ops.push(Op::Shared(k as u32));
+            return Ok(());
+        }
+        self.emit_node(ast, ops)
+    }
+
+    /// Emit the node `ast` itself (its children through [`Self::emit`]).
+    fn emit_node(&self, ast: &Ast, ops: &mut Vec<Op>) -> Result<(), ExprError> {
         match ast {
             Ast::Num(v) => ops.push(Op::Const(*v)),
             Ast::Var(name) => ops.push(Op::Var(self.var_index(name)?)),
@@ -312,11 +397,27 @@ impl Program {
     /// Never allocates.
     #[inline]
     pub fn eval(&self, vars: &[f64], out: &mut [f64]) {
+        let mut st = [0.0f64; MAX_STACK];
+        let mut shared = [0.0f64; MAX_SHARED];
+        self.eval_into(vars, out, &mut shared, &mut st);
+    }
+
+    /// [`Self::eval`] with the shared values left in `shared` (for the Jacobian after it).
+    #[inline]
+    fn eval_into(
+        &self,
+        vars: &[f64],
+        out: &mut [f64],
+        shared: &mut [f64; MAX_SHARED],
+        st: &mut [f64; MAX_STACK],
+    ) {
         debug_assert_eq!(vars.len(), self.vars.len(), "wrong number of variables");
         debug_assert_eq!(out.len(), self.outputs.len(), "wrong number of outputs");
-        let mut st = [0.0f64; MAX_STACK];
+        for k in 0..self.shared.len() {
+            shared[k] = self.eval_slot(self.shared[k], vars, shared, st);
+        }
         for (o, slot) in out.iter_mut().zip(&self.outputs) {
-            *o = self.eval_slot(*slot, vars, &mut st);
+            *o = self.eval_slot(*slot, vars, shared, st);
         }
     }
 
@@ -325,11 +426,12 @@ impl Program {
     /// Structurally zero entries are written as 0 without evaluating anything. Never allocates.
     #[inline]
     pub fn eval_with_jacobian(&self, vars: &[f64], out: &mut [f64], jac: &mut [f64]) {
-        self.eval(vars, out);
-        debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
         let mut st = [0.0f64; MAX_STACK];
+        let mut shared = [0.0f64; MAX_SHARED];
+        self.eval_into(vars, out, &mut shared, &mut st);
+        debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
         for (d, slot) in jac.iter_mut().zip(&self.jac) {
-            *d = self.eval_slot(*slot, vars, &mut st);
+            *d = self.eval_slot(*slot, vars, &shared, &mut st);
         }
     }
 
@@ -350,12 +452,18 @@ impl Program {
     }
 
     #[inline(always)]
-    fn eval_slot(&self, slot: Slot, vars: &[f64], st: &mut [f64; MAX_STACK]) -> f64 {
+    fn eval_slot(
+        &self,
+        slot: Slot,
+        vars: &[f64],
+        shared: &[f64; MAX_SHARED],
+        st: &mut [f64; MAX_STACK],
+    ) -> f64 {
         match slot {
             Slot::Zero => 0.0,
             Slot::Const(c) => c,
             Slot::Var(k) => vars[k as usize],
-            Slot::Tape(s, e) => run(&self.ops[s as usize..e as usize], vars, st),
+            Slot::Tape(s, e) => run(&self.ops[s as usize..e as usize], vars, shared, st),
         }
     }
 }
@@ -364,7 +472,7 @@ impl Program {
 /// zeroed once per call rather than once per tape). The compiler guarantees the stack never
 /// exceeds [`MAX_STACK`] and every operator finds its operands, so the indexing cannot fail.
 #[inline]
-fn run(ops: &[Op], vars: &[f64], st: &mut [f64; MAX_STACK]) -> f64 {
+fn run(ops: &[Op], vars: &[f64], shared: &[f64; MAX_SHARED], st: &mut [f64; MAX_STACK]) -> f64 {
     // `sp` is the number of live values; the top is st[sp - 1].
     let mut sp = 0usize;
     macro_rules! un {
@@ -388,6 +496,10 @@ fn run(ops: &[Op], vars: &[f64], st: &mut [f64; MAX_STACK]) -> f64 {
             }
             Op::Var(k) => {
                 st[sp] = vars[k as usize];
+                sp += 1;
+            }
+            Op::Shared(k) => {
+                st[sp] = shared[k as usize];
                 sp += 1;
             }
             Op::Add => bi!(|a, b| a + b),
@@ -421,6 +533,34 @@ fn run(ops: &[Op], vars: &[f64], st: &mut [f64; MAX_STACK]) -> f64 {
         }
     }
     st[0]
+}
+
+/// Count the expensive calls in `ast` (each occurrence) into `seen`.
+fn count_calls(ast: &Ast, seen: &mut Vec<(Ast, usize)>) {
+    let expensive = match ast {
+        Ast::Call1(f, _) => !matches!(f, Func1::Abs),
+        Ast::Call2(f, _, _) => matches!(f, Func2::Atan2),
+        _ => false,
+    };
+    if expensive {
+        match seen.iter_mut().find(|(a, _)| a == ast) {
+            Some((_, n)) => *n += 1,
+            None => seen.push((ast.clone(), 1)),
+        }
+    }
+    match ast {
+        Ast::Num(_) | Ast::Var(_) => {}
+        Ast::Neg(a) | Ast::Call1(_, a) => count_calls(a, seen),
+        Ast::Bin(_, a, b) | Ast::Call2(_, a, b) => {
+            count_calls(a, seen);
+            count_calls(b, seen);
+        }
+        Ast::If(c, a, b) => {
+            count_calls(c, seen);
+            count_calls(a, seen);
+            count_calls(b, seen);
+        }
+    }
 }
 
 fn in_expr(index: usize, text: &str, e: ExprError) -> ExprError {
@@ -458,4 +598,48 @@ fn check_var_lists(vars: &[&str], diff_vars: &[&str]) -> Result<(), ExprError> {
 /// Convenience: compiles one expression over `vars`, without derivatives.
 pub fn compile_one(src: &str, vars: &[&str]) -> Result<Program, ExprError> {
     Program::compile(&[src], vars, &[])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The crane's basis and a nested repeat: each repeated call is computed once, and every
+    /// output and derivative is exactly what the expression compiled alone without sharing
+    /// gives, at seeded random points.
+    #[test]
+    fn repeated_calls_are_shared_with_the_same_values() {
+        let basis = [
+            "x",
+            "sin(theta)",
+            "cos(theta)",
+            "F*cos(theta)",
+            "sin(theta)*cos(theta)",
+            "thetadot^2*sin(theta)",
+            "exp(sin(theta)) - 2*exp(sin(theta))",
+        ];
+        let vars = ["x", "theta", "thetadot", "F"];
+        let diff = ["F", "theta"];
+        let p = Program::compile(&basis, &vars, &diff).unwrap();
+        // sin(theta), cos(theta), exp(sin(theta)) (its own argument read from the first)
+        assert_eq!(p.shared.len(), 3, "{:?}", p.shared);
+        let alone: Vec<Program> = basis
+            .iter()
+            .map(|b| Program::compile_with(&[b], &vars, &diff, false).unwrap())
+            .collect();
+        assert!(alone.iter().all(|q| q.shared.is_empty()));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (mut out, mut jac) = (vec![0.0; basis.len()], vec![0.0; basis.len() * 2]);
+        for _ in 0..100 {
+            let v: Vec<f64> = (0..4).map(|_| rng.random_range(-3.0..3.0)).collect();
+            p.eval_with_jacobian(&v, &mut out, &mut jac);
+            for (i, q) in alone.iter().enumerate() {
+                let (mut o, mut j) = ([0.0], [0.0, 0.0]);
+                q.eval_with_jacobian(&v, &mut o, &mut j);
+                assert_eq!(out[i].to_bits(), o[0].to_bits(), "{} at {v:?}", basis[i]);
+                assert_eq!(&jac[2 * i..2 * i + 2], &j, "d {} at {v:?}", basis[i]);
+            }
+        }
+    }
 }
