@@ -405,9 +405,19 @@ async fn serve(
     } = wake;
     let end = *end;
     let clock = futures::stream::iter(inputs.clock.iter()).flat_map(|s| s.async_stream());
-    let states = inputs.state.stream();
+    let mut states = inputs.state.stream();
     let true_states = inputs.true_state.async_stream();
     let refs = inputs.reference.stream();
+    // states queued while the process set up (RustDDS keeps more than the subscription's depth
+    // of one; with --instances 100 about twenty each, taken out of order and refused): only
+    // the newest is a state to act on
+    let (newest, skipped) = newest_queued(&mut states);
+    if skipped > 0 {
+        debug!(node = %name, skipped, "states queued before the loop started: skipped");
+    }
+    if let Some(r) = newest {
+        ctl.on_state(r);
+    }
     let lc_changes = srv.lifecycle.changes();
     let lc_queries = srv.lifecycle.queries();
     let model_requests = srv.model.requests();
@@ -488,6 +498,17 @@ async fn serve(
     }
 }
 
+/// The newest item `s` has ready now, and how many older ones it had before it.
+fn newest_queued<S: futures::Stream + Unpin>(s: &mut S) -> (Option<S::Item>, usize) {
+    use futures::FutureExt;
+    let (mut newest, mut older) = (None, 0);
+    while let Some(Some(item)) = s.next().now_or_never() {
+        older += usize::from(newest.is_some());
+        newest = Some(item);
+    }
+    (newest, older)
+}
+
 /// A `~/change_state` request: the transition (if allowed) is announced and the request
 /// answered; a finalized node stops.
 async fn change_state(
@@ -543,3 +564,19 @@ const REC_STATUS: ChannelId = ChannelId(3);
 const REC_MODEL: ChannelId = ChannelId(4);
 const REC_DIAGNOSTICS: ChannelId = ChannelId(5);
 const REC_TRUE_STATE: ChannelId = ChannelId(6);
+
+#[cfg(test)]
+mod tests {
+    use super::newest_queued;
+
+    #[test]
+    fn of_the_queued_states_only_the_newest_is_taken() {
+        let mut s = futures::stream::iter([1, 2, 3]);
+        assert_eq!(newest_queued(&mut s), (Some(3), 2));
+        let mut none = futures::stream::iter(Vec::<i32>::new());
+        assert_eq!(newest_queued(&mut none), (None, 0));
+        // a stream with nothing ready yet is left waiting, not ended
+        let mut pending = futures::stream::pending::<i32>();
+        assert_eq!(newest_queued(&mut pending), (None, 0));
+    }
+}
