@@ -91,16 +91,21 @@ pub struct InputNotes {
     /// Setpoints (or trajectory points) far outside the outputs seen in the data
     /// ([`DataBox::far_outside`]): followed, with saturated commands, and reported.
     pub reference_outside_data: u64,
+    /// States queued before the node's loop started, older than the newest of them: skipped
+    /// (a process that sets up many loops leaves each a backlog).
+    #[serde(default)]
+    pub state_queued_at_start: u64,
 }
 
 impl InputNotes {
     /// Every note with its count, under the names of the summary's keys.
-    pub fn pairs(&self) -> [(&'static str, u64); 4] {
+    pub fn pairs(&self) -> [(&'static str, u64); 5] {
         [
             ("stamp_unusable", self.stamp_unusable),
             ("state_over_rate", self.state_over_rate),
             ("reference_over_rate", self.reference_over_rate),
             ("reference_outside_data", self.reference_outside_data),
+            ("state_queued_at_start", self.state_queued_at_start),
         ]
     }
 }

@@ -104,6 +104,11 @@ struct InputGuard {
 }
 
 impl ControllerLoop {
+    /// `n` states queued before the loop started were skipped (summary `inputs`).
+    pub(super) fn note_states_queued_at_start(&mut self, n: u64) {
+        self.core.notes_mut().state_queued_at_start += n;
+    }
+
     /// Report the states taken to the ticker's phase lock.
     pub(super) fn lock_phase(&mut self, phase: crate::rt::PhaseHandle) {
         self.timing.phase = Some(phase);

@@ -414,6 +414,7 @@ async fn serve(
     let (newest, skipped) = newest_queued(&mut states);
     if skipped > 0 {
         debug!(node = %name, skipped, "states queued before the loop started: skipped");
+        ctl.note_states_queued_at_start(skipped as u64);
     }
     if let Some(r) = newest {
         ctl.on_state(r);
