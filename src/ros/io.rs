@@ -6,7 +6,7 @@
 //! typed endpoint, and each yields or takes the port's message enum of [`crate::wire::adapt`],
 //! so the nodes' handlers see one type per port. The codecs there turn those into vectors.
 
-use super::msgs::Float64MultiArray;
+use super::msgs::{Float64MultiArray, Shared};
 use super::RosError;
 use crate::config::io::{CommandType, ReferenceType, StateType};
 use crate::wire::adapt::{CommandMsg, ReferenceMsg, StateMsg};
@@ -148,9 +148,10 @@ impl StatePub {
 
 /// The command publisher (controller).
 pub(crate) enum CommandPub {
-    Array(Publisher<Float64MultiArray>),
+    /// With the message it refills and publishes ([`Shared`]).
+    Array(Publisher<Shared<Float64MultiArray>>, Shared<Float64MultiArray>),
     Twist(Publisher<Twist>),
-    TwistStamped(Publisher<TwistStamped>),
+    TwistStamped(Publisher<Shared<TwistStamped>>, Shared<TwistStamped>),
 }
 
 impl CommandPub {
@@ -163,21 +164,29 @@ impl CommandPub {
         use crate::config::io::PortType;
         let r = ty.kind().ros_name();
         Ok(match ty {
-            CommandType::Float64MultiArray => Self::Array(publisher(node, topic, r, q)?),
+            CommandType::Float64MultiArray => {
+                Self::Array(publisher(node, topic, r, q)?, Default::default())
+            }
             CommandType::Twist => Self::Twist(publisher(node, topic, r, q)?),
-            CommandType::TwistStamped => Self::TwistStamped(publisher(node, topic, r, q)?),
+            CommandType::TwistStamped => {
+                Self::TwistStamped(publisher(node, topic, r, q)?, Default::default())
+            }
         })
     }
 
     /// Publish `msg` (of the publisher's type).
-    pub fn publish(&self, msg: &CommandMsg) -> Result<(), String> {
+    /// Publish `msg` (of the publisher's type), copied into the publisher's own message
+    /// (in place: no allocation once its vectors have their length).
+    pub fn publish(&mut self, msg: &CommandMsg) -> Result<(), String> {
         let r = match (self, msg) {
-            (Self::Array(p), CommandMsg::Array(m)) => {
-                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            (Self::Array(p, out), CommandMsg::Array(m)) => {
+                out.make_mut().clone_from(m);
+                p.publish(out.clone()).map_err(|e| format!("{e:?}"))
             }
             (Self::Twist(p), CommandMsg::Twist(m)) => p.publish(*m).map_err(|e| format!("{e:?}")),
-            (Self::TwistStamped(p), CommandMsg::TwistStamped(m)) => {
-                p.publish(m.clone()).map_err(|e| format!("{e:?}"))
+            (Self::TwistStamped(p, out), CommandMsg::TwistStamped(m)) => {
+                out.make_mut().clone_from(m);
+                p.publish(out.clone()).map_err(|e| format!("{e:?}"))
             }
             _ => return Err("command message of another type than the publisher's".into()),
         };

@@ -16,6 +16,35 @@ impl Message for TriggerResponse {}
 impl Message for SetBoolRequest {}
 impl Message for Clock {}
 
+/// A message published by reference count. `Publisher::publish` takes its message by value,
+/// so a node that refills one message each tick cloned it for every publication (each vector
+/// an allocation: eight a tick for command and status); publishing a `Shared` clones the
+/// `Arc`, and the next tick's `Arc::make_mut` refills it in place, since the writer has
+/// serialized and dropped its clone by then. The wire form is `T`'s.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Shared<T>(pub std::sync::Arc<T>);
+
+impl<T: Clone> Shared<T> {
+    /// The message, to refill (a copy only if a publication still holds it).
+    pub fn make_mut(&mut self) -> &mut T {
+        std::sync::Arc::make_mut(&mut self.0)
+    }
+}
+
+impl<T: serde::Serialize> serde::Serialize for Shared<T> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.0.serialize(s)
+    }
+}
+
+impl<'de, T: serde::Deserialize<'de>> serde::Deserialize<'de> for Shared<T> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        T::deserialize(d).map(|t| Shared(std::sync::Arc::new(t)))
+    }
+}
+
+impl<T: Message> Message for Shared<T> {}
+
 /// ROS type names, in one place.
 pub mod types {
     use super::*;

@@ -26,7 +26,7 @@ use tracing::{debug, warn};
 pub(super) struct Outputs {
     /// `io.command`: of the configured type.
     command_pub: CommandPub,
-    status_pub: Publisher<ControllerStatus>,
+    status_pub: Publisher<Shared<ControllerStatus>>,
     model_pub: Publisher<KoopmanModelMsg>,
     diagnostics_pub: Publisher<DiagnosticArray>,
     /// `--record` and `--foxglove`.
@@ -39,7 +39,7 @@ pub(super) struct Outputs {
     cmd_codec: CommandCodec,
     cmd_msg: CommandMsg,
     /// The status, refilled each time it is sent.
-    status: ControllerStatus,
+    status: Shared<ControllerStatus>,
 }
 
 /// The offered QoS of each published topic (for the recording's channel list).
@@ -96,7 +96,7 @@ impl Outputs {
             cmd: vec![0.0; cfg.plant.m()],
             cmd_msg: cmd_codec.message(),
             cmd_codec,
-            status: ControllerStatus::default(),
+            status: Shared::default(),
         };
         let offered = OfferedQos {
             command: cmd_qos,
@@ -235,12 +235,12 @@ impl Outputs {
         stats: &LoopStats,
         compute_s: f64,
     ) {
-        fill_status(&mut self.status, core, stats, compute_s);
-        self.status.header.stamp = convert::stamp(clock.stamp_ns());
+        let status = self.status.make_mut();
+        fill_status(status, core, stats, compute_s);
+        status.header.stamp = convert::stamp(clock.stamp_ns());
         if self.tap.active() {
-            let (now, publish) =
-                clock.record_times(Sent::Stamp(stamp_ns(&self.status.header.stamp)));
-            self.tap.record(REC_STATUS, now, publish, &self.status);
+            let (now, publish) = clock.record_times(Sent::Stamp(stamp_ns(&status.header.stamp)));
+            self.tap.record(REC_STATUS, now, publish, &*self.status.0);
         }
         match self.status_pub.publish(self.status.clone()) {
             Ok(()) => self.published.status += 1,
