@@ -149,7 +149,10 @@ impl StatePub {
 /// The command publisher (controller).
 pub(crate) enum CommandPub {
     /// With the message it refills and publishes ([`Shared`]).
-    Array(Publisher<Shared<Float64MultiArray>>, Shared<Float64MultiArray>),
+    Array(
+        Publisher<Shared<Float64MultiArray>>,
+        Shared<Float64MultiArray>,
+    ),
     Twist(Publisher<Twist>),
     TwistStamped(Publisher<Shared<TwistStamped>>, Shared<TwistStamped>),
 }
