@@ -466,7 +466,6 @@ fn empty_section_means_defaults() {
 /// before it starts, with exactly one line that names the file, the key and the reason.
 #[test]
 fn each_bad_config_stops_both_nodes_with_one_line() {
-    let knr = env!("CARGO_BIN_EXE_knr");
     let mut failures = Vec::new();
     for &(name, key, needles) in CASES {
         let path = bad_dir().join(name);
@@ -476,23 +475,23 @@ fn each_bad_config_stops_both_nodes_with_one_line() {
             _ => &[],
         };
         for node in ["controller", "plant"] {
-            let out = std::process::Command::new(knr)
-                .args([node, "--duration", "1", "--config"])
-                .arg(&path)
-                .args(rename)
-                // never reach a network, should a file load after all
-                .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-                .output()
-                .unwrap();
-            let err = String::from_utf8_lossy(&out.stderr);
-            let lines: Vec<&str> = err.lines().collect();
-            let ok = !out.status.success()
-                && lines.len() == 1
-                && lines[0].contains(&path.display().to_string())
-                && lines[0].contains(key)
-                && needles.iter().all(|n| lines[0].contains(n));
+            let mut args: Vec<&std::ffi::OsStr> = [node, "--duration", "1", "--config"]
+                .into_iter()
+                .map(std::ffi::OsStr::new)
+                .collect();
+            args.push(path.as_os_str());
+            args.extend(rename.iter().map(std::ffi::OsStr::new));
+            let ok = match crate::one_error_line(&bad_dir(), &args) {
+                Ok(line) => {
+                    line.contains(&path.display().to_string())
+                        && line.contains(key)
+                        && needles.iter().all(|n| line.contains(n))
+                }
+                Err(_) => false,
+            };
             if !ok {
-                failures.push(format!("{node} {name}: {err}"));
+                let out = crate::one_error_line(&bad_dir(), &args);
+                failures.push(format!("{node} {name}: {out:?}"));
             }
         }
     }

@@ -53,26 +53,19 @@ const CASES: &[(&str, &[&str], &[&str])] = &[
 
 #[test]
 fn instance_mistakes_stop_with_one_line() {
-    let knr = env!("CARGO_BIN_EXE_knr");
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/van_der_pol.yaml");
     let dir = tempfile::tempdir().unwrap();
     let mut failures = Vec::new();
     for &(node, extra, needles) in CASES {
-        let out = std::process::Command::new(knr)
-            .current_dir(dir.path())
-            .args([node, "--duration", "1", "--config", config])
-            .args(extra)
-            // never reach a network, should a case start after all
-            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        let lines: Vec<&str> = err.lines().collect();
-        let ok = !out.status.success()
-            && lines.len() == 1
-            && needles.iter().all(|n| lines[0].contains(n));
-        if !ok {
-            failures.push(format!("{node} {extra:?}: {err}"));
+        let args: Vec<&std::ffi::OsStr> = [node, "--duration", "1", "--config", config]
+            .into_iter()
+            .chain(extra.iter().copied())
+            .map(std::ffi::OsStr::new)
+            .collect();
+        match crate::one_error_line(dir.path(), &args) {
+            Ok(line) if needles.iter().all(|n| line.contains(n)) => {}
+            Ok(line) => failures.push(format!("{node} {extra:?}: {line}")),
+            Err(err) => failures.push(format!("{node} {extra:?}: {err}")),
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
