@@ -165,14 +165,14 @@ impl Basis {
 
 /// Sampled trajectories at a common step: each segment holds `L+1` states and `L` inputs, input
 /// `k` being held from state `k` to state `k+1`.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Dataset {
     n: usize,
     m: usize,
     segments: Vec<Segment>,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 struct Segment {
     x: Vec<f64>,
     u: Vec<f64>,

@@ -18,7 +18,7 @@
 use crate::expr::Program;
 use crate::koopman::{Basis, HorizonMaps, HorizonVariant, KoopmanError, KoopmanModel};
 use crate::linalg::{cholesky_solve_in_place, lu_solve_in_place};
-use crate::plant::{Plant, Rk4};
+use crate::plant::{Plant, Rk4, Rk4Batch};
 use crate::reference::Reference;
 use std::sync::Arc;
 
@@ -52,11 +52,14 @@ pub struct TrueModelPredictor {
     steps: usize,
     h: f64,
     derivative: Derivative,
-    rk: Rk4,
+    /// The nominal look-ahead and one per input, side by side (`xs`: `(m + 1) * n`).
+    rk: Rk4Batch,
     rk_aug: Rk4,
     xs: Vec<f64>,
     aug: Vec<f64>,
-    up: Vec<f64>,
+    /// Inputs of the look-aheads: `u`, then `u + delta_j e_j` (`(m + 1) * m`).
+    ups: Vec<f64>,
+    deltas: Vec<f64>,
     gp: Vec<f64>,
     dh: Vec<f64>,
     fx: Vec<f64>,
@@ -83,11 +86,12 @@ impl TrueModelPredictor {
             steps,
             h: horizon_s / steps as f64,
             derivative,
-            rk: Rk4::new(n),
+            rk: Rk4Batch::new(n, m + 1),
             rk_aug: Rk4::new(n + n * m),
-            xs: vec![0.0; n],
+            xs: vec![0.0; (m + 1) * n],
             aug: vec![0.0; n + n * m],
-            up: vec![0.0; m],
+            ups: vec![0.0; (m + 1) * m],
+            deltas: vec![0.0; m],
             gp: vec![0.0; k],
             dh: vec![0.0; k * n],
             fx: vec![0.0; n * n],
@@ -95,12 +99,18 @@ impl TrueModelPredictor {
         }
     }
 
-    fn look_ahead(&mut self, x: &[f64], u: &[f64]) {
-        self.xs.copy_from_slice(x);
+    /// The look-aheads from `x` with each input of `ups` held: states in `xs`, one after the
+    /// other.
+    fn look_ahead(&mut self, x: &[f64]) {
+        for xb in self.xs.chunks_exact_mut(x.len()) {
+            xb.copy_from_slice(x);
+        }
         let plant = &*self.plant;
+        let (ups, m) = (&self.ups, plant.n_inputs());
         for _ in 0..self.steps {
-            self.rk
-                .step(&mut self.xs, self.h, |y, dy| plant.f(y, u, dy));
+            self.rk.step(&mut self.xs, self.h, |b, y, dy| {
+                plant.f(y, &ups[b * m..][..m], dy)
+            });
         }
     }
 }
@@ -121,19 +131,22 @@ impl Predictor for TrueModelPredictor {
         let k = self.outputs.n_outputs();
         match self.derivative {
             Derivative::FiniteDifference => {
-                self.look_ahead(x, u);
-                self.outputs.eval(&self.xs, g);
-                self.up.copy_from_slice(u);
+                // the nominal look-ahead and one per input with u_j + delta_j, side by side
+                for (b, us) in self.ups.chunks_exact_mut(m).enumerate() {
+                    us.copy_from_slice(u);
+                    if b > 0 {
+                        let j = b - 1;
+                        self.deltas[j] = 1e-7 * u[j].abs().max(1.0);
+                        us[j] = u[j] + self.deltas[j];
+                    }
+                }
+                self.look_ahead(x);
+                self.outputs.eval(&self.xs[..n], g);
                 for j in 0..m {
-                    let delta = 1e-7 * u[j].abs().max(1.0);
-                    self.up[j] = u[j] + delta;
-                    let up = std::mem::take(&mut self.up);
-                    self.look_ahead(x, &up);
-                    self.up = up;
-                    self.up[j] = u[j];
-                    self.outputs.eval(&self.xs, &mut self.gp);
+                    let xj = &self.xs[(j + 1) * n..][..n];
+                    self.outputs.eval(xj, &mut self.gp);
                     for i in 0..k {
-                        jac[i * m + j] = (self.gp[i] - g[i]) / delta;
+                        jac[i * m + j] = (self.gp[i] - g[i]) / self.deltas[j];
                     }
                 }
             }
@@ -147,15 +160,17 @@ impl Predictor for TrueModelPredictor {
                     self.rk_aug.step(&mut self.aug, self.h, |y, dy| {
                         let (xs, s) = y.split_at(n);
                         let (dxs, ds) = dy.split_at_mut(n);
-                        plant.f(xs, u, dxs);
-                        plant.jacobians(xs, u, fx, fu);
-                        for r in 0..n {
-                            for c in 0..m {
-                                let mut acc = fu[r * m + c];
-                                for l in 0..n {
-                                    acc += fx[r * n + l] * s[l * m + c];
-                                }
-                                ds[r * m + c] = acc;
+                        plant.f_and_jacobians(xs, u, dxs, fx, fu);
+                        // dS = fx S + fu, entry by entry (the sums of the indexed triple
+                        // loop in the same order, without its bounds checks)
+                        let rows = ds.chunks_exact_mut(m).zip(fx.chunks_exact(n));
+                        for ((d_row, fx_row), fu_row) in rows.zip(fu.chunks_exact(m)) {
+                            for (c, (d, &f)) in d_row.iter_mut().zip(fu_row).enumerate() {
+                                let col = s[c..].iter().step_by(m);
+                                *d = fx_row
+                                    .iter()
+                                    .zip(col)
+                                    .fold(f, |acc, (&a, &sv)| acc + a * sv);
                             }
                         }
                     });
@@ -707,6 +722,47 @@ mod tests {
                     proptest::prop_assert!((fd - jac[i * 2 + j]).abs() <= 1e-6 * (1.0 + fd.abs()),
                         "output {} input {}: closed form {} vs fd {}", i, j, jac[i * 2 + j], fd);
                 }
+            }
+        }
+    }
+
+    /// The side-by-side look-aheads of the finite differences are the sequential ones: each
+    /// `(g(u + delta e_j) - g(u)) / delta` from one RK4 look-ahead after the other, bit for bit.
+    #[test]
+    fn finite_differences_side_by_side_are_the_sequential_ones() {
+        let plant: Arc<dyn Plant> = Arc::new(DiffDrive::default());
+        let states = ["x", "y", "theta"];
+        let out = Program::compile(&["x", "y*theta"], &states, &states).unwrap();
+        let mut pred = TrueModelPredictor::new(
+            plant.clone(),
+            out.clone(),
+            0.5,
+            0.01,
+            Derivative::FiniteDifference,
+        );
+        let (x, u) = ([0.3, 2.0, 0.7], [1.5, -2.5]);
+        let (mut g, mut jac) = ([0.0; 2], [0.0; 4]);
+        pred.predict(&x, &u, &mut g, &mut jac);
+        let ahead = |u: &[f64]| {
+            let (mut xs, mut rk, mut y) = (x.to_vec(), Rk4::new(3), [0.0; 2]);
+            for _ in 0..50 {
+                rk.step(&mut xs, 0.01, |s, ds| plant.f(s, u, ds));
+            }
+            out.eval(&xs, &mut y);
+            y
+        };
+        let g0 = ahead(&u);
+        assert_eq!(g, g0);
+        for j in 0..2 {
+            let delta = 1e-7 * u[j].abs().max(1.0);
+            let mut up = u;
+            up[j] += delta;
+            let gj = ahead(&up);
+            for i in 0..2 {
+                assert_eq!(
+                    jac[i * 2 + j].to_bits(),
+                    ((gj[i] - g0[i]) / delta).to_bits()
+                );
             }
         }
     }

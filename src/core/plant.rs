@@ -29,6 +29,21 @@ pub trait Plant: Send + Sync {
     fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]);
     /// `fx = df/dx` (n x n, row-major) and `fu = df/du` (n x m, row-major).
     fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]);
+    /// `f` and both Jacobians at one point, as the sensitivity look-ahead needs them each stage.
+    /// The built-ins with `sin(theta)` override it to take `sin_cos` once instead of twice (half
+    /// the time of the car's NR run went to `sin_cos`); the values are the same bits as from
+    /// `f` and `jacobians`.
+    fn f_and_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        dx: &mut [f64],
+        fx: &mut [f64],
+        fu: &mut [f64],
+    ) {
+        self.f(x, u, dx);
+        self.jacobians(x, u, fx, fu);
+    }
 }
 
 fn names(v: &[&str]) -> Vec<String> {
@@ -238,7 +253,28 @@ impl Plant for OverheadCrane {
         &self.inputs
     }
     fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        let (s, c) = x[2].sin_cos();
+        self.f_at(x[2].sin_cos(), x, u, dx);
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        self.jacobians_at(x[2].sin_cos(), x, u, fx, fu);
+    }
+    fn f_and_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        dx: &mut [f64],
+        fx: &mut [f64],
+        fu: &mut [f64],
+    ) {
+        let sc = x[2].sin_cos();
+        self.f_at(sc, x, u, dx);
+        self.jacobians_at(sc, x, u, fx, fu);
+    }
+}
+
+impl OverheadCrane {
+    /// `f` with `(sin theta, cos theta)` given.
+    fn f_at(&self, (s, c): (f64, f64), x: &[f64], u: &[f64], dx: &mut [f64]) {
         let w = x[3];
         let den = self.big_m + self.m * s * s;
         let xdd = (u[0] + self.m * s * (self.l * w * w + self.g * c)) / den;
@@ -247,8 +283,15 @@ impl Plant for OverheadCrane {
         dx[2] = w;
         dx[3] = -(c * xdd + self.g * s) / self.l;
     }
-    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
-        let (s, c) = x[2].sin_cos();
+    /// `jacobians` with `(sin theta, cos theta)` given.
+    fn jacobians_at(
+        &self,
+        (s, c): (f64, f64),
+        x: &[f64],
+        u: &[f64],
+        fx: &mut [f64],
+        fu: &mut [f64],
+    ) {
         let w = x[3];
         let (mm, l, g) = (self.m, self.l, self.g);
         let den = self.big_m + mm * s * s;
@@ -336,14 +379,35 @@ impl Plant for DiffDrive {
         &self.inputs
     }
     fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        let (s, c) = x[2].sin_cos();
+        self.f_at(x[2].sin_cos(), u, dx);
+    }
+    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
+        self.jacobians_at(x[2].sin_cos(), u, fx, fu);
+    }
+    fn f_and_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        dx: &mut [f64],
+        fx: &mut [f64],
+        fu: &mut [f64],
+    ) {
+        let sc = x[2].sin_cos();
+        self.f_at(sc, u, dx);
+        self.jacobians_at(sc, u, fx, fu);
+    }
+}
+
+impl DiffDrive {
+    /// `f` with `(sin theta, cos theta)` given.
+    fn f_at(&self, (s, c): (f64, f64), u: &[f64], dx: &mut [f64]) {
         let v = 0.5 * self.rho * (u[0] + u[1]);
         dx[0] = v * c;
         dx[1] = v * s;
         dx[2] = self.rho / self.d * (u[1] - u[0]);
     }
-    fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
-        let (s, c) = x[2].sin_cos();
+    /// `jacobians` with `(sin theta, cos theta)` given.
+    fn jacobians_at(&self, (s, c): (f64, f64), u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
         let v = 0.5 * self.rho * (u[0] + u[1]);
         fx.fill(0.0);
         fx[2] = -v * s;
@@ -543,6 +607,71 @@ impl Rk4 {
     }
 }
 
+/// Classical RK4 for `count` independent states of one dimension, stepped in lockstep: each
+/// stage for all of them, then the next stage.
+///
+/// Why: one trajectory's stages depend on each other, and a plant's `f` is a short chain of
+/// dependent flops, so a single trajectory leaves the core waiting on latencies (perf: VdP's
+/// `f` and the RK4 loop were 56% of a KNR run). Independent trajectories (the paper's trials,
+/// finite-difference look-aheads) interleaved stage by stage fill the pipelines. Each state's
+/// arithmetic is exactly [`Rk4::step`]'s, so the results are the same bits.
+#[derive(Clone, Debug)]
+pub struct Rk4Batch {
+    dim: usize,
+    k: [Vec<f64>; 4],
+    tmp: Vec<f64>,
+}
+
+impl Rk4Batch {
+    /// Scratch for `count` states of dimension `dim`.
+    pub fn new(dim: usize, count: usize) -> Self {
+        let z = vec![0.0; dim * count];
+        Self {
+            dim,
+            k: [z.clone(), z.clone(), z.clone(), z.clone()],
+            tmp: z,
+        }
+    }
+
+    /// One RK4 step of size `h` of `y_b' = rhs(b, y_b)` for every state `b`, in place; `ys` holds
+    /// the states one after the other (`count * dim`).
+    pub fn step(&mut self, ys: &mut [f64], h: f64, mut rhs: impl FnMut(usize, &[f64], &mut [f64])) {
+        let d = self.dim;
+        debug_assert_eq!(ys.len(), self.tmp.len());
+        let [k1, k2, k3, k4] = &mut self.k;
+        let tmp = &mut self.tmp;
+        each_state(d, &mut rhs, ys, k1);
+        for i in 0..ys.len() {
+            tmp[i] = ys[i] + 0.5 * h * k1[i];
+        }
+        each_state(d, &mut rhs, tmp, k2);
+        for i in 0..ys.len() {
+            tmp[i] = ys[i] + 0.5 * h * k2[i];
+        }
+        each_state(d, &mut rhs, tmp, k3);
+        for i in 0..ys.len() {
+            tmp[i] = ys[i] + h * k3[i];
+        }
+        each_state(d, &mut rhs, tmp, k4);
+        let h6 = h / 6.0;
+        for i in 0..ys.len() {
+            ys[i] += h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        }
+    }
+}
+
+/// `dst_b = rhs(b, src_b)` for each state `b` of dimension `d`.
+fn each_state(
+    d: usize,
+    rhs: &mut impl FnMut(usize, &[f64], &mut [f64]),
+    src: &[f64],
+    dst: &mut [f64],
+) {
+    for (b, (y, dy)) in src.chunks_exact(d).zip(dst.chunks_exact_mut(d)).enumerate() {
+        rhs(b, y, dy);
+    }
+}
+
 /// Central finite-difference Jacobians of a plant, for tests and diagnostics.
 pub fn finite_difference_jacobians(
     plant: &dyn Plant,
@@ -699,5 +828,57 @@ mod tests {
         let mut x = [0.0, 3.0, 0.0];
         Rk4::new(3).advance(&car, &mut x, &[2.0, 2.0], 1.0, 10);
         assert!((x[0] - 0.2).abs() < 1e-12 && (x[1] - 3.0).abs() < 1e-15 && x[2] == 0.0);
+    }
+
+    /// Stepping states side by side is stepping each alone, bit for bit, whatever each one's
+    /// right-hand side (here: a different input per state).
+    #[test]
+    fn batch_rk4_is_the_scalar_one_per_state() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let crane = OverheadCrane::default();
+        let count = 5;
+        let mut ys: Vec<f64> = (0..4 * count)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let us: Vec<f64> = (0..count).map(|_| rng.random_range(-50.0..50.0)).collect();
+        let mut singles = ys.clone();
+        let mut batch = Rk4Batch::new(4, count);
+        for _ in 0..25 {
+            batch.step(&mut ys, 0.0025, |b, y, dy| crane.f(y, &us[b..b + 1], dy));
+        }
+        let mut rk = Rk4::new(4);
+        for (b, y) in singles.chunks_exact_mut(4).enumerate() {
+            for _ in 0..25 {
+                rk.step(y, 0.0025, |y, dy| crane.f(y, &us[b..b + 1], dy));
+            }
+        }
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&ys), bits(&singles));
+        assert!(ys.iter().zip(&us).all(|(y, _)| y.is_finite()));
+    }
+
+    /// The fused `f_and_jacobians` of the built-ins gives the bits of `f` and `jacobians`.
+    #[test]
+    fn fused_f_and_jacobians_are_the_separate_ones() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let plants: [&dyn Plant; 3] = [
+            &VanDerPol::default(),
+            &OverheadCrane::default(),
+            &DiffDrive::default(),
+        ];
+        for plant in plants {
+            let (n, m) = (plant.n_states(), plant.n_inputs());
+            for _ in 0..100 {
+                let x: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+                let u: Vec<f64> = (0..m).map(|_| rng.random_range(-9.0..9.0)).collect();
+                let (mut dx, mut fx, mut fu) = (vec![0.0; n], vec![0.0; n * n], vec![0.0; n * m]);
+                plant.f_and_jacobians(&x, &u, &mut dx, &mut fx, &mut fu);
+                let (mut dx2, mut fx2, mut fu2) =
+                    (vec![0.0; n], vec![0.0; n * n], vec![0.0; n * m]);
+                plant.f(&x, &u, &mut dx2);
+                plant.jacobians(&x, &u, &mut fx2, &mut fu2);
+                assert_eq!((dx, fx, fu), (dx2, fx2, fu2));
+            }
+        }
     }
 }

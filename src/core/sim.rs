@@ -16,7 +16,7 @@ use crate::koopman::{self, Basis, Dataset, FitSettings, KoopmanError, KoopmanMod
 use crate::newton::{
     KoopmanPredictor, NrController, NrSettings, Predictor, StepStatus, TrueModelPredictor,
 };
-use crate::plant::{Plant, Rk4};
+use crate::plant::{Plant, Rk4, Rk4Batch};
 use crate::reference::Reference;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -100,27 +100,52 @@ pub fn run_rng(seed: u64, run: usize) -> ChaCha8Rng {
 }
 
 /// The paper's data collection: `trials` x `trial_s` from random initial states, random input
-/// at every step.
+/// at every step. The draws are made in the order of one trial after the other (initial state,
+/// then each step's input); the trials are then integrated side by side ([`Rk4Batch`]), which
+/// gives the same data as integrating them one after the other, faster.
 pub fn collect_trials(cfg: &Config, plant: &dyn Plant, rng: &mut ChaCha8Rng) -> Dataset {
     let (n, m) = (cfg.plant.n(), cfg.plant.m());
     let k = &cfg.koopman;
     let dt = cfg.controller.dt();
     let steps = (k.trial_s / dt).round().max(1.0) as usize;
-    let mut data = Dataset::new(n, m);
-    let mut rk = Rk4::new(n);
-    let mut x = vec![0.0; n];
-    let mut u = vec![0.0; m];
-    for _ in 0..k.trials {
-        for i in 0..n {
-            x[i] = uniform(rng, k.trial_x_min[i], k.trial_x_max[i]);
+    let trials = k.trials;
+    let mut x0 = vec![0.0; trials * n];
+    let mut us = vec![0.0; trials * steps * m];
+    for (x, u) in x0.chunks_exact_mut(n).zip(us.chunks_exact_mut(steps * m)) {
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi = uniform(rng, k.trial_x_min[i], k.trial_x_max[i]);
         }
-        data.begin_segment(&x);
-        for _ in 0..steps {
-            for j in 0..m {
-                u[j] = uniform(rng, k.explore_u_min[j], k.explore_u_max[j]);
+        for uj in u.chunks_exact_mut(m) {
+            for (j, v) in uj.iter_mut().enumerate() {
+                *v = uniform(rng, k.explore_u_min[j], k.explore_u_max[j]);
             }
-            rk.advance(plant, &mut x, &u, dt, cfg.plant.substeps);
-            data.push(&u, &x);
+        }
+    }
+    // states after each step: trial b, step s at (b * steps + s) * n
+    let mut after = vec![0.0; trials * steps * n];
+    let mut ys = x0.clone();
+    let mut rk = Rk4Batch::new(n, trials);
+    let substeps = cfg.plant.substeps.max(1);
+    let h = dt / substeps as f64;
+    for s in 0..steps {
+        for _ in 0..substeps {
+            rk.step(&mut ys, h, |b, y, dy| {
+                let u = &us[(b * steps + s) * m..][..m];
+                plant.f(y, u, dy)
+            });
+        }
+        for (b, y) in ys.chunks_exact(n).enumerate() {
+            after[(b * steps + s) * n..][..n].copy_from_slice(y);
+        }
+    }
+    let mut data = Dataset::new(n, m);
+    for b in 0..trials {
+        data.begin_segment(&x0[b * n..][..n]);
+        for s in 0..steps {
+            data.push(
+                &us[(b * steps + s) * m..][..m],
+                &after[(b * steps + s) * n..][..n],
+            );
         }
     }
     data
@@ -378,5 +403,36 @@ mod tests {
         assert_eq!(a.mse.to_bits(), b.mse.to_bits());
         assert_eq!(a.model.as_ref().unwrap().a, b.model.as_ref().unwrap().a);
         assert_ne!(a.model.unwrap().a, c.model.unwrap().a);
+    }
+
+    /// The trials integrated side by side give the data of integrating them one after the
+    /// other, bit for bit, from the same draws (initial state, then each step's input).
+    #[test]
+    fn side_by_side_trials_are_the_sequential_ones() {
+        for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
+            let path = format!("{}/config/{name}.yaml", env!("CARGO_MANIFEST_DIR"));
+            let cfg = Config::load(Path::new(&path)).unwrap();
+            let plant = cfg.plant.build();
+            let got = collect_trials(&cfg, &*plant, &mut run_rng(3, 1));
+            let (n, m, k) = (cfg.plant.n(), cfg.plant.m(), &cfg.koopman);
+            let dt = cfg.controller.dt();
+            let steps = (k.trial_s / dt).round() as usize;
+            let (mut rng, mut want) = (run_rng(3, 1), Dataset::new(n, m));
+            let mut rk = Rk4::new(n);
+            for _ in 0..k.trials {
+                let mut x: Vec<f64> = (0..n)
+                    .map(|i| uniform(&mut rng, k.trial_x_min[i], k.trial_x_max[i]))
+                    .collect();
+                want.begin_segment(&x);
+                for _ in 0..steps {
+                    let u: Vec<f64> = (0..m)
+                        .map(|j| uniform(&mut rng, k.explore_u_min[j], k.explore_u_max[j]))
+                        .collect();
+                    rk.advance(&*plant, &mut x, &u, dt, cfg.plant.substeps);
+                    want.push(&u, &x);
+                }
+            }
+            assert!(got == want, "{name}: the trials differ");
+        }
     }
 }
