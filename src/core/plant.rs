@@ -253,10 +253,10 @@ impl Plant for OverheadCrane {
         &self.inputs
     }
     fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        self.f_at(x[2].sin_cos(), x, u, dx);
+        self.f_at(libm::sincos(x[2]), x, u, dx);
     }
     fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
-        self.jacobians_at(x[2].sin_cos(), x, u, fx, fu);
+        self.jacobians_at(libm::sincos(x[2]), x, u, fx, fu);
     }
     fn f_and_jacobians(
         &self,
@@ -266,7 +266,7 @@ impl Plant for OverheadCrane {
         fx: &mut [f64],
         fu: &mut [f64],
     ) {
-        let sc = x[2].sin_cos();
+        let sc = libm::sincos(x[2]);
         self.f_at(sc, x, u, dx);
         self.jacobians_at(sc, x, u, fx, fu);
     }
@@ -379,10 +379,10 @@ impl Plant for DiffDrive {
         &self.inputs
     }
     fn f(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
-        self.f_at(x[2].sin_cos(), u, dx);
+        self.f_at(libm::sincos(x[2]), u, dx);
     }
     fn jacobians(&self, x: &[f64], u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
-        self.jacobians_at(x[2].sin_cos(), u, fx, fu);
+        self.jacobians_at(libm::sincos(x[2]), u, fx, fu);
     }
     fn f_and_jacobians(
         &self,
@@ -392,7 +392,7 @@ impl Plant for DiffDrive {
         fx: &mut [f64],
         fu: &mut [f64],
     ) {
-        let sc = x[2].sin_cos();
+        let sc = libm::sincos(x[2]);
         self.f_at(sc, u, dx);
         self.jacobians_at(sc, u, fx, fu);
     }

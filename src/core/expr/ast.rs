@@ -134,13 +134,14 @@ impl Func1 {
         }
     }
 
-    /// Applies the function.
+    /// Applies the function. The trigonometric ones are the `libm` crate's (musl's, within 1 ulp
+    /// like the C library's, and twice as fast here: ARCHITECTURE.md "Trigonometry").
     #[inline]
     pub fn apply(self, x: f64) -> f64 {
         match self {
-            Func1::Sin => x.sin(),
-            Func1::Cos => x.cos(),
-            Func1::Tan => x.tan(),
+            Func1::Sin => libm::sin(x),
+            Func1::Cos => libm::cos(x),
+            Func1::Tan => libm::tan(x),
             Func1::Exp => x.exp(),
             Func1::Log => x.ln(),
             Func1::Sqrt => x.sqrt(),
