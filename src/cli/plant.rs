@@ -97,12 +97,26 @@ pub fn run(a: PlantArgs) -> Result<()> {
             .with_context(|| format!("plant in {namespace}"))?;
         nodes.push(node);
     }
-    drop(tickers);
     // one plant, or each of the instances' loops on this one runtime thread
     let stop = futures::FutureExt::shared(Box::pin(shutdown_signal()));
-    rt.block_on(futures::future::join_all(
-        nodes.into_iter().map(|n| n.run(stop.clone())),
-    ));
+    rt.block_on(async {
+        let mut all = std::pin::pin!(futures::future::join_all(
+            nodes.into_iter().map(|n| n.run(stop.clone())),
+        ));
+        // as the controllers': every plant's ticker is added in the first poll (each loop
+        // sets up before its first await), held until the last one is, so none starts
+        // while the runtime thread still sets up the others
+        if let Some(g) = &tickers {
+            g.hold();
+        }
+        let first = futures::poll!(all.as_mut());
+        if let Some(g) = tickers {
+            g.release();
+        }
+        if first.is_pending() {
+            all.await;
+        }
+    });
     Ok(())
 }
 
