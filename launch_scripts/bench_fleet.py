@@ -92,6 +92,7 @@ def row(n, mode, r, b):
         "jitter_p99_max": max(s["period_jitter_us"]["p99"] for s in ss),
         "compute_p99_max": max(s["tick_compute_us"]["p99"] for s in ss),
         "tracking": len(settled),
+        "settled": settled,
         "mse_median": settled[len(settled) // 2] if settled else None,
         "mse_max": settled[-1] if settled else None,
         "timeouts": sum(s["state_timeouts"] for s in ss),
@@ -112,13 +113,22 @@ for n in NS:
 json.dump(rows, open(f"{OUT}/rows.json", "w"), indent=1)
 
 e = lambda x: "-" if x is None else f"{x:.2e}"
-print("| N | controllers as | tracking | controller CPU (cores) | plants CPU (cores) | missed ticks: worst instance / all (bare ticker) | p99 jitter: worst instance (bare ticker) (us) | tick compute p99, worst (us) | settled MSE median / worst | state timeouts |")
+# tracking: a settled MSE within 10x that of one loop alone (the N = 1 one-process row of this
+# run; without it, the smallest N's median); "in track" counts the loops that reached the
+# track phase at all
+ref_rows = [r for r in rows if not r["failed"] and r["mode"] == "one process" and r["mse_median"]]
+ref = min(ref_rows, key=lambda r: r["n"])["mse_median"] if ref_rows else None
+for r in rows:
+    if not r["failed"]:
+        r["tracking_within"] = None if ref is None else sum(v < 10 * ref for v in r["settled"])
+print(f"Tracking: settled MSE below 10x one loop's ({e(ref)} x 10); in track: reached the track phase.\n")
+print("| N | controllers as | tracking (in track) | controller CPU (cores) | plants CPU (cores) | missed ticks: worst instance / all (bare ticker) | p99 jitter: worst instance (bare ticker) (us) | tick compute p99, worst (us) | settled MSE median / worst | state timeouts |")
 print("|---|---|---|---|---|---|---|---|---|---|")
 for r in rows:
     if r["failed"]:
         print(f"| {r['n']} | {r['mode']} | failed (see {OUT}) | | | | | | | |")
         continue
-    print(f"| {r['n']} | {r['mode']} | {r['tracking']} of {r['n']} | {r['ctl_cpu']:.2f} | {r['plant_cpu']:.2f} | "
+    print(f"| {r['n']} | {r['mode']} | {'-' if r['tracking_within'] is None else r['tracking_within']} of {r['n']} ({r['tracking']}) | {r['ctl_cpu']:.2f} | {r['plant_cpu']:.2f} | "
           f"{r['missed_max']} / {r['missed_sum']} ({r['base_missed']}) | {r['jitter_p99_max']:.0f} ({r['base_p99']:.0f}) | "
           f"{r['compute_p99_max']:.0f} | {e(r['mse_median'])} / {e(r['mse_max'])} | {r['timeouts']} |")
 

@@ -12,6 +12,9 @@ NRUNS=${2:-1}
 OUT=${3:-out/bench_offline}
 mkdir -p "$OUT"
 cargo build --release --quiet
+# the numpy baseline's packages (not needed by the tests)
+python3 -c "import numpy, yaml" 2>/dev/null || PIP_ROOT_USER_ACTION=ignore python3 -m pip install \
+  --quiet --disable-pip-version-check -r launch_scripts/requirements-bench.txt
 K=$PWD/target/release/knr
 for ex in van_der_pol overhead_crane diff_drive; do
   "$K" sim "config/$ex.yaml" --runs "$RUNS" --json "$OUT/$ex.knr.json" > /dev/null
