@@ -510,14 +510,15 @@ fn run(ops: &[Op], vars: &[f64], shared: &[f64; MAX_SHARED], st: &mut [f64; MAX_
             Op::Square => un!(|x: f64| x * x),
             Op::PowI(n) => un!(|x: f64| x.powi(n)),
             Op::Powf => bi!(f64::powf),
-            Op::Sqrt => un!(f64::sqrt),
-            Op::Sin => un!(f64::sin),
-            Op::Cos => un!(f64::cos),
-            Op::Tan => un!(f64::tan),
-            Op::Exp => un!(f64::exp),
-            Op::Log => un!(f64::ln),
-            Op::Abs => un!(f64::abs),
-            Op::Tanh => un!(f64::tanh),
+            // the functions as the tree evaluates them (`Func1::apply`: libm's trigonometry)
+            Op::Sqrt => un!(|x| Func1::Sqrt.apply(x)),
+            Op::Sin => un!(|x| Func1::Sin.apply(x)),
+            Op::Cos => un!(|x| Func1::Cos.apply(x)),
+            Op::Tan => un!(|x| Func1::Tan.apply(x)),
+            Op::Exp => un!(|x| Func1::Exp.apply(x)),
+            Op::Log => un!(|x| Func1::Log.apply(x)),
+            Op::Abs => un!(|x| Func1::Abs.apply(x)),
+            Op::Tanh => un!(|x| Func1::Tanh.apply(x)),
             Op::Atan2 => bi!(f64::atan2),
             Op::Min => bi!(f64::min),
             Op::Max => bi!(f64::max),
@@ -639,6 +640,25 @@ mod tests {
                 q.eval_with_jacobian(&v, &mut o, &mut j);
                 assert_eq!(out[i].to_bits(), o[0].to_bits(), "{} at {v:?}", basis[i]);
                 assert_eq!(&jac[2 * i..2 * i + 2], &j, "d {} at {v:?}", basis[i]);
+            }
+        }
+    }
+
+    /// The tape computes each function as the tree does (`Func1::apply`), bit for bit: one
+    /// definition of each (the tape had its own, glibc's `sin` where the tree had libm's).
+    #[test]
+    fn tape_functions_are_the_trees() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for name in ["sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh"] {
+            let p = compile_one(&format!("{name}(x)"), &["x"]).unwrap();
+            let Ast::Call1(f, _) = p.ast(0) else {
+                panic!("{name}(x) compiled to {:?}", p.ast(0));
+            };
+            for _ in 0..200 {
+                let x: f64 = rng.random_range(0.01..40.0);
+                let mut out = [0.0];
+                p.eval(&[x], &mut out);
+                assert_eq!(out[0].to_bits(), f.apply(x).to_bits(), "{name}({x})");
             }
         }
     }
