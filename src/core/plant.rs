@@ -281,7 +281,9 @@ impl OverheadCrane {
         dx[0] = x[1];
         dx[1] = xdd;
         dx[2] = w;
-        dx[3] = -(c * xdd + self.g * s) / self.l;
+        // times 1/l, which does not wait for xdd, instead of a second division on the chain
+        // from theta to dx (about 10% of the crane's NR run)
+        dx[3] = -(c * xdd + self.g * s) * (1.0 / self.l);
     }
     /// `jacobians` with `(sin theta, cos theta)` given.
     fn jacobians_at(
