@@ -9,7 +9,9 @@
 #    the bare ticker and against N processes (N of FLEET_PROC_NS, default "1 25")
 #    (launch_scripts/bench_fleet.sh; about 8 more minutes with the defaults);
 # 4. state -> command latency with a Cyclone DDS plant peer: `knr controller` (state trigger)
-#    against `knr bench-echo`, ros2-client alone (launch_scripts/bench_latency.sh).
+#    against `knr bench-echo`, ros2-client alone (launch_scripts/bench_latency.sh);
+# 5. one `publish` of each per-tick message against its serialization, in bursts and once every
+#    10 ms (launch_scripts/bench_publish.sh, criterion's benches/publish.rs; about 1 minute).
 # Each ratio is to a baseline measured in this same run. The tables replace the section between
 # the `bench.sh` markers at the top of BENCHMARKS.md, headed with the date, commit and command.
 #   launch_scripts/bench.sh [LOOP_S (30)] [KNR_RUNS (20)] [NUMPY_RUNS (1)] [OUTDIR (out/bench)]
@@ -28,6 +30,8 @@ echo "== many controllers per process (${DUR} s per row)" >&2
 launch_scripts/bench_fleet.sh "$DUR" "${FLEET_NS:-1 50 100}" "${FLEET_PROC_NS:-1 25}" "$OUT/fleet" > "$OUT/fleet.md"
 echo "== state -> command latency against ros2-client alone (${DUR} s per row)" >&2
 launch_scripts/bench_latency.sh "$DUR" 100 "$OUT/latency" > "$OUT/latency.md"
+echo "== one publish of each message against its serialization (criterion)" >&2
+launch_scripts/bench_publish.sh > "$OUT/publish.md"
 python3 - "$OUT" "$DUR $RUNS $NRUNS" "$(git rev-parse --short HEAD)$(git diff --quiet || echo '+changes')" <<'PY'
 import datetime, sys
 out, args, commit = sys.argv[1:4]
@@ -54,6 +58,10 @@ below it are earlier runs, kept with their analysis.
 ### State -> command latency against ros2-client alone (`bench_latency.sh`)
 
 {open(f"{out}/latency.md").read().strip()}
+
+### One `publish` of each message against its serialization (`bench_publish.sh`)
+
+{open(f"{out}/publish.md").read().strip()}
 {end}"""
 text = open("BENCHMARKS.md").read()
 if begin in text and end in text:

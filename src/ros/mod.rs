@@ -97,6 +97,19 @@ pub(crate) fn port_line<T: crate::config::io::PortType>(
     )
 }
 
+/// The network interfaces of this process's network namespace other than loopback, from
+/// `/proc/net/dev` (per namespace; `/sys/class/net` is not remounted by `unshare`): none inside
+/// `launch_scripts/isolated.sh`. The DDS tests and benchmarks refuse to run where there are
+/// any, since RustDDS announces itself on every interface.
+pub fn non_loopback_interfaces() -> std::io::Result<Vec<String>> {
+    Ok(std::fs::read_to_string("/proc/net/dev")?
+        .lines()
+        .skip(2)
+        .filter_map(|l| l.split(':').next().map(|n| n.trim().to_string()))
+        .filter(|n| n != "lo")
+        .collect())
+}
+
 /// System time in nanoseconds since the Unix epoch (the clock of DDS source timestamps).
 pub fn system_time_ns() -> i64 {
     std::time::SystemTime::now()

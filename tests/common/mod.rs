@@ -16,16 +16,10 @@ pub fn root() -> PathBuf {
 /// (`launch_scripts/isolated.sh`, which the README's test command uses). Refuse otherwise:
 /// RustDDS would announce itself on every interface.
 pub fn require_isolation() {
-    // /proc/net/dev is per network namespace (/sys/class/net is not remounted by unshare)
-    let ifaces: Vec<String> = std::fs::read_to_string("/proc/net/dev")
-        .expect("read /proc/net/dev")
-        .lines()
-        .skip(2)
-        .filter_map(|l| l.split(':').next().map(|n| n.trim().to_string()))
-        .collect();
+    let others = knr::ros::non_loopback_interfaces().expect("read /proc/net/dev");
     assert!(
-        ifaces.iter().all(|i| i == "lo"),
-        "DDS tests must run inside launch_scripts/isolated.sh (loopback only); interfaces here: {ifaces:?}"
+        others.is_empty(),
+        "DDS tests must run inside launch_scripts/isolated.sh (loopback only); other interfaces here: {others:?}"
     );
 }
 
