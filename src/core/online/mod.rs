@@ -364,6 +364,9 @@ struct Adaptation {
     judge: Option<Arc<KoopmanModel>>,
     /// The watch after each model swap ([`rollback`]).
     rollback: rollback::Rollback<Arc<KoopmanModel>>,
+    /// A command was made and the learning of its tick not yet run
+    /// ([`OnlineController::learn_tick`]).
+    pending: bool,
 }
 
 /// Detection times kept (the count goes on).
@@ -417,6 +420,7 @@ impl OnlineController {
                 change_times: Vec::with_capacity(MAX_CHANGE_TIMES),
                 judge: None,
                 rollback: rollback::Rollback::new(rollback::RollbackSettings::from_config(cfg)),
+                pending: false,
             },
         };
         if let Some(model) = model {
@@ -671,8 +675,22 @@ impl OnlineController {
         self.explorer.reset_done(ok);
     }
 
-    /// One control tick at `now`: decide the phase and the command. Never allocates.
+    /// One control tick at `now`: decide the phase and the command, then learn from the pairs
+    /// that arrived since the last tick. Never allocates.
     pub fn tick(&mut self, now: f64) -> &TickReport {
+        self.command_tick(now);
+        self.learn_tick();
+        &self.report
+    }
+
+    /// The command half of [`Self::tick`]: a node publishes the command it returns, then calls
+    /// [`Self::learn_tick`], so that the recursive learner's update and the change monitor are
+    /// not between the state and the command. The two halves touch different parts (the
+    /// learning reads the pairs, the learner and the monitor; the command the phases, the
+    /// tracker and the input box), so the results are those of [`Self::tick`]. A learning
+    /// half not run by the next tick is run first.
+    pub fn command_tick(&mut self, now: f64) -> &TickReport {
+        self.learn_tick();
         self.counters.ticks += 1;
         let age = self.state.t.map(|t| now - t);
         self.report.fresh_state = self.state.seq != self.state.used_seq;
@@ -691,9 +709,16 @@ impl OnlineController {
             }
             _ => self.safe_tick(age.is_none()),
         }
-        self.learn();
         self.state.used_seq = self.state.seq;
+        self.adapt.pending = true;
         self.finish_tick(now)
+    }
+
+    /// The learning half of the last [`Self::command_tick`] (once; a no-op if it ran).
+    pub fn learn_tick(&mut self) {
+        if std::mem::take(&mut self.adapt.pending) {
+            self.learn();
+        }
     }
 
     /// The state is stale or missing: the safe command.

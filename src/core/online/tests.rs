@@ -908,3 +908,51 @@ fn states_from_the_past_are_refused_and_far_references_are_counted_and_saturate(
     }
     assert!(oc.counters.step_status[1] > 0, "saturated ticks");
 }
+
+/// The Van der Pol loop of [`run`] (free mode: no resets) with `tick` making each tick's
+/// command: the commands of every tick and the final counters.
+fn commands_of(
+    cfg: &Config,
+    seconds: f64,
+    tick: fn(&mut OnlineController, f64) -> Vec<f64>,
+) -> (Vec<f64>, Counters) {
+    let plant = cfg.plant.build();
+    let dt = cfg.controller.dt();
+    let mut oc = OnlineController::new(cfg, None).unwrap();
+    let mut x = cfg.plant.initial_state.clone();
+    let mut rk = Rk4::new(cfg.plant.n());
+    let mut commands = Vec::new();
+    for k in 0..(seconds / dt).round() as usize {
+        let t = k as f64 * dt;
+        let _ = oc.on_state(t, &x);
+        let u = tick(&mut oc, t);
+        if let Some(job) = oc.take_fit_job(t) {
+            let out = run_fit_job(job);
+            oc.finish_fit(t, out);
+        }
+        rk.advance(plant.as_ref(), &mut x, &u, dt, cfg.plant.substeps);
+        commands.extend_from_slice(&u);
+    }
+    (commands, oc.counters.clone())
+}
+
+#[test]
+fn the_command_half_then_the_learning_half_is_the_whole_tick() {
+    // the node publishes between the two halves; any other order of the parts would show here
+    let cfg = config("van_der_pol", "");
+    let (whole, c1) = commands_of(&cfg, 40.0, |oc, t| oc.tick(t).u.clone());
+    let (halves, c2) = commands_of(&cfg, 40.0, |oc, t| {
+        let u = oc.command_tick(t).u.clone();
+        oc.learn_tick();
+        u
+    });
+    assert!(
+        c1.recursive_updates > 1000 && c1.fits_accepted >= 1,
+        "{c1:?}"
+    );
+    assert_eq!(format!("{c1:?}"), format!("{c2:?}"));
+    assert!(whole
+        .iter()
+        .zip(&halves)
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
+}

@@ -664,8 +664,8 @@ impl ControllerLoop {
         (Some(h), flow)
     }
 
-    /// One control step at steady time `now`: command first, then statistics, status,
-    /// diagnostics, the trace and the fit job.
+    /// One control step at steady time `now`: command first, then the core's learning,
+    /// statistics, status, diagnostics, the trace and the fit job.
     fn tick(&mut self, now: Instant) {
         let t = self.clock.core_time(now);
         self.timing.last_tick_t = Some(t);
@@ -680,11 +680,12 @@ impl ControllerLoop {
             }
         }
         self.timing.last_tick = Some(now);
-        let u = &self.core.tick(t).u;
+        let u = &self.core.command_tick(t).u;
         self.out.cmd.copy_from_slice(u);
-        // publish first: the command is the latency-critical part
+        // publish first: the command is the latency-critical part; the learning after it
         let published = self.out.send_command(&self.clock);
         let compute = now.elapsed().as_secs_f64();
+        self.core.learn_tick();
         self.stats.tick_compute.record_s(compute);
         if let Some(age) = self.core.last_report().state_age_s {
             self.stats.state_age.record_s(self.clock.state_age_s(age));
