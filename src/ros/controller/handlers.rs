@@ -669,8 +669,16 @@ impl ControllerLoop {
     fn tick(&mut self, now: Instant) {
         let t = self.clock.core_time(now);
         self.timing.last_tick_t = Some(t);
-        if let Some(prev) = self.timing.last_tick {
-            let p = (now - prev).as_secs_f64();
+        let period = self.timing.last_tick.map(|prev| (now - prev).as_secs_f64());
+        self.timing.last_tick = Some(now);
+        let u = &self.core.command_tick(t).u;
+        self.out.cmd.copy_from_slice(u);
+        // publish first: the command is the latency-critical part; the learning and the
+        // statistics (their histograms are cold memory at 100 Hz) after it
+        let published = self.out.send_command(&self.clock);
+        let compute = now.elapsed().as_secs_f64();
+        self.core.learn_tick();
+        if let Some(p) = period {
             self.stats
                 .period_jitter
                 .record_s((p - self.timing.period_s).abs());
@@ -679,13 +687,6 @@ impl ControllerLoop {
                 debug!(node = %self.name, t = self.clock.steady_s(now), period_s = p, "long period");
             }
         }
-        self.timing.last_tick = Some(now);
-        let u = &self.core.command_tick(t).u;
-        self.out.cmd.copy_from_slice(u);
-        // publish first: the command is the latency-critical part; the learning after it
-        let published = self.out.send_command(&self.clock);
-        let compute = now.elapsed().as_secs_f64();
-        self.core.learn_tick();
         self.stats.tick_compute.record_s(compute);
         if let Some(age) = self.core.last_report().state_age_s {
             self.stats.state_age.record_s(self.clock.state_age_s(age));
