@@ -17,6 +17,8 @@
 //! DDS traffic: run inside the namespace, which the bench checks:
 //! `./launch_scripts/isolated.sh cargo bench --bench publish`. Figures go to BENCHMARKS.md.
 
+mod common;
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use knr::ros::msgs::{
     types, ControllerStatus, DiagnosticArray, DiagnosticStatus, Float64MultiArray, KeyValue, Shared,
@@ -129,20 +131,6 @@ struct Samples {
 }
 
 fn samples() -> Samples {
-    let array = |data: Vec<f64>| Float64MultiArray {
-        layout: Default::default(),
-        data,
-    };
-    let status = ControllerStatus {
-        state: vec![0.1, 0.2],
-        output: vec![0.1],
-        setpoint: vec![0.2],
-        reference: vec![0.2],
-        prediction: vec![0.15],
-        command: vec![0.5],
-        message: "tracking".into(),
-        ..Default::default()
-    };
     // the controller's once-a-second status: one entry, 29 key/values
     let values = (0..29)
         .map(|i| KeyValue {
@@ -161,10 +149,10 @@ fn samples() -> Samples {
         }],
     };
     Samples {
-        command: Shared(std::sync::Arc::new(array(vec![0.5]))),
-        status: Shared(std::sync::Arc::new(status)),
+        command: Shared(std::sync::Arc::new(common::command())),
+        status: Shared(std::sync::Arc::new(common::status())),
         diagnostics,
-        state: array(vec![0.1, 0.2]),
+        state: common::array(vec![0.1, 0.2]),
     }
 }
 

@@ -9,9 +9,10 @@
 //!
 //! Run: `cargo bench --bench record`. Figures go to BENCHMARKS.md as measured.
 
+mod common;
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use knr::record::{ChannelId, ChannelSpec, MsgType, QosDesc, Recorder, RecorderOptions};
-use knr::ros::msgs::{ControllerStatus, Float64MultiArray};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -41,20 +42,7 @@ fn record(c: &mut Criterion) {
     );
     opts.queue = 1 << 16;
     let mut r = Recorder::create(opts).unwrap();
-    let cmd = Float64MultiArray {
-        layout: Default::default(),
-        data: vec![0.5],
-    };
-    let status = ControllerStatus {
-        state: vec![0.1, 0.2],
-        output: vec![0.1],
-        setpoint: vec![0.2],
-        reference: vec![0.2],
-        prediction: vec![0.15],
-        command: vec![0.5],
-        message: "tracking".into(),
-        ..Default::default()
-    };
+    let (cmd, status) = (common::command(), common::status());
     let mut k = 0u64;
     c.bench_function("record/baseline_clone_command", |b| {
         b.iter(|| black_box(black_box(&cmd).clone()))
