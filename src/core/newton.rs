@@ -18,7 +18,7 @@
 use crate::expr::Program;
 use crate::koopman::{Basis, HorizonMaps, HorizonVariant, KoopmanError, KoopmanModel};
 use crate::linalg::{cholesky_solve_in_place, lu_solve_in_place};
-use crate::plant::{Plant, Rk4, Rk4Batch};
+use crate::plant::{rk4_step, Plant, Rk4, Rk4Batch};
 use crate::reference::Reference;
 use std::sync::Arc;
 
@@ -105,12 +105,83 @@ impl TrueModelPredictor {
         for xb in self.xs.chunks_exact_mut(x.len()) {
             xb.copy_from_slice(x);
         }
-        let plant = &*self.plant;
-        let (ups, m) = (&self.ups, plant.n_inputs());
+        let (plant, ups) = (&*self.plant, &self.ups);
         for _ in 0..self.steps {
-            self.rk.step(&mut self.xs, self.h, |b, y, dy| {
-                plant.f(y, &ups[b * m..][..m], dy)
+            self.rk
+                .step(&mut self.xs, self.h, |ys, dys| plant.f_batch(ys, ups, dys));
+        }
+    }
+}
+
+impl TrueModelPredictor {
+    /// The look-ahead of `y = [x; S]`, `S = dx/du` (n x m row-major), `S(0) = 0`, into `aug`.
+    fn sensitivity_any(&mut self, x: &[f64], u: &[f64]) {
+        let (n, m) = (self.plant.n_states(), self.plant.n_inputs());
+        self.aug[..n].copy_from_slice(x);
+        self.aug[n..].fill(0.0);
+        let plant = &*self.plant;
+        let (fx, fu) = (&mut self.fx, &mut self.fu);
+        for _ in 0..self.steps {
+            self.rk_aug.step(&mut self.aug, self.h, |y, dy| {
+                sensitivity_rhs(plant, n, m, u, y, dy, fx, fu)
             });
+        }
+    }
+
+    /// [`sensitivity_any`](Self::sensitivity_any) for `n = N`, `m = M`, `D = N + N M`, with
+    /// stack scratch: the same arithmetic in the same order, so the same bits.
+    fn sensitivity_fixed<const N: usize, const M: usize, const D: usize>(
+        &mut self,
+        x: &[f64],
+        u: &[f64],
+    ) {
+        const { assert!(D == N + N * M) };
+        let mut y = [0.0; D];
+        y[..N].copy_from_slice(x);
+        let (mut k, mut tmp) = ([[0.0; D]; 4], [0.0; D]);
+        let (mut fx, mut fu) = ([[0.0; N]; N], [[0.0; M]; N]);
+        let plant = &*self.plant;
+        for _ in 0..self.steps {
+            let [k1, k2, k3, k4] = &mut k;
+            rk4_step(&mut y, [k1, k2, k3, k4], &mut tmp, self.h, |y, dy| {
+                let (fx, fu) = (fx.as_flattened_mut(), fu.as_flattened_mut());
+                sensitivity_rhs(plant, N, M, u, y, dy, fx, fu)
+            });
+        }
+        self.aug.copy_from_slice(&y);
+    }
+}
+
+/// The right-hand side of the sensitivity look-ahead: `x' = f(x, u)` and `S' = f_x S + f_u` for
+/// `y = [x; S]`; each entry's sum from `f_u` then over `l` in order.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn sensitivity_rhs(
+    plant: &dyn Plant,
+    n: usize,
+    m: usize,
+    u: &[f64],
+    y: &[f64],
+    dy: &mut [f64],
+    fx: &mut [f64],
+    fu: &mut [f64],
+) {
+    let (xs, s) = y.split_at(n);
+    let (dxs, ds) = dy.split_at_mut(n);
+    let (s, ds, fx, fu) = (
+        &s[..n * m],
+        &mut ds[..n * m],
+        &mut fx[..n * n],
+        &mut fu[..n * m],
+    );
+    plant.f_and_jacobians(xs, u, dxs, fx, fu);
+    for i in 0..n {
+        for c in 0..m {
+            let mut acc = fu[i * m + c];
+            for l in 0..n {
+                acc += fx[i * n + l] * s[l * m + c];
+            }
+            ds[i * m + c] = acc;
         }
     }
 }
@@ -151,29 +222,13 @@ impl Predictor for TrueModelPredictor {
                 }
             }
             Derivative::Sensitivity => {
-                // y = [x; S], S = dx/du (n x m row-major), S(0) = 0
-                self.aug[..n].copy_from_slice(x);
-                self.aug[n..].fill(0.0);
-                let plant = &*self.plant;
-                let (fx, fu) = (&mut self.fx, &mut self.fu);
-                for _ in 0..self.steps {
-                    self.rk_aug.step(&mut self.aug, self.h, |y, dy| {
-                        let (xs, s) = y.split_at(n);
-                        let (dxs, ds) = dy.split_at_mut(n);
-                        plant.f_and_jacobians(xs, u, dxs, fx, fu);
-                        // dS = fx S + fu, entry by entry (the sums of the indexed triple
-                        // loop in the same order, without its bounds checks)
-                        let rows = ds.chunks_exact_mut(m).zip(fx.chunks_exact(n));
-                        for ((d_row, fx_row), fu_row) in rows.zip(fu.chunks_exact(m)) {
-                            for (c, (d, &f)) in d_row.iter_mut().zip(fu_row).enumerate() {
-                                let col = s[c..].iter().step_by(m);
-                                *d = fx_row
-                                    .iter()
-                                    .zip(col)
-                                    .fold(f, |acc, (&a, &sv)| acc + a * sv);
-                            }
-                        }
-                    });
+                // the small shapes of the examples with their scratch on the stack, the loops
+                // unrolled (about half of the car's NR run was the generic loops' overhead)
+                match (n, m) {
+                    (2, 1) => self.sensitivity_fixed::<2, 1, 4>(x, u),
+                    (3, 2) => self.sensitivity_fixed::<3, 2, 9>(x, u),
+                    (4, 1) => self.sensitivity_fixed::<4, 1, 8>(x, u),
+                    _ => self.sensitivity_any(x, u),
                 }
                 self.outputs
                     .eval_with_jacobian(&self.aug[..n], g, &mut self.dh);
@@ -649,6 +704,8 @@ impl<P: Predictor> NrController<P> {
 mod tests {
     use super::*;
     use crate::plant::{DiffDrive, VanDerPol};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     fn settings(m: usize, lim: f64) -> NrSettings {
         NrSettings {
@@ -763,6 +820,35 @@ mod tests {
                     jac[i * 2 + j].to_bits(),
                     ((gj[i] - g0[i]) / delta).to_bits()
                 );
+            }
+        }
+    }
+
+    /// The sensitivity look-ahead with stack scratch for the small shapes is the general one,
+    /// bit for bit, for each built-in plant (shapes (2, 1), (4, 1), (3, 2)).
+    #[test]
+    fn fixed_size_sensitivity_is_the_general_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let plants: [Arc<dyn Plant>; 3] = [
+            Arc::new(VanDerPol::default()),
+            Arc::new(crate::plant::OverheadCrane::default()),
+            Arc::new(DiffDrive::default()),
+        ];
+        for plant in plants {
+            let (n, m) = (plant.n_states(), plant.n_inputs());
+            let names: Vec<&str> = plant.state_names().iter().map(String::as_str).collect();
+            let out = Program::compile(&names[..1], &names, &names).unwrap();
+            let mut p = TrueModelPredictor::new(plant, out, 0.3, 0.01, Derivative::Sensitivity);
+            for _ in 0..20 {
+                let x: Vec<f64> = (0..n).map(|_| rng.random_range(-1.5..1.5)).collect();
+                let u: Vec<f64> = (0..m).map(|_| rng.random_range(-5.0..5.0)).collect();
+                let (mut g, mut jac) = (vec![0.0; 1], vec![0.0; m]);
+                p.predict(&x, &u, &mut g, &mut jac);
+                let fixed = p.aug.clone();
+                p.sensitivity_any(&x, &u);
+                let bits = |v: &[f64]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fixed), bits(&p.aug), "n = {n}, m = {m}");
+                assert!(fixed[n..].iter().any(|s| *s != 0.0));
             }
         }
     }

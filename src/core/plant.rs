@@ -44,6 +44,27 @@ pub trait Plant: Send + Sync {
         self.f(x, u, dx);
         self.jacobians(x, u, fx, fu);
     }
+    /// `f` for states side by side: `ys` (count x n), each with its input in `us` (count x m),
+    /// into `dys` (count x n).
+    ///
+    /// This and [`rk4_steps`](Self::rk4_steps) are provided, not overridden: a provided method
+    /// is compiled for each plant type, so inside it `f` is a static call the compiler inlines,
+    /// and a `dyn Plant` costs one indirect call per batch or per RK4 run instead of one per
+    /// stage (the crane's closed loop: a quarter of its KNR run was RK4 stages, one `f` call
+    /// through the vtable each).
+    fn f_batch(&self, ys: &[f64], us: &[f64], dys: &mut [f64]) {
+        let (n, m) = (self.n_states(), self.n_inputs());
+        let states = ys.chunks_exact(n).zip(dys.chunks_exact_mut(n));
+        for ((y, dy), u) in states.zip(us.chunks_exact(m)) {
+            self.f(y, u, dy);
+        }
+    }
+    /// `steps` RK4 steps of size `h` of `x' = f(x, u)`, `u` held, in place, with `rk`'s scratch.
+    fn rk4_steps(&self, rk: &mut Rk4, x: &mut [f64], u: &[f64], h: f64, steps: usize) {
+        for _ in 0..steps {
+            rk.step(x, h, |y, dy| self.f(y, u, dy));
+        }
+    }
 }
 
 fn names(v: &[&str]) -> Vec<String> {
@@ -274,6 +295,7 @@ impl Plant for OverheadCrane {
 
 impl OverheadCrane {
     /// `f` with `(sin theta, cos theta)` given.
+    #[inline]
     fn f_at(&self, (s, c): (f64, f64), x: &[f64], u: &[f64], dx: &mut [f64]) {
         let w = x[3];
         let den = self.big_m + self.m * s * s;
@@ -286,6 +308,7 @@ impl OverheadCrane {
         dx[3] = -(c * xdd + self.g * s) * (1.0 / self.l);
     }
     /// `jacobians` with `(sin theta, cos theta)` given.
+    #[inline]
     fn jacobians_at(
         &self,
         (s, c): (f64, f64),
@@ -305,7 +328,7 @@ impl OverheadCrane {
         let xdd_th = dnum_dth / den - num * dden_dth / (den * den);
         let xdd_w = mm * s * 2.0 * l * w / den;
         let xdd_f = 1.0 / den;
-        fx.fill(0.0);
+        fx[..16].fill(0.0);
         fx[1] = 1.0; // x' = xdot
         fx[4 + 2] = xdd_th;
         fx[4 + 3] = xdd_w;
@@ -402,6 +425,7 @@ impl Plant for DiffDrive {
 
 impl DiffDrive {
     /// `f` with `(sin theta, cos theta)` given.
+    #[inline]
     fn f_at(&self, (s, c): (f64, f64), u: &[f64], dx: &mut [f64]) {
         let v = 0.5 * self.rho * (u[0] + u[1]);
         dx[0] = v * c;
@@ -409,9 +433,10 @@ impl DiffDrive {
         dx[2] = self.rho / self.d * (u[1] - u[0]);
     }
     /// `jacobians` with `(sin theta, cos theta)` given.
+    #[inline]
     fn jacobians_at(&self, (s, c): (f64, f64), u: &[f64], fx: &mut [f64], fu: &mut [f64]) {
         let v = 0.5 * self.rho * (u[0] + u[1]);
-        fx.fill(0.0);
+        fx[..9].fill(0.0);
         fx[2] = -v * s;
         fx[3 + 2] = v * c;
         let k = 0.5 * self.rho;
@@ -570,26 +595,16 @@ impl Rk4 {
     }
 
     /// One RK4 step of size `h` of the autonomous ODE `y' = rhs(y)`, in place.
-    pub fn step(&mut self, y: &mut [f64], h: f64, mut rhs: impl FnMut(&[f64], &mut [f64])) {
-        let d = y.len();
-        debug_assert_eq!(d, self.k1.len());
-        rhs(y, &mut self.k1);
-        for i in 0..d {
-            self.tmp[i] = y[i] + 0.5 * h * self.k1[i];
-        }
-        rhs(&self.tmp, &mut self.k2);
-        for i in 0..d {
-            self.tmp[i] = y[i] + 0.5 * h * self.k2[i];
-        }
-        rhs(&self.tmp, &mut self.k3);
-        for i in 0..d {
-            self.tmp[i] = y[i] + h * self.k3[i];
-        }
-        rhs(&self.tmp, &mut self.k4);
-        let h6 = h / 6.0;
-        for i in 0..d {
-            y[i] += h6 * (self.k1[i] + 2.0 * (self.k2[i] + self.k3[i]) + self.k4[i]);
-        }
+    pub fn step(&mut self, y: &mut [f64], h: f64, rhs: impl FnMut(&[f64], &mut [f64])) {
+        debug_assert_eq!(y.len(), self.k1.len());
+        let Self {
+            k1,
+            k2,
+            k3,
+            k4,
+            tmp,
+        } = self;
+        rk4_step(y, [k1, k2, k3, k4], tmp, h, rhs);
     }
 
     /// Advance the plant by `duration` seconds with input `u` held, in `substeps` equal RK4 steps.
@@ -602,10 +617,47 @@ impl Rk4 {
         substeps: usize,
     ) {
         let steps = substeps.max(1);
-        let h = duration / steps as f64;
-        for _ in 0..steps {
-            self.step(x, h, |y, dy| plant.f(y, u, dy));
-        }
+        plant.rk4_steps(self, x, u, duration / steps as f64, steps);
+    }
+}
+
+/// One classical RK4 step of `y' = rhs(y)` in place, with the stages in `k` and `tmp` (each
+/// `y.len()` long): the one implementation of the step, for [`Rk4`]'s heap scratch and for
+/// callers that keep small fixed-size scratch on the stack (then, inlined, the loops have
+/// constant bounds and unroll).
+#[inline(always)]
+pub fn rk4_step(
+    y: &mut [f64],
+    k: [&mut [f64]; 4],
+    tmp: &mut [f64],
+    h: f64,
+    mut rhs: impl FnMut(&[f64], &mut [f64]),
+) {
+    let d = y.len();
+    let [k1, k2, k3, k4] = k;
+    let (k1, k2, k3, k4, tmp) = (
+        &mut k1[..d],
+        &mut k2[..d],
+        &mut k3[..d],
+        &mut k4[..d],
+        &mut tmp[..d],
+    );
+    rhs(y, k1);
+    for i in 0..d {
+        tmp[i] = y[i] + 0.5 * h * k1[i];
+    }
+    rhs(tmp, k2);
+    for i in 0..d {
+        tmp[i] = y[i] + 0.5 * h * k2[i];
+    }
+    rhs(tmp, k3);
+    for i in 0..d {
+        tmp[i] = y[i] + h * k3[i];
+    }
+    rhs(tmp, k4);
+    let h6 = h / 6.0;
+    for i in 0..d {
+        y[i] += h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
     }
 }
 
@@ -635,42 +687,18 @@ impl Rk4Batch {
         }
     }
 
-    /// One RK4 step of size `h` of `y_b' = rhs(b, y_b)` for every state `b`, in place; `ys` holds
-    /// the states one after the other (`count * dim`).
-    pub fn step(&mut self, ys: &mut [f64], h: f64, mut rhs: impl FnMut(usize, &[f64], &mut [f64])) {
-        let d = self.dim;
+    /// One RK4 step of size `h` for every state, in place; `ys` holds the states one after the
+    /// other (`count * dim`) and `rhs(states, derivatives)` evaluates a stage for all of them
+    /// (as [`Plant::f_batch`] does).
+    pub fn step(&mut self, ys: &mut [f64], h: f64, rhs: impl FnMut(&[f64], &mut [f64])) {
         debug_assert_eq!(ys.len(), self.tmp.len());
         let [k1, k2, k3, k4] = &mut self.k;
-        let tmp = &mut self.tmp;
-        each_state(d, &mut rhs, ys, k1);
-        for i in 0..ys.len() {
-            tmp[i] = ys[i] + 0.5 * h * k1[i];
-        }
-        each_state(d, &mut rhs, tmp, k2);
-        for i in 0..ys.len() {
-            tmp[i] = ys[i] + 0.5 * h * k2[i];
-        }
-        each_state(d, &mut rhs, tmp, k3);
-        for i in 0..ys.len() {
-            tmp[i] = ys[i] + h * k3[i];
-        }
-        each_state(d, &mut rhs, tmp, k4);
-        let h6 = h / 6.0;
-        for i in 0..ys.len() {
-            ys[i] += h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-        }
+        rk4_step(ys, [k1, k2, k3, k4], &mut self.tmp, h, rhs);
     }
-}
 
-/// `dst_b = rhs(b, src_b)` for each state `b` of dimension `d`.
-fn each_state(
-    d: usize,
-    rhs: &mut impl FnMut(usize, &[f64], &mut [f64]),
-    src: &[f64],
-    dst: &mut [f64],
-) {
-    for (b, (y, dy)) in src.chunks_exact(d).zip(dst.chunks_exact_mut(d)).enumerate() {
-        rhs(b, y, dy);
+    /// Dimension of one state.
+    pub fn dim(&self) -> usize {
+        self.dim
     }
 }
 
@@ -846,7 +874,7 @@ mod tests {
         let mut singles = ys.clone();
         let mut batch = Rk4Batch::new(4, count);
         for _ in 0..25 {
-            batch.step(&mut ys, 0.0025, |b, y, dy| crane.f(y, &us[b..b + 1], dy));
+            batch.step(&mut ys, 0.0025, |y, dy| crane.f_batch(y, &us, dy));
         }
         let mut rk = Rk4::new(4);
         for (b, y) in singles.chunks_exact_mut(4).enumerate() {

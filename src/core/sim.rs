@@ -127,12 +127,14 @@ pub fn collect_trials(cfg: &Config, plant: &dyn Plant, rng: &mut ChaCha8Rng) -> 
     let mut rk = Rk4Batch::new(n, trials);
     let substeps = cfg.plant.substeps.max(1);
     let h = dt / substeps as f64;
+    // this step's input of each trial, side by side
+    let mut u_now = vec![0.0; trials * m];
     for s in 0..steps {
+        for (b, u) in u_now.chunks_exact_mut(m).enumerate() {
+            u.copy_from_slice(&us[(b * steps + s) * m..][..m]);
+        }
         for _ in 0..substeps {
-            rk.step(&mut ys, h, |b, y, dy| {
-                let u = &us[(b * steps + s) * m..][..m];
-                plant.f(y, u, dy)
-            });
+            rk.step(&mut ys, h, |y, dy| plant.f_batch(y, &u_now, dy));
         }
         for (b, y) in ys.chunks_exact(n).enumerate() {
             after[(b * steps + s) * n..][..n].copy_from_slice(y);
