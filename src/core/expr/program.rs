@@ -42,8 +42,12 @@ enum Op {
     Le,
     Gt,
     Ge,
-    /// `[c, a, b] -> if c != 0 { a } else { b }`
-    Select,
+    /// `if(c, a, b)` is `c, JumpIfZero(len a + 1), a, Jump(len b), b`: pops `c` and, when it
+    /// is zero, skips the next `k` instructions (`a` and its `Jump`), so only the branch taken
+    /// is computed (the car's reference path is a polynomial for 5 s and a sine after).
+    JumpIfZero(u32),
+    /// Skips the next `k` instructions (the other branch).
+    Jump(u32),
 }
 
 impl Op {
@@ -62,7 +66,9 @@ impl Op {
             | Op::Log
             | Op::Abs
             | Op::Tanh => 0,
-            Op::Select => -2,
+            // after branch `a`'s value is pushed, the scan goes on through `b` from the depth
+            // before it: `Jump` counts as popping `a`'s value
+            Op::JumpIfZero(_) | Op::Jump(_) => -1,
             _ => -1,
         }
     }
@@ -350,9 +356,20 @@ impl Program {
             }
             Ast::If(c, a, b) => {
                 self.emit(c, ops)?;
+                let branch = ops.len();
+                ops.push(Op::JumpIfZero(0));
                 self.emit(a, ops)?;
+                let join = ops.len();
+                ops.push(Op::Jump(0));
                 self.emit(b, ops)?;
-                ops.push(Op::Select);
+                let skip = |from: usize, to: usize| u32::try_from(to - from - 1).ok();
+                match (skip(branch, join + 1), skip(join, ops.len())) {
+                    (Some(k_a), Some(k_b)) => {
+                        ops[branch] = Op::JumpIfZero(k_a);
+                        ops[join] = Op::Jump(k_b);
+                    }
+                    _ => return Err(ExprError::TooDeep { max: MAX_STACK }),
+                }
             }
         }
         Ok(())
@@ -488,7 +505,9 @@ fn run(ops: &[Op], vars: &[f64], shared: &[f64; MAX_SHARED], st: &mut [f64; MAX_
             st[sp - 1] = $f(a, b);
         }};
     }
-    for op in ops {
+    let mut pc = 0;
+    while let Some(op) = ops.get(pc) {
+        pc += 1;
         match *op {
             Op::Const(c) => {
                 st[sp] = c;
@@ -526,11 +545,13 @@ fn run(ops: &[Op], vars: &[f64], shared: &[f64; MAX_SHARED], st: &mut [f64; MAX_
             Op::Le => bi!(|a, b| BinOp::Le.apply(a, b)),
             Op::Gt => bi!(|a, b| BinOp::Gt.apply(a, b)),
             Op::Ge => bi!(|a, b| BinOp::Ge.apply(a, b)),
-            Op::Select => {
-                sp -= 2;
-                let (c, a, b) = (st[sp - 1], st[sp], st[sp + 1]);
-                st[sp - 1] = if c != 0.0 { a } else { b };
+            Op::JumpIfZero(k) => {
+                sp -= 1;
+                if st[sp] == 0.0 {
+                    pc += k as usize;
+                }
             }
+            Op::Jump(k) => pc += k as usize,
         }
     }
     st[0]
@@ -646,6 +667,34 @@ mod tests {
 
     /// The tape computes each function as the tree does (`Func1::apply`), bit for bit: one
     /// definition of each (the tape had its own, glibc's `sin` where the tree had libm's).
+    /// An `if` computes only the branch taken (jumps over the other), with the values of the
+    /// tree: nested, inside arithmetic, with a branch that would be NaN when not taken, and in
+    /// the derivatives.
+    #[test]
+    fn branches_jump_to_the_one_taken() {
+        let src = "x^3 + if(x < 0, if(y > 1, log(-x), sqrt(y)), 2*y) - if(y, 1, 2)";
+        let p = Program::compile(&[src], &["x", "y"], &["x", "y"]).unwrap();
+        assert!(p.ops.iter().any(|op| matches!(op, Op::JumpIfZero(_))));
+        for (x, y) in [
+            (-2.0, 3.0),
+            (-2.0, 0.25),
+            (1.5, 0.0),
+            (0.0, -1.0),
+            (-0.5, 1.0),
+        ] {
+            let (mut out, mut jac) = ([0.0], [0.0; 2]);
+            p.eval_with_jacobian(&[x, y], &mut out, &mut jac);
+            let tree = crate::expr::tests::eval_ast(p.ast(0), &["x", "y"], &[x, y]);
+            assert_eq!(out[0].to_bits(), tree.to_bits(), "({x}, {y})");
+            let expect_dx = 3.0 * x * x + if x < 0.0 && y > 1.0 { 1.0 / x } else { 0.0 };
+            assert!(
+                (jac[0] - expect_dx).abs() < 1e-12,
+                "d/dx at ({x}, {y}): {}",
+                jac[0]
+            );
+        }
+    }
+
     #[test]
     fn tape_functions_are_the_trees() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
