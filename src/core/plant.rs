@@ -60,9 +60,20 @@ pub trait Plant: Send + Sync {
         }
     }
     /// `steps` RK4 steps of size `h` of `x' = f(x, u)`, `u` held, in place, with `rk`'s scratch.
+    ///
+    /// Up to four states the stages live on the stack, where the compiler keeps them in
+    /// registers (the closed loop's plant is one chain of dependent stages).
     fn rk4_steps(&self, rk: &mut Rk4, x: &mut [f64], u: &[f64], h: f64, steps: usize) {
-        for _ in 0..steps {
-            rk.step(x, h, |y, dy| self.f(y, u, dy));
+        match x.len() {
+            1 => rk4_steps_fixed::<1>(x, h, steps, |y, dy| self.f(y, u, dy)),
+            2 => rk4_steps_fixed::<2>(x, h, steps, |y, dy| self.f(y, u, dy)),
+            3 => rk4_steps_fixed::<3>(x, h, steps, |y, dy| self.f(y, u, dy)),
+            4 => rk4_steps_fixed::<4>(x, h, steps, |y, dy| self.f(y, u, dy)),
+            _ => {
+                for _ in 0..steps {
+                    rk.step(x, h, |y, dy| self.f(y, u, dy));
+                }
+            }
         }
     }
 }
@@ -661,6 +672,24 @@ pub fn rk4_step(
     }
 }
 
+/// `steps` RK4 steps of `x' = rhs(x)` in place (`x.len() == N`) with the stages on the stack.
+#[inline(always)]
+fn rk4_steps_fixed<const N: usize>(
+    x: &mut [f64],
+    h: f64,
+    steps: usize,
+    mut rhs: impl FnMut(&[f64], &mut [f64]),
+) {
+    let mut y = [0.0; N];
+    y.copy_from_slice(x);
+    let (mut k, mut tmp) = ([[0.0; N]; 4], [0.0; N]);
+    for _ in 0..steps {
+        let [k1, k2, k3, k4] = &mut k;
+        rk4_step(&mut y, [k1, k2, k3, k4], &mut tmp, h, &mut rhs);
+    }
+    x.copy_from_slice(&y);
+}
+
 /// Classical RK4 for `count` independent states of one dimension, stepped in lockstep: each
 /// stage for all of them, then the next stage.
 ///
@@ -885,6 +914,41 @@ mod tests {
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&ys), bits(&singles));
         assert!(ys.iter().zip(&us).all(|(y, _)| y.is_finite()));
+    }
+
+    /// `Rk4::advance` (stack stages up to four states, the heap scratch above) is `Rk4::step`
+    /// repeated with `f` through the trait object, bit for bit, for one to five states.
+    #[test]
+    fn advance_is_rk4_step_repeated() {
+        let s = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let ode = |n: usize| {
+            let states: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
+            let dynamics: Vec<String> = (0..n)
+                .map(|i| format!("sin(x{}) - 0.3*x{i} + u", (i + 1) % n))
+                .collect();
+            OdePlant::new(&states, &s(&["u"]), &dynamics).unwrap()
+        };
+        let plants: Vec<Box<dyn Plant>> = vec![
+            Box::new(ode(1)),
+            Box::new(VanDerPol::default()),
+            Box::new(DiffDrive::default()),
+            Box::new(OverheadCrane::default()),
+            Box::new(ode(5)),
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        for plant in &plants {
+            let (n, m) = (plant.n_states(), plant.n_inputs());
+            let x0: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let u: Vec<f64> = (0..m).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let (mut a, mut b) = (x0.clone(), x0);
+            Rk4::new(n).advance(plant.as_ref(), &mut a, &u, 0.07, 7);
+            let mut rk = Rk4::new(n);
+            for _ in 0..7 {
+                rk.step(&mut b, 0.01, |y, dy| plant.f(y, &u, dy));
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{n} states");
+        }
     }
 
     /// The fused `f_and_jacobians` of the built-ins gives the bits of `f` and `jacobians`.
