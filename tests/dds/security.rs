@@ -207,7 +207,15 @@ fn secured_nodes_track_and_an_unauthenticated_peer_gets_nothing_in_or_out() {
         "{} > {sent}",
         secured.plant_commands
     );
-    assert!(secured.plant_commands + 200 >= sent);
+    // and the secured path carries them: what is lost is what the controller sent before the
+    // DDS Security handshake matched the two (127-218 of ~3500 seen, 1.2-2.2 s at 100 Hz; the
+    // longer on a loaded machine), so the bound is a share, not a count: 85%, a handshake of
+    // up to about 5 s
+    assert!(
+        secured.plant_commands as f64 >= 0.85 * sent as f64,
+        "the plant got {} of {sent} commands",
+        secured.plant_commands
+    );
 }
 
 /// Replace the enclave's permissions with ones granting everything but signed by another CA
