@@ -12,6 +12,11 @@ pub const MAX_STACK: usize = 64;
 /// computed where it occurs, as before.
 const MAX_SHARED: usize = 16;
 
+/// The evaluation stack of a program at most this deep (most are): an evaluation then zeroes 8
+/// values instead of [`MAX_STACK`] (the 512 bytes were a third of a `sin(0.1*t)` reference's
+/// evaluation).
+const SMALL_STACK: usize = 8;
+
 /// One tape instruction. Operands are popped from / results pushed onto the evaluation stack.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Op {
@@ -111,6 +116,8 @@ pub struct Program {
     outputs: Vec<Slot>,
     /// Row-major `n_outputs x n_diff`.
     jac: Vec<Slot>,
+    /// The deepest stack any of its tapes needs.
+    depth: usize,
 }
 
 impl Program {
@@ -180,6 +187,7 @@ impl Program {
             shared_asts: Vec::new(),
             outputs: Vec::with_capacity(asts.len()),
             jac: Vec::with_capacity(asts.len() * diff_vars.len()),
+            depth: 0,
         };
         // every tree first (outputs, each followed by its derivatives), to find what repeats
         let mut trees = Vec::with_capacity(asts.len() * (1 + diff_vars.len()));
@@ -270,6 +278,7 @@ impl Program {
             self.ops.truncate(start);
             return Err(ExprError::TooDeep { max: MAX_STACK });
         }
+        self.depth = self.depth.max(max as usize);
         Ok(Slot::Tape(start as u32, self.ops.len() as u32))
     }
 
@@ -414,19 +423,35 @@ impl Program {
     /// Never allocates.
     #[inline]
     pub fn eval(&self, vars: &[f64], out: &mut [f64]) {
-        let mut st = [0.0f64; MAX_STACK];
+        if self.depth <= SMALL_STACK {
+            self.eval_on::<SMALL_STACK>(vars, out, None);
+        } else {
+            self.eval_on::<MAX_STACK>(vars, out, None);
+        }
+    }
+
+    /// Evaluation on a stack of `S` values (`S >= depth`), with the Jacobian if asked.
+    #[inline(always)]
+    fn eval_on<const S: usize>(&self, vars: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+        let mut st = [0.0f64; S];
         let mut shared = [0.0f64; MAX_SHARED];
         self.eval_into(vars, out, &mut shared, &mut st);
+        if let Some(jac) = jac {
+            debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
+            for (d, slot) in jac.iter_mut().zip(&self.jac) {
+                *d = self.eval_slot(*slot, vars, &shared, &mut st);
+            }
+        }
     }
 
     /// [`Self::eval`] with the shared values left in `shared` (for the Jacobian after it).
     #[inline]
-    fn eval_into(
+    fn eval_into<const S: usize>(
         &self,
         vars: &[f64],
         out: &mut [f64],
         shared: &mut [f64; MAX_SHARED],
-        st: &mut [f64; MAX_STACK],
+        st: &mut [f64; S],
     ) {
         debug_assert_eq!(vars.len(), self.vars.len(), "wrong number of variables");
         debug_assert_eq!(out.len(), self.outputs.len(), "wrong number of outputs");
@@ -443,12 +468,10 @@ impl Program {
     /// Structurally zero entries are written as 0 without evaluating anything. Never allocates.
     #[inline]
     pub fn eval_with_jacobian(&self, vars: &[f64], out: &mut [f64], jac: &mut [f64]) {
-        let mut st = [0.0f64; MAX_STACK];
-        let mut shared = [0.0f64; MAX_SHARED];
-        self.eval_into(vars, out, &mut shared, &mut st);
-        debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
-        for (d, slot) in jac.iter_mut().zip(&self.jac) {
-            *d = self.eval_slot(*slot, vars, &shared, &mut st);
+        if self.depth <= SMALL_STACK {
+            self.eval_on::<SMALL_STACK>(vars, out, Some(jac));
+        } else {
+            self.eval_on::<MAX_STACK>(vars, out, Some(jac));
         }
     }
 
@@ -469,12 +492,12 @@ impl Program {
     }
 
     #[inline(always)]
-    fn eval_slot(
+    fn eval_slot<const S: usize>(
         &self,
         slot: Slot,
         vars: &[f64],
         shared: &[f64; MAX_SHARED],
-        st: &mut [f64; MAX_STACK],
+        st: &mut [f64; S],
     ) -> f64 {
         match slot {
             Slot::Zero => 0.0,
@@ -486,10 +509,16 @@ impl Program {
 }
 
 /// Runs one tape on the caller's fixed stack (shared by all tapes of one evaluation, so it is
-/// zeroed once per call rather than once per tape). The compiler guarantees the stack never
-/// exceeds [`MAX_STACK`] and every operator finds its operands, so the indexing cannot fail.
+/// zeroed once per call rather than once per tape; `S` at least the program's depth). The
+/// compiler guarantees the stack never exceeds the depth and every operator finds its
+/// operands, so the indexing cannot fail.
 #[inline]
-fn run(ops: &[Op], vars: &[f64], shared: &[f64; MAX_SHARED], st: &mut [f64; MAX_STACK]) -> f64 {
+fn run<const S: usize>(
+    ops: &[Op],
+    vars: &[f64],
+    shared: &[f64; MAX_SHARED],
+    st: &mut [f64; S],
+) -> f64 {
     // `sp` is the number of live values; the top is st[sp - 1].
     let mut sp = 0usize;
     macro_rules! un {
@@ -693,6 +722,32 @@ mod tests {
                 jac[0]
             );
         }
+    }
+
+    /// Programs on both sides of the small stack's depth evaluate as their trees, with their
+    /// Jacobians (a deeper one on the small stack would index past it).
+    #[test]
+    fn shallow_and_deep_programs_evaluate_alike() {
+        let mut depths = Vec::new();
+        for depth in [1, 3, 4, 5, 20] {
+            // x*(y+(x*(y+...))) nests one stack value per operator
+            let mut src = "x".to_string();
+            for i in 0..depth {
+                src = format!("{}*(0.5+{src})", if i % 2 == 0 { "y" } else { "x" });
+            }
+            let p = Program::compile(&[&src], &["x", "y"], &["x"]).unwrap();
+            depths.push(p.depth);
+            let (mut out, mut jac) = ([0.0], [0.0]);
+            p.eval_with_jacobian(&[0.7, -1.3], &mut out, &mut jac);
+            let tree = crate::expr::tests::eval_ast(p.ast(0), &["x", "y"], &[0.7, -1.3]);
+            assert!(
+                (out[0] - tree).abs() <= 1e-12 * (1.0 + tree.abs()),
+                "{depth}"
+            );
+            assert!(jac[0].is_finite() && jac[0] != 0.0, "{depth}: {}", jac[0]);
+        }
+        assert!(depths.iter().any(|d| *d <= SMALL_STACK), "{depths:?}");
+        assert!(depths.iter().any(|d| *d > SMALL_STACK), "{depths:?}");
     }
 
     #[test]
