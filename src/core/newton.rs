@@ -18,7 +18,7 @@
 use crate::expr::Program;
 use crate::koopman::{Basis, HorizonMaps, HorizonVariant, KoopmanError, KoopmanModel};
 use crate::linalg::{cholesky_solve_in_place, lu_solve_in_place};
-use crate::plant::{rk4_step, Plant, Rk4, Rk4Batch};
+use crate::plant::{rk4_step, Plant, Rk4};
 use crate::reference::Reference;
 use std::sync::Arc;
 
@@ -53,7 +53,7 @@ pub struct TrueModelPredictor {
     h: f64,
     derivative: Derivative,
     /// The nominal look-ahead and one per input, side by side (`xs`: `(m + 1) * n`).
-    rk: Rk4Batch,
+    rk: Rk4,
     rk_aug: Rk4,
     xs: Vec<f64>,
     aug: Vec<f64>,
@@ -86,7 +86,7 @@ impl TrueModelPredictor {
             steps,
             h: horizon_s / steps as f64,
             derivative,
-            rk: Rk4Batch::new(n, m + 1),
+            rk: Rk4::new(n * (m + 1)),
             rk_aug: Rk4::new(n + n * m),
             xs: vec![0.0; (m + 1) * n],
             aug: vec![0.0; n + n * m],
@@ -111,9 +111,7 @@ impl TrueModelPredictor {
                 .step(&mut self.xs, self.h, |ys, dys| plant.f_batch(ys, ups, dys));
         }
     }
-}
 
-impl TrueModelPredictor {
     /// The look-ahead of `y = [x; S]`, `S = dx/du` (n x m row-major), `S(0) = 0`, into `aug`.
     fn sensitivity_any(&mut self, x: &[f64], u: &[f64]) {
         let (n, m) = (self.plant.n_states(), self.plant.n_inputs());

@@ -45,7 +45,15 @@ pub trait Plant: Send + Sync {
         self.jacobians(x, u, fx, fu);
     }
     /// `f` for states side by side: `ys` (count x n), each with its input in `us` (count x m),
-    /// into `dys` (count x n).
+    /// into `dys` (count x n). [`Rk4::step`] on the states one after the other with this as its
+    /// right-hand side steps them in lockstep: each stage for all of them, then the next.
+    ///
+    /// Why side by side: one trajectory's stages depend on each other, and a plant's `f` is a
+    /// short chain of dependent flops, so a single trajectory leaves the core waiting on
+    /// latencies (perf: VdP's `f` and the RK4 loop were 56% of a KNR run). Independent
+    /// trajectories (the paper's trials, the finite-difference look-aheads) interleaved stage by
+    /// stage fill the pipelines, and each state's arithmetic is its own `Rk4::step`'s, so the
+    /// results are the same bits.
     ///
     /// This and [`rk4_steps`](Self::rk4_steps) are provided, not overridden: a provided method
     /// is compiled for each plant type, so inside it `f` is a static call the compiler inlines,
@@ -690,47 +698,6 @@ fn rk4_steps_fixed<const N: usize>(
     x.copy_from_slice(&y);
 }
 
-/// Classical RK4 for `count` independent states of one dimension, stepped in lockstep: each
-/// stage for all of them, then the next stage.
-///
-/// Why: one trajectory's stages depend on each other, and a plant's `f` is a short chain of
-/// dependent flops, so a single trajectory leaves the core waiting on latencies (perf: VdP's
-/// `f` and the RK4 loop were 56% of a KNR run). Independent trajectories (the paper's trials,
-/// finite-difference look-aheads) interleaved stage by stage fill the pipelines. Each state's
-/// arithmetic is exactly [`Rk4::step`]'s, so the results are the same bits.
-#[derive(Clone, Debug)]
-pub struct Rk4Batch {
-    dim: usize,
-    k: [Vec<f64>; 4],
-    tmp: Vec<f64>,
-}
-
-impl Rk4Batch {
-    /// Scratch for `count` states of dimension `dim`.
-    pub fn new(dim: usize, count: usize) -> Self {
-        let z = vec![0.0; dim * count];
-        Self {
-            dim,
-            k: [z.clone(), z.clone(), z.clone(), z.clone()],
-            tmp: z,
-        }
-    }
-
-    /// One RK4 step of size `h` for every state, in place; `ys` holds the states one after the
-    /// other (`count * dim`) and `rhs(states, derivatives)` evaluates a stage for all of them
-    /// (as [`Plant::f_batch`] does).
-    pub fn step(&mut self, ys: &mut [f64], h: f64, rhs: impl FnMut(&[f64], &mut [f64])) {
-        debug_assert_eq!(ys.len(), self.tmp.len());
-        let [k1, k2, k3, k4] = &mut self.k;
-        rk4_step(ys, [k1, k2, k3, k4], &mut self.tmp, h, rhs);
-    }
-
-    /// Dimension of one state.
-    pub fn dim(&self) -> usize {
-        self.dim
-    }
-}
-
 /// Central finite-difference Jacobians of a plant, for tests and diagnostics.
 pub fn finite_difference_jacobians(
     plant: &dyn Plant,
@@ -901,7 +868,7 @@ mod tests {
             .collect();
         let us: Vec<f64> = (0..count).map(|_| rng.random_range(-50.0..50.0)).collect();
         let mut singles = ys.clone();
-        let mut batch = Rk4Batch::new(4, count);
+        let mut batch = Rk4::new(4 * count);
         for _ in 0..25 {
             batch.step(&mut ys, 0.0025, |y, dy| crane.f_batch(y, &us, dy));
         }

@@ -16,7 +16,7 @@ use crate::koopman::{self, Basis, Dataset, FitSettings, KoopmanError, KoopmanMod
 use crate::newton::{
     KoopmanPredictor, NrController, NrSettings, Predictor, StepStatus, TrueModelPredictor,
 };
-use crate::plant::{Plant, Rk4, Rk4Batch};
+use crate::plant::{Plant, Rk4};
 use crate::reference::Reference;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -101,7 +101,7 @@ pub fn run_rng(seed: u64, run: usize) -> ChaCha8Rng {
 
 /// The paper's data collection: `trials` x `trial_s` from random initial states, random input
 /// at every step. The draws are made in the order of one trial after the other (initial state,
-/// then each step's input); the trials are then integrated side by side ([`Rk4Batch`]), which
+/// then each step's input); the trials are then integrated side by side ([`Plant::f_batch`]), which
 /// gives the same data as integrating them one after the other, faster.
 pub fn collect_trials(cfg: &Config, plant: &dyn Plant, rng: &mut ChaCha8Rng) -> Dataset {
     let (n, m) = (cfg.plant.n(), cfg.plant.m());
@@ -124,7 +124,7 @@ pub fn collect_trials(cfg: &Config, plant: &dyn Plant, rng: &mut ChaCha8Rng) -> 
     // states after each step: trial b, step s at (b * steps + s) * n
     let mut after = vec![0.0; trials * steps * n];
     let mut ys = x0.clone();
-    let mut rk = Rk4Batch::new(n, trials);
+    let mut rk = Rk4::new(n * trials);
     let substeps = cfg.plant.substeps.max(1);
     let h = dt / substeps as f64;
     // this step's input of each trial, side by side

@@ -71,9 +71,10 @@ impl Op {
             | Op::Log
             | Op::Abs
             | Op::Tanh => 0,
-            // after branch `a`'s value is pushed, the scan goes on through `b` from the depth
-            // before it: `Jump` counts as popping `a`'s value
+            // `JumpIfZero` pops the condition; after branch `a`'s value is pushed, the scan goes
+            // on through `b` from the depth before it, so `Jump` counts as popping `a`'s value
             Op::JumpIfZero(_) | Op::Jump(_) => -1,
+            // the binary operators
             _ => -1,
         }
     }
@@ -694,8 +695,6 @@ mod tests {
         }
     }
 
-    /// The tape computes each function as the tree does (`Func1::apply`), bit for bit: one
-    /// definition of each (the tape had its own, glibc's `sin` where the tree had libm's).
     /// An `if` computes only the branch taken (jumps over the other), with the values of the
     /// tree: nested, inside arithmetic, with a branch that would be NaN when not taken, and in
     /// the derivatives.
@@ -750,6 +749,8 @@ mod tests {
         assert!(depths.iter().any(|d| *d > SMALL_STACK), "{depths:?}");
     }
 
+    /// The tape computes each function as the tree does (`Func1::apply`), bit for bit: one
+    /// definition of each (the tape had its own, glibc's `sin` where the tree had libm's).
     #[test]
     fn tape_functions_are_the_trees() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
