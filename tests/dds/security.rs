@@ -188,7 +188,20 @@ fn secured_nodes_track_and_an_unauthenticated_peer_gets_nothing_in_or_out() {
     let s = &secured.summary;
     assert!(n(s, &["identifications", "accepted"]) > 0.0, "{s}");
     assert!(n(s, &["tracking_mse_settled"]) < 1e-5, "{s}");
-    assert_eq!(n(s, &["rejected_messages"]), 0.0, "{s}");
+    // nothing undecodable, foreign, non-finite or of a wrong size got through; states out of
+    // order are refused as in any run (5 of ~3500 in one CI run, during the handshake, on a
+    // loaded machine; 0 in the others), so they are bounded, not forbidden: 1% of them
+    let rejected = &s["rejected"];
+    for why in [
+        "undecodable",
+        "foreign_writer",
+        "non_finite",
+        "wrong_length",
+        "bad_trajectory",
+    ] {
+        assert_eq!(n(rejected, &[why]), 0.0, "{why}: {s}");
+    }
+    assert!(n(rejected, &["out_of_order"]) <= 35.0, "{s}");
     // (b) the intruder saw nothing, matched nothing, was answered by no one
     let si = &secured.intruder;
     assert!(n(si, &["published"]) > 1000.0, "{si}");
