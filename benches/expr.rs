@@ -21,6 +21,21 @@ const CAR_VARS: [&str; 5] = ["x", "y", "theta", "wL", "wR"];
 const CAR_DIFF: [&str; 2] = ["wL", "wR"];
 const CAR_POINT: [f64; 5] = [1.0, 2.0, 0.3, 0.8, 1.2];
 
+const CRANE_BASIS: [&str; 9] = [
+    "x",
+    "xdot",
+    "theta",
+    "thetadot",
+    "sin(theta)",
+    "cos(theta)",
+    "F*cos(theta)",
+    "sin(theta)*cos(theta)",
+    "thetadot^2*sin(theta)",
+];
+const CRANE_VARS: [&str; 5] = ["x", "xdot", "theta", "thetadot", "F"];
+const CRANE_DIFF: [&str; 1] = ["F"];
+const CRANE_POINT: [f64; 5] = [-300.0, -40.0, 0.9, 0.1, 30.0];
+
 const VDP_BASIS: [&str; 4] = ["x1", "x2", "x1^2", "x1^2*x2"];
 const VDP_VARS: [&str; 3] = ["x1", "x2", "u1"];
 const VDP_DIFF: [&str; 1] = ["u1"];
@@ -141,6 +156,23 @@ fn benches(c: &mut Criterion) {
         &VDP_DIFF,
         &VDP_POINT,
     );
+
+    bench_lift(
+        c,
+        "lift_crane_basis_with_du",
+        &CRANE_BASIS,
+        &CRANE_VARS,
+        &CRANE_DIFF,
+        &CRANE_POINT,
+    );
+    let p = Program::compile(&CRANE_BASIS, &CRANE_VARS, &[]).expect("compiles");
+    let mut out = [0.0; 9];
+    c.bench_function("lift_crane_basis_values_only", |b| {
+        b.iter(|| {
+            p.eval(black_box(&CRANE_POINT), &mut out);
+            black_box(&out);
+        })
+    });
 
     let p = Program::compile(&CAR_BASIS, &CAR_VARS, &[]).expect("compiles");
     let mut out = [0.0; 7];

@@ -22,7 +22,7 @@
 //! `e^{A_c T}` and `A_c^-1 (e^{A_c T} - I) B_c`) is available as [`HorizonVariant::Continuous`].
 
 use crate::expr::{ExprError, Program};
-use crate::linalg::{logm, matrix_power};
+use crate::linalg::{logm, matrix_power, Gram};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
@@ -345,12 +345,11 @@ pub fn fit(
             have: count,
         });
     }
-    // Accumulate G = sum w w^T (upper triangle), H = sum z' w^T, and sum z'^2.
-    let mut g = vec![0.0; p * p];
-    let mut h = vec![0.0; nn * p];
-    let mut zz = vec![0.0; nn];
+    // One row r = [w, z'] per snapshot, w = [z; u]; S = sum r r^T holds G = sum w w^T (its
+    // first p x p), H = sum z' w^T (the rows below) and sum z'^2 (their diagonal).
+    let q = p + nn;
+    let mut gram = Gram::new(q);
     let mut w = vec![0.0; p];
-    let mut zn = vec![0.0; nn];
     let mut xu = vec![0.0; n + m];
     let mut index = 0usize;
     let reuse = !basis.depends_on_inputs();
@@ -373,32 +372,24 @@ pub fn fit(
             w[nn..].copy_from_slice(u);
             xu[..n].copy_from_slice(&seg.x[(k + 1) * n..(k + 2) * n]);
             xu[n..].copy_from_slice(u);
-            basis.lift(&xu, &mut zn);
-            if !w.iter().chain(&zn).all(|v| v.is_finite()) {
+            let row = gram.next_row();
+            row[..p].copy_from_slice(&w);
+            let zn = &mut row[p..];
+            basis.lift(&xu, zn);
+            if !w.iter().chain(zn.iter()).all(|v| v.is_finite()) {
                 return Err(KoopmanError::NonFinite(index));
-            }
-            for i in 0..p {
-                let wi = w[i];
-                let row = &mut g[i * p..(i + 1) * p];
-                for j in i..p {
-                    row[j] += wi * w[j];
-                }
-            }
-            for i in 0..nn {
-                let zi = zn[i];
-                zz[i] += zi * zi;
-                let row = &mut h[i * p..(i + 1) * p];
-                for j in 0..p {
-                    row[j] += zi * w[j];
-                }
             }
             if reuse {
                 // z_{k+1} = phi(x_{k+1}) = z'_k when the basis ignores u
-                w[..nn].copy_from_slice(&zn);
+                w[..nn].copy_from_slice(zn);
             }
             index += 1;
         }
     }
+    let s = gram.finish();
+    let g: Vec<f64> = (0..p * p).map(|k| s[(k / p, k % p)]).collect();
+    let h: Vec<f64> = (0..nn * p).map(|k| s[(p + k / p, k % p)]).collect();
+    let zz: Vec<f64> = (0..nn).map(|i| s[(p + i, p + i)]).collect();
     solve_normal_equations(&g, &h, &zz, count, nn, m, settings).map(|(a, b, stats)| KoopmanModel {
         a,
         b,

@@ -8,7 +8,7 @@
 //!
 //! Every routine reports failure as a value (`Option` / `bool`), never panics on numbers.
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DMatrixView, Dyn};
 
 /// Solve `a x = b` in place by LU with partial pivoting. `a` is n x n row-major and is
 /// destroyed; `b` (length n) becomes `x`. Returns the ratio `min |pivot| / max |pivot|` (a cheap
@@ -189,6 +189,66 @@ pub fn condition_number(a: &DMatrix<f64>) -> f64 {
         max / min
     } else {
         f64::INFINITY
+    }
+}
+
+/// The sum of outer products of rows, `S = sum_k r_k r_k^T` (q x q), built a block of rows at a
+/// time as one matrix product: nalgebra's `gemm` on dynamically sized matrices is
+/// matrixmultiply's, which picks AVX / FMA kernels at run time. One rank-one update per row,
+/// as the fit did before, was 7% of the crane's offline KNR run; a block's product is a few
+/// tenths of that. A block (`BLOCK` rows) is the only buffer, so memory does not grow with
+/// the data.
+pub struct Gram {
+    q: usize,
+    /// Rows of the current block, row `k` at `[k q, (k + 1) q)`.
+    rows: Vec<f64>,
+    /// Rows in the current block.
+    len: usize,
+    sum: DMatrix<f64>,
+}
+
+impl Gram {
+    /// Rows per block.
+    const BLOCK: usize = 256;
+
+    /// An empty sum of rows of length `q`.
+    pub fn new(q: usize) -> Self {
+        Self {
+            q,
+            rows: vec![0.0; Self::BLOCK * q],
+            len: 0,
+            sum: DMatrix::zeros(q, q),
+        }
+    }
+
+    /// The next row to fill (length q); it counts in the sum from now on.
+    pub fn next_row(&mut self) -> &mut [f64] {
+        if self.len == Self::BLOCK {
+            self.flush();
+        }
+        let q = self.q;
+        self.len += 1;
+        &mut self.rows[(self.len - 1) * q..self.len * q]
+    }
+
+    fn flush(&mut self) {
+        let (q, len) = (self.q, self.len);
+        if len == 0 {
+            return;
+        }
+        let data = &self.rows[..len * q];
+        // the block as q x len (column k is row k) and as its transpose, len x q, both views
+        // of the same rows
+        let r = DMatrixView::<f64, Dyn, Dyn>::from_slice_with_strides(data, q, len, 1, q);
+        let rt = DMatrixView::<f64, Dyn, Dyn>::from_slice_with_strides(data, len, q, q, 1);
+        self.sum.gemm(1.0, &r, &rt, 1.0);
+        self.len = 0;
+    }
+
+    /// The sum over every row given.
+    pub fn finish(mut self) -> DMatrix<f64> {
+        self.flush();
+        self.sum
     }
 }
 

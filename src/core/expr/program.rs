@@ -53,6 +53,10 @@ enum Op {
     JumpIfZero(u32),
     /// Skips the next `k` instructions (the other branch).
     Jump(u32),
+    /// Pops the value into output `k` (of the values, or of the Jacobian).
+    Store(u32),
+    /// Pops the value into shared subexpression `k`.
+    StoreShared(u32),
 }
 
 impl Op {
@@ -74,6 +78,7 @@ impl Op {
             // `JumpIfZero` pops the condition; after branch `a`'s value is pushed, the scan goes
             // on through `b` from the depth before it, so `Jump` counts as popping `a`'s value
             Op::JumpIfZero(_) | Op::Jump(_) => -1,
+            Op::Store(_) | Op::StoreShared(_) => -1,
             // the binary operators
             _ => -1,
         }
@@ -119,6 +124,11 @@ pub struct Program {
     jac: Vec<Slot>,
     /// The deepest stack any of its tapes needs.
     depth: usize,
+    /// What an evaluation runs: every shared tape then every output's, each followed by its
+    /// store, as one tape (see [`Self::link`]).
+    values: Vec<Op>,
+    /// The same for the Jacobian's entries, a structural zero as the constant 0.
+    jacobian: Vec<Op>,
 }
 
 impl Program {
@@ -189,6 +199,8 @@ impl Program {
             outputs: Vec::with_capacity(asts.len()),
             jac: Vec::with_capacity(asts.len() * diff_vars.len()),
             depth: 0,
+            values: Vec::new(),
+            jacobian: Vec::new(),
         };
         // every tree first (outputs, each followed by its derivatives), to find what repeats
         let mut trees = Vec::with_capacity(asts.len() * (1 + diff_vars.len()));
@@ -215,7 +227,47 @@ impl Program {
             }
         }
         p.shared_asts = Vec::new();
+        p.values = p.link(&p.shared, Op::StoreShared, false)
+            .chain(p.link(&p.outputs, Op::Store, false))
+            .collect();
+        // the structural zeros are not on the tape: the evaluation writes them first
+        p.jacobian = p.link(&p.jac, Op::Store, true).collect();
         Ok(p)
+    }
+
+    /// The slots as one tape: each slot's instructions, then its store to index `k` (its
+    /// place in `slots`), the zeros left out if `skip_zeros`. One tape per evaluation instead of
+    /// one call per slot: the calls, not the arithmetic, were most of a lift's time (the
+    /// crane's nine functions took 106 ns). Jumps are relative and each slot's tape leaves the
+    /// stack as it found it, so the depth is the slots' deepest.
+    fn link<'a>(
+        &'a self,
+        slots: &'a [Slot],
+        store: fn(u32) -> Op,
+        skip_zeros: bool,
+    ) -> impl Iterator<Item = Op> + 'a {
+        let tape = move |slot: Slot| -> &'a [Op] {
+            match slot {
+                Slot::Tape(a, b) => &self.ops[a as usize..b as usize],
+                _ => &[],
+            }
+        };
+        let load = |slot: Slot| match slot {
+            Slot::Zero => Some(Op::Const(0.0)),
+            Slot::Const(c) => Some(Op::Const(c)),
+            Slot::Var(v) => Some(Op::Var(v)),
+            Slot::Tape(..) => None,
+        };
+        slots
+            .iter()
+            .enumerate()
+            .filter(move |(_, slot)| !(skip_zeros && **slot == Slot::Zero))
+            .flat_map(move |(k, &slot)| {
+                load(slot)
+                    .into_iter()
+                    .chain(tape(slot).iter().copied())
+                    .chain(std::iter::once(store(k as u32)))
+            })
     }
 
     /// Make each function call that occurs at least twice in the outputs and `derivatives` a
@@ -434,33 +486,19 @@ impl Program {
     /// Evaluation on a stack of `S` values (`S >= depth`), with the Jacobian if asked.
     #[inline(always)]
     fn eval_on<const S: usize>(&self, vars: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+        debug_assert_eq!(vars.len(), self.vars.len(), "wrong number of variables");
+        debug_assert_eq!(out.len(), self.outputs.len(), "wrong number of outputs");
         let mut st = [0.0f64; S];
         let mut shared = [0.0f64; MAX_SHARED];
-        self.eval_into(vars, out, &mut shared, &mut st);
+        run(&self.values, vars, &mut shared, &mut st, out);
         if let Some(jac) = jac {
             debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
             for (d, slot) in jac.iter_mut().zip(&self.jac) {
-                *d = self.eval_slot(*slot, vars, &shared, &mut st);
+                if *slot == Slot::Zero {
+                    *d = 0.0;
+                }
             }
-        }
-    }
-
-    /// [`Self::eval`] with the shared values left in `shared` (for the Jacobian after it).
-    #[inline]
-    fn eval_into<const S: usize>(
-        &self,
-        vars: &[f64],
-        out: &mut [f64],
-        shared: &mut [f64; MAX_SHARED],
-        st: &mut [f64; S],
-    ) {
-        debug_assert_eq!(vars.len(), self.vars.len(), "wrong number of variables");
-        debug_assert_eq!(out.len(), self.outputs.len(), "wrong number of outputs");
-        for k in 0..self.shared.len() {
-            shared[k] = self.eval_slot(self.shared[k], vars, shared, st);
-        }
-        for (o, slot) in out.iter_mut().zip(&self.outputs) {
-            *o = self.eval_slot(*slot, vars, shared, st);
+            run(&self.jacobian, vars, &mut shared, &mut st, jac);
         }
     }
 
@@ -492,65 +530,59 @@ impl Program {
         }
     }
 
-    #[inline(always)]
-    fn eval_slot<const S: usize>(
-        &self,
-        slot: Slot,
-        vars: &[f64],
-        shared: &[f64; MAX_SHARED],
-        st: &mut [f64; S],
-    ) -> f64 {
-        match slot {
-            Slot::Zero => 0.0,
-            Slot::Const(c) => c,
-            Slot::Var(k) => vars[k as usize],
-            Slot::Tape(s, e) => run(&self.ops[s as usize..e as usize], vars, shared, st),
-        }
-    }
 }
 
-/// Runs one tape on the caller's fixed stack (shared by all tapes of one evaluation, so it is
-/// zeroed once per call rather than once per tape; `S` at least the program's depth). The
-/// compiler guarantees the stack never exceeds the depth and every operator finds its
-/// operands, so the indexing cannot fail.
+/// Runs a linked tape ([`Program::link`]) on the caller's fixed stack (`S` at least the
+/// program's depth), its stores into `shared` and `out`. The compiler guarantees the stack
+/// never exceeds the depth, every operator finds its operands and every store its place, so
+/// the indexing cannot fail.
 #[inline]
 fn run<const S: usize>(
     ops: &[Op],
     vars: &[f64],
-    shared: &[f64; MAX_SHARED],
+    shared: &mut [f64; MAX_SHARED],
     st: &mut [f64; S],
-) -> f64 {
-    // `sp` is the number of live values; the top is st[sp - 1].
+    out: &mut [f64],
+) {
+    // The top of the stack is `top`, in a register; the values below it are st[..sp], the
+    // first of them a placeholder (what `top` held before the first push). A chain of unary
+    // and binary operators then never goes through memory.
+    let mut top = 0.0f64;
     let mut sp = 0usize;
-    macro_rules! un {
-        ($f:expr) => {{
-            let x = st[sp - 1];
-            st[sp - 1] = $f(x);
+    macro_rules! push {
+        ($v:expr) => {{
+            let v = $v;
+            st[sp] = top;
+            sp += 1;
+            top = v;
         }};
+    }
+    macro_rules! pop {
+        () => {{
+            let v = top;
+            sp -= 1;
+            top = st[sp];
+            v
+        }};
+    }
+    macro_rules! un {
+        ($f:expr) => {
+            top = $f(top)
+        };
     }
     macro_rules! bi {
         ($f:expr) => {{
             sp -= 1;
-            let (a, b) = (st[sp - 1], st[sp]);
-            st[sp - 1] = $f(a, b);
+            top = $f(st[sp], top);
         }};
     }
     let mut pc = 0;
     while let Some(op) = ops.get(pc) {
         pc += 1;
         match *op {
-            Op::Const(c) => {
-                st[sp] = c;
-                sp += 1;
-            }
-            Op::Var(k) => {
-                st[sp] = vars[k as usize];
-                sp += 1;
-            }
-            Op::Shared(k) => {
-                st[sp] = shared[k as usize];
-                sp += 1;
-            }
+            Op::Const(c) => push!(c),
+            Op::Var(k) => push!(vars[k as usize]),
+            Op::Shared(k) => push!(shared[k as usize]),
             Op::Add => bi!(|a, b| a + b),
             Op::Sub => bi!(|a, b| a - b),
             Op::Mul => bi!(|a, b| a * b),
@@ -576,15 +608,15 @@ fn run<const S: usize>(
             Op::Gt => bi!(|a, b| BinOp::Gt.apply(a, b)),
             Op::Ge => bi!(|a, b| BinOp::Ge.apply(a, b)),
             Op::JumpIfZero(k) => {
-                sp -= 1;
-                if st[sp] == 0.0 {
+                if pop!() == 0.0 {
                     pc += k as usize;
                 }
             }
             Op::Jump(k) => pc += k as usize,
+            Op::Store(k) => out[k as usize] = pop!(),
+            Op::StoreShared(k) => shared[k as usize] = pop!(),
         }
     }
-    st[0]
 }
 
 /// Count the expensive calls in `ast` (each occurrence) into `seen`.
