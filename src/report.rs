@@ -64,10 +64,11 @@ pub fn run_batch(
     let mut settled = Vec::with_capacity(runs);
     let mut total = 0.0;
     let mut first = None;
+    let setup = sim::Setup::new(cfg, method)?;
     for i in 0..runs {
         let mut rng = sim::run_rng(seed, i);
         let start = Instant::now();
-        let out = sim::run(cfg, method, &mut rng)?;
+        let out = sim::run_with(cfg, &setup, method, &mut rng, i == 0)?;
         total += start.elapsed().as_secs_f64();
         mses.push(out.mse);
         settled.push(out.mse_settled);

@@ -258,6 +258,33 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// The blocked sum is the plain sum of outer products (to rounding), for counts below,
+    /// at and across the block size, and an empty sum is zero.
+    #[test]
+    fn gram_by_blocks_is_the_sum_of_outer_products() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (q, count) in [(1, 1), (3, 255), (7, 256), (19, 257), (10, 2000), (4, 0)] {
+            let rows: Vec<Vec<f64>> = (0..count)
+                .map(|_| (0..q).map(|_| rng.random_range(-2.0..2.0)).collect())
+                .collect();
+            let mut gram = Gram::new(q);
+            for r in &rows {
+                gram.next_row().copy_from_slice(r);
+            }
+            let got = gram.finish();
+            for i in 0..q {
+                for j in 0..q {
+                    let want: f64 = rows.iter().map(|r| r[i] * r[j]).sum();
+                    let tol = 1e-12 * (1.0 + rows.iter().map(|r| (r[i] * r[j]).abs()).sum::<f64>());
+                    assert!(
+                        (got[(i, j)] - want).abs() <= tol,
+                        "q {q} count {count} ({i}, {j})"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn lu_and_cholesky_solve_random_systems() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);

@@ -277,6 +277,20 @@ impl KoopmanPredictor {
         variant: HorizonVariant,
     ) -> Result<Self, KoopmanError> {
         let basis = Basis::new(&model.basis, &model.states, &model.inputs)?;
+        Self::with_basis(model, basis, outputs, horizon_s, variant)
+    }
+
+    /// [`Self::new`] with the model's basis already compiled (`knr sim` compiles it once per
+    /// batch of runs, not once per run); `basis` must be `model.basis` over its states and
+    /// inputs.
+    pub fn with_basis(
+        model: &KoopmanModel,
+        basis: Basis,
+        outputs: &[String],
+        horizon_s: f64,
+        variant: HorizonVariant,
+    ) -> Result<Self, KoopmanError> {
+        debug_assert_eq!(basis.sources(), &model.basis[..], "the model's basis");
         let maps = model.horizon(horizon_s, variant)?;
         let states: Vec<&str> = model.states.iter().map(String::as_str).collect();
         let srcs: Vec<&str> = outputs.iter().map(String::as_str).collect();

@@ -31,8 +31,9 @@ pub enum ReferenceError {
 /// A reference signal of dimension k.
 #[derive(Clone, Debug)]
 pub enum Reference {
-    /// `r_i(t)` given by expressions of the single variable `t`.
-    Expr(Program),
+    /// `r_i(t)` given by expressions of the single variable `t` (boxed: a program is ten
+    /// times the size of the other variants).
+    Expr(Box<Program>),
     /// Constant setpoint.
     Setpoint(Vec<f64>),
     /// Samples `values[i*k..(i+1)*k]` at strictly increasing `times[i]`.
@@ -52,7 +53,11 @@ impl Reference {
     /// Compile expressions of `t`.
     pub fn from_exprs(sources: &[String]) -> Result<Self, ReferenceError> {
         let srcs: Vec<&str> = sources.iter().map(String::as_str).collect();
-        Ok(Reference::Expr(Program::compile(&srcs, &["t"], &[])?))
+        Ok(Reference::Expr(Box::new(Program::compile(
+            &srcs,
+            &["t"],
+            &[],
+        )?)))
     }
 
     /// A trajectory; checks lengths, monotone times and finiteness.

@@ -161,16 +161,57 @@ fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
     }
 }
 
+/// What every run of a batch shares: the plant and the compiled expressions (the outputs,
+/// the reference, the basis). Compiled once per batch, as a numpy baseline sets up once.
+pub struct Setup {
+    /// The plant.
+    pub plant: Arc<dyn Plant>,
+    outputs: Program,
+    reference: Reference,
+    /// KNR's.
+    basis: Option<Basis>,
+}
+
+impl Setup {
+    /// Builds the plant and compiles the expressions of `cfg` that `method` uses.
+    pub fn new(cfg: &Config, method: Method) -> Result<Self, SimError> {
+        let basis = match method {
+            Method::Nr => None,
+            Method::Knr => Some(Basis::new(
+                &cfg.koopman.basis,
+                &cfg.plant.states,
+                &cfg.plant.inputs,
+            )?),
+        };
+        Ok(Self {
+            plant: cfg.plant.build(),
+            outputs: output_program(cfg)?,
+            reference: reference(cfg)?,
+            basis,
+        })
+    }
+}
+
 /// Collect trial data and fit the model.
 pub fn identify(
     cfg: &Config,
     plant: &dyn Plant,
     rng: &mut ChaCha8Rng,
 ) -> Result<KoopmanModel, SimError> {
-    let data = collect_trials(cfg, plant, rng);
     let basis = Basis::new(&cfg.koopman.basis, &cfg.plant.states, &cfg.plant.inputs)?;
+    identify_with(cfg, plant, &basis, rng)
+}
+
+/// [`identify`] with the basis compiled.
+fn identify_with(
+    cfg: &Config,
+    plant: &dyn Plant,
+    basis: &Basis,
+    rng: &mut ChaCha8Rng,
+) -> Result<KoopmanModel, SimError> {
+    let data = collect_trials(cfg, plant, rng);
     Ok(koopman::fit(
-        &basis,
+        basis,
         &data,
         cfg.controller.dt(),
         &cfg.plant.states,
@@ -201,19 +242,24 @@ pub fn nr_controller(
     cfg: &Config,
     plant: Arc<dyn Plant>,
 ) -> Result<NrController<TrueModelPredictor>, SimError> {
+    nr_controller_with(cfg, plant, output_program(cfg)?, reference(cfg)?)
+}
+
+fn nr_controller_with(
+    cfg: &Config,
+    plant: Arc<dyn Plant>,
+    outputs: Program,
+    reference: Reference,
+) -> Result<NrController<TrueModelPredictor>, SimError> {
     let pred = TrueModelPredictor::new(
         plant,
-        output_program(cfg)?,
+        outputs,
         cfg.controller.horizon_s,
         cfg.controller.dt(),
         cfg.controller.nr_derivative,
     );
-    NrController::new(
-        pred,
-        reference(cfg)?,
-        NrSettings::from_config(&cfg.controller),
-    )
-    .map_err(SimError::Controller)
+    NrController::new(pred, reference, NrSettings::from_config(&cfg.controller))
+        .map_err(SimError::Controller)
 }
 
 /// The KNR controller for a config and a model.
@@ -221,41 +267,51 @@ pub fn knr_controller(
     cfg: &Config,
     model: &KoopmanModel,
 ) -> Result<NrController<KoopmanPredictor>, SimError> {
-    let pred = KoopmanPredictor::new(
+    let basis = Basis::new(&model.basis, &model.states, &model.inputs)?;
+    knr_controller_with(cfg, model, basis, reference(cfg)?)
+}
+
+fn knr_controller_with(
+    cfg: &Config,
+    model: &KoopmanModel,
+    basis: Basis,
+    reference: Reference,
+) -> Result<NrController<KoopmanPredictor>, SimError> {
+    let pred = KoopmanPredictor::with_basis(
         model,
+        basis,
         &cfg.controller.outputs,
         cfg.controller.horizon_s,
         cfg.koopman.variant,
     )?;
-    NrController::new(
-        pred,
-        reference(cfg)?,
-        NrSettings::from_config(&cfg.controller),
-    )
-    .map_err(SimError::Controller)
+    NrController::new(pred, reference, NrSettings::from_config(&cfg.controller))
+        .map_err(SimError::Controller)
 }
 
-/// Close the loop from the configured initial state for `sim.tf_s`.
-pub fn closed_loop<P: Predictor>(
+/// Close the loop from the configured initial state for `sim.tf_s`, its signals recorded in
+/// the output's trace if `record` (a batch keeps the first run's only).
+fn closed_loop<P: Predictor>(
     cfg: &Config,
-    plant: &dyn Plant,
+    setup: &Setup,
     controller: &mut NrController<P>,
     method: Method,
+    record: bool,
 ) -> Result<RunOutput, SimError> {
     let (n, m) = (cfg.plant.n(), cfg.plant.m());
-    let outputs = output_program(cfg)?;
-    let reference = reference(cfg)?;
+    let (outputs, reference, plant) = (&setup.outputs, &setup.reference, &*setup.plant);
     let k = outputs.n_outputs();
     let dt = cfg.controller.dt();
     let steps = (cfg.sim.tf_s / dt).round() as usize;
+    let cap = if record { steps } else { 0 };
     let mut trace = Trace {
-        t: Vec::with_capacity(steps),
-        x: Vec::with_capacity(steps * n),
-        y: Vec::with_capacity(steps * k),
-        r: Vec::with_capacity(steps * k),
-        u: Vec::with_capacity(steps * m),
+        t: Vec::with_capacity(cap),
+        x: Vec::with_capacity(cap * n),
+        y: Vec::with_capacity(cap * k),
+        r: Vec::with_capacity(cap * k),
+        u: Vec::with_capacity(cap * m),
         dims: (n, k, m),
     };
+    let mut samples = 0usize;
     let mut x = cfg.plant.initial_state.clone();
     let mut u = vec![0.0; m];
     controller.settings().input_box.safe_zero(&mut u);
@@ -288,14 +344,16 @@ pub fn closed_loop<P: Predictor>(
             StepStatus::NonFinite => 3,
         }] += 1;
         u.copy_from_slice(&u_new);
-        trace.t.push(t);
-        trace.x.extend_from_slice(&x);
-        trace.y.extend_from_slice(&y);
-        trace.r.extend_from_slice(&r);
-        trace.u.extend_from_slice(&u);
+        samples += 1;
+        if record {
+            trace.t.push(t);
+            trace.x.extend_from_slice(&x);
+            trace.y.extend_from_slice(&y);
+            trace.r.extend_from_slice(&r);
+            trace.u.extend_from_slice(&u);
+        }
         rk.advance(plant, &mut x, &u, dt, cfg.plant.substeps);
     }
-    let samples = trace.t.len();
     let (mse, mse_settled) = if diverged {
         (f64::INFINITY, f64::INFINITY)
     } else {
@@ -319,18 +377,34 @@ pub fn closed_loop<P: Predictor>(
     })
 }
 
-/// One complete run (identification included for KNR), seeded.
+/// One complete run (identification included for KNR), seeded, its signals recorded.
 pub fn run(cfg: &Config, method: Method, rng: &mut ChaCha8Rng) -> Result<RunOutput, SimError> {
-    let plant = cfg.plant.build();
+    run_with(cfg, &Setup::new(cfg, method)?, method, rng, true)
+}
+
+/// [`run`] with the setup made (for `method`), the signals recorded only if `record`.
+pub fn run_with(
+    cfg: &Config,
+    setup: &Setup,
+    method: Method,
+    rng: &mut ChaCha8Rng,
+    record: bool,
+) -> Result<RunOutput, SimError> {
+    let reference = setup.reference.clone();
     match method {
         Method::Nr => {
-            let mut c = nr_controller(cfg, plant.clone())?;
-            closed_loop(cfg, &*plant, &mut c, method)
+            let (plant, outputs) = (setup.plant.clone(), setup.outputs.clone());
+            let mut c = nr_controller_with(cfg, plant, outputs, reference)?;
+            closed_loop(cfg, setup, &mut c, method, record)
         }
         Method::Knr => {
-            let model = identify(cfg, &*plant, rng)?;
-            let mut c = knr_controller(cfg, &model)?;
-            let mut out = closed_loop(cfg, &*plant, &mut c, method)?;
+            let basis = setup.basis.as_ref().ok_or_else(|| {
+                SimError::Controller("the setup was made for NR, without a basis".into())
+            })?;
+            let model = identify_with(cfg, &*setup.plant, basis, rng)?;
+            let basis = basis.clone();
+            let mut c = knr_controller_with(cfg, &model, basis, reference)?;
+            let mut out = closed_loop(cfg, setup, &mut c, method, record)?;
             out.model = Some(model);
             Ok(out)
         }

@@ -53,6 +53,20 @@ enum Op {
     JumpIfZero(u32),
     /// Skips the next `k` instructions (the other branch).
     Jump(u32),
+    /// The binary operators with a variable, shared value or constant as their second operand
+    /// (what `Var(k), Add` and so on were: one dispatch instead of two; [`fuse`]).
+    AddVar(u32),
+    SubVar(u32),
+    MulVar(u32),
+    DivVar(u32),
+    AddShared(u32),
+    SubShared(u32),
+    MulShared(u32),
+    DivShared(u32),
+    AddConst(f64),
+    SubConst(f64),
+    MulConst(f64),
+    DivConst(f64),
     /// Pops the value into output `k` (of the values, or of the Jacobian).
     Store(u32),
     /// Pops the value into shared subexpression `k`.
@@ -74,7 +88,19 @@ impl Op {
             | Op::Exp
             | Op::Log
             | Op::Abs
-            | Op::Tanh => 0,
+            | Op::Tanh
+            | Op::AddVar(_)
+            | Op::SubVar(_)
+            | Op::MulVar(_)
+            | Op::DivVar(_)
+            | Op::AddShared(_)
+            | Op::SubShared(_)
+            | Op::MulShared(_)
+            | Op::DivShared(_)
+            | Op::AddConst(_)
+            | Op::SubConst(_)
+            | Op::MulConst(_)
+            | Op::DivConst(_) => 0,
             // `JumpIfZero` pops the condition; after branch `a`'s value is pushed, the scan goes
             // on through `b` from the depth before it, so `Jump` counts as popping `a`'s value
             Op::JumpIfZero(_) | Op::Jump(_) => -1,
@@ -96,6 +122,23 @@ enum Slot {
     Var(u32),
     /// Run `ops[start..end]`.
     Tape(u32, u32),
+}
+
+/// What an evaluation runs for a list of slots ([`Program::link`]).
+#[derive(Clone, Debug, Default)]
+struct Linked {
+    /// The computed slots' tapes, each followed by its store, as one tape.
+    ops: Vec<Op>,
+    /// The slots that are a copy of something (slot index, what): written after the tape.
+    copies: Vec<(u32, Source)>,
+}
+
+/// What a copied slot holds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Source {
+    Const(f64),
+    Var(u32),
+    Shared(u32),
 }
 
 /// A compiled set of expressions over a fixed variable list, optionally with exact partial
@@ -124,11 +167,10 @@ pub struct Program {
     jac: Vec<Slot>,
     /// The deepest stack any of its tapes needs.
     depth: usize,
-    /// What an evaluation runs: every shared tape then every output's, each followed by its
-    /// store, as one tape (see [`Self::link`]).
-    values: Vec<Op>,
-    /// The same for the Jacobian's entries, a structural zero as the constant 0.
-    jacobian: Vec<Op>,
+    /// What an evaluation runs: every shared tape then every output's (see [`Self::link`]).
+    values: Linked,
+    /// The same for the Jacobian's entries.
+    jacobian: Linked,
 }
 
 impl Program {
@@ -199,8 +241,8 @@ impl Program {
             outputs: Vec::with_capacity(asts.len()),
             jac: Vec::with_capacity(asts.len() * diff_vars.len()),
             depth: 0,
-            values: Vec::new(),
-            jacobian: Vec::new(),
+            values: Linked::default(),
+            jacobian: Linked::default(),
         };
         // every tree first (outputs, each followed by its derivatives), to find what repeats
         let mut trees = Vec::with_capacity(asts.len() * (1 + diff_vars.len()));
@@ -227,47 +269,50 @@ impl Program {
             }
         }
         p.shared_asts = Vec::new();
-        p.values = p.link(&p.shared, Op::StoreShared, false)
-            .chain(p.link(&p.outputs, Op::Store, false))
-            .collect();
-        // the structural zeros are not on the tape: the evaluation writes them first
-        p.jacobian = p.link(&p.jac, Op::Store, true).collect();
+        let mut values = Linked::default();
+        p.link(&p.shared, Op::StoreShared, &mut values);
+        // the shared values are all computed: none is a copy, which would come too late
+        debug_assert!(values.copies.is_empty());
+        p.link(&p.outputs, Op::Store, &mut values);
+        let mut jacobian = Linked::default();
+        p.link(&p.jac, Op::Store, &mut jacobian);
+        (p.values, p.jacobian) = (values, jacobian);
         Ok(p)
     }
 
-    /// The slots as one tape: each slot's instructions, then its store to index `k` (its
-    /// place in `slots`), the zeros left out if `skip_zeros`. One tape per evaluation instead of
-    /// one call per slot: the calls, not the arithmetic, were most of a lift's time (the
-    /// crane's nine functions took 106 ns). Jumps are relative and each slot's tape leaves the
-    /// stack as it found it, so the depth is the slots' deepest.
-    fn link<'a>(
-        &'a self,
-        slots: &'a [Slot],
-        store: fn(u32) -> Op,
-        skip_zeros: bool,
-    ) -> impl Iterator<Item = Op> + 'a {
-        let tape = move |slot: Slot| -> &'a [Op] {
-            match slot {
+    /// Appends the slots to `linked`: each computed slot's tape ([`fuse`]d) then its store to
+    /// index `k` (its place in `slots`), each copy (a constant, a variable, a shared value) to
+    /// the copies. One tape per evaluation instead of one call per slot, copies without a
+    /// dispatch each: the calls and dispatches, not the arithmetic, were most of a lift's time
+    /// (the crane's nine functions took 106 ns, with 31 dispatches where there are now 16).
+    /// Jumps are relative and each slot's tape leaves the stack as it found it, so the depth
+    /// is the slots' deepest.
+    fn link(&self, slots: &[Slot], store: fn(u32) -> Op, linked: &mut Linked) {
+        for (k, &slot) in slots.iter().enumerate() {
+            let k = k as u32;
+            let tape = match slot {
+                Slot::Zero => {
+                    linked.copies.push((k, Source::Const(0.0)));
+                    continue;
+                }
+                Slot::Const(c) => {
+                    linked.copies.push((k, Source::Const(c)));
+                    continue;
+                }
+                Slot::Var(v) => {
+                    linked.copies.push((k, Source::Var(v)));
+                    continue;
+                }
                 Slot::Tape(a, b) => &self.ops[a as usize..b as usize],
-                _ => &[],
+            };
+            match tape {
+                [Op::Shared(j)] => linked.copies.push((k, Source::Shared(*j))),
+                _ => {
+                    fuse(tape, &mut linked.ops);
+                    linked.ops.push(store(k));
+                }
             }
-        };
-        let load = |slot: Slot| match slot {
-            Slot::Zero => Some(Op::Const(0.0)),
-            Slot::Const(c) => Some(Op::Const(c)),
-            Slot::Var(v) => Some(Op::Var(v)),
-            Slot::Tape(..) => None,
-        };
-        slots
-            .iter()
-            .enumerate()
-            .filter(move |(_, slot)| !(skip_zeros && **slot == Slot::Zero))
-            .flat_map(move |(k, &slot)| {
-                load(slot)
-                    .into_iter()
-                    .chain(tape(slot).iter().copied())
-                    .chain(std::iter::once(store(k as u32)))
-            })
+        }
     }
 
     /// Make each function call that occurs at least twice in the outputs and `derivatives` a
@@ -493,11 +538,6 @@ impl Program {
         run(&self.values, vars, &mut shared, &mut st, out);
         if let Some(jac) = jac {
             debug_assert_eq!(jac.len(), self.jac.len(), "wrong Jacobian length");
-            for (d, slot) in jac.iter_mut().zip(&self.jac) {
-                if *slot == Slot::Zero {
-                    *d = 0.0;
-                }
-            }
             run(&self.jacobian, vars, &mut shared, &mut st, jac);
         }
     }
@@ -529,15 +569,33 @@ impl Program {
             _ => None,
         }
     }
-
 }
 
-/// Runs a linked tape ([`Program::link`]) on the caller's fixed stack (`S` at least the
+/// Runs linked slots ([`Program::link`]) on the caller's fixed stack (`S` at least the
 /// program's depth), its stores into `shared` and `out`. The compiler guarantees the stack
 /// never exceeds the depth, every operator finds its operands and every store its place, so
 /// the indexing cannot fail.
 #[inline]
 fn run<const S: usize>(
+    linked: &Linked,
+    vars: &[f64],
+    shared: &mut [f64; MAX_SHARED],
+    st: &mut [f64; S],
+    out: &mut [f64],
+) {
+    run_tape(&linked.ops, vars, shared, st, out);
+    for &(k, copy) in &linked.copies {
+        out[k as usize] = match copy {
+            Source::Const(c) => c,
+            Source::Var(v) => vars[v as usize],
+            Source::Shared(j) => shared[j as usize],
+        };
+    }
+}
+
+/// The tape of [`run`].
+#[inline]
+fn run_tape<const S: usize>(
     ops: &[Op],
     vars: &[f64],
     shared: &mut [f64; MAX_SHARED],
@@ -613,8 +671,61 @@ fn run<const S: usize>(
                 }
             }
             Op::Jump(k) => pc += k as usize,
+            Op::AddVar(k) => top += vars[k as usize],
+            Op::SubVar(k) => top -= vars[k as usize],
+            Op::MulVar(k) => top *= vars[k as usize],
+            Op::DivVar(k) => top /= vars[k as usize],
+            Op::AddShared(k) => top += shared[k as usize],
+            Op::SubShared(k) => top -= shared[k as usize],
+            Op::MulShared(k) => top *= shared[k as usize],
+            Op::DivShared(k) => top /= shared[k as usize],
+            Op::AddConst(c) => top += c,
+            Op::SubConst(c) => top -= c,
+            Op::MulConst(c) => top *= c,
+            Op::DivConst(c) => top /= c,
             Op::Store(k) => out[k as usize] = pop!(),
             Op::StoreShared(k) => shared[k as usize] = pop!(),
+        }
+    }
+}
+
+/// Appends `tape` to `ops` with each load followed by a binary operator as one instruction
+/// (`Var(k), Mul` as `MulVar(k)`: the same operands in the same order, so the same bits). A
+/// tape with jumps is appended as it is: its offsets count instructions.
+fn fuse(tape: &[Op], ops: &mut Vec<Op>) {
+    if tape
+        .iter()
+        .any(|op| matches!(op, Op::JumpIfZero(_) | Op::Jump(_)))
+    {
+        ops.extend_from_slice(tape);
+        return;
+    }
+    let mut i = 0;
+    while i < tape.len() {
+        let fused = match (tape[i], tape.get(i + 1)) {
+            (Op::Var(k), Some(Op::Add)) => Some(Op::AddVar(k)),
+            (Op::Var(k), Some(Op::Sub)) => Some(Op::SubVar(k)),
+            (Op::Var(k), Some(Op::Mul)) => Some(Op::MulVar(k)),
+            (Op::Var(k), Some(Op::Div)) => Some(Op::DivVar(k)),
+            (Op::Shared(k), Some(Op::Add)) => Some(Op::AddShared(k)),
+            (Op::Shared(k), Some(Op::Sub)) => Some(Op::SubShared(k)),
+            (Op::Shared(k), Some(Op::Mul)) => Some(Op::MulShared(k)),
+            (Op::Shared(k), Some(Op::Div)) => Some(Op::DivShared(k)),
+            (Op::Const(c), Some(Op::Add)) => Some(Op::AddConst(c)),
+            (Op::Const(c), Some(Op::Sub)) => Some(Op::SubConst(c)),
+            (Op::Const(c), Some(Op::Mul)) => Some(Op::MulConst(c)),
+            (Op::Const(c), Some(Op::Div)) => Some(Op::DivConst(c)),
+            _ => None,
+        };
+        match fused {
+            Some(op) => {
+                ops.push(op);
+                i += 2;
+            }
+            None => {
+                ops.push(tape[i]);
+                i += 1;
+            }
         }
     }
 }
@@ -757,6 +868,37 @@ mod tests {
 
     /// Programs on both sides of the small stack's depth evaluate as their trees, with their
     /// Jacobians (a deeper one on the small stack would index past it).
+    /// Outputs and Jacobian entries that are copies (a constant, zero, a variable, a shared
+    /// value) are written beside the tape, every one of them, whatever the buffers held; the
+    /// fused instructions keep the operands' order.
+    #[test]
+    fn copies_and_fused_instructions_are_the_trees() {
+        let srcs = [
+            "0", "2.5", "y", "sin(x)", "x*sin(x)", "y-x", "x/y", "x-sin(x)", "x/sin(x)", "3-x",
+            "x-3", "3/x", "x/3", "sin(x)-y",
+        ];
+        let p = Program::compile(&srcs, &["x", "y"], &["x", "y"]).unwrap();
+        assert!(p.values.ops.iter().any(|op| matches!(op, Op::SubVar(_))));
+        assert!(p.values.ops.iter().any(|op| matches!(op, Op::DivShared(_))));
+        assert!(p.values.ops.iter().any(|op| matches!(op, Op::SubConst(_))));
+        assert!(p.values.copies.len() >= 4, "{:?}", p.values.copies);
+        let vars = [0.7, -1.3];
+        let mut out = [f64::NAN; 14];
+        let mut jac = [f64::NAN; 28];
+        p.eval_with_jacobian(&vars, &mut out, &mut jac);
+        for (i, o) in out.iter().enumerate() {
+            let tree = crate::expr::tests::eval_ast(p.ast(i), &["x", "y"], &vars);
+            assert_eq!(o.to_bits(), tree.to_bits(), "{}: {o} vs {tree}", srcs[i]);
+        }
+        for (k, d) in jac.iter().enumerate() {
+            assert!(d.is_finite(), "entry {k}");
+        }
+        assert_eq!(
+            (jac[0], jac[1], jac[2], jac[3], jac[4], jac[5]),
+            (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+        );
+    }
+
     #[test]
     fn shallow_and_deep_programs_evaluate_alike() {
         let mut depths = Vec::new();
