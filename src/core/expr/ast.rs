@@ -149,6 +149,13 @@ impl Func1 {
             Func1::Tanh => x.tanh(),
         }
     }
+
+    /// `(Sin.apply(x), Cos.apply(x))` bit for bit, with one argument reduction (libm's
+    /// `sincos`: the same reduction and kernels as its `sin` and `cos`).
+    #[inline]
+    pub fn sin_cos(x: f64) -> (f64, f64) {
+        libm::sincos(x)
+    }
 }
 
 /// Two-argument functions.

@@ -71,6 +71,9 @@ enum Op {
     Store(u32),
     /// Pops the value into shared subexpression `k`.
     StoreShared(u32),
+    /// Pops `x` into shared subexpressions `j` and `k` as `sin x` and `cos x`, with one
+    /// argument reduction (a program with both, as the crane's and the car's bases are).
+    StoreSinCos(u32, u32),
 }
 
 impl Op {
@@ -104,7 +107,7 @@ impl Op {
             // `JumpIfZero` pops the condition; after branch `a`'s value is pushed, the scan goes
             // on through `b` from the depth before it, so `Jump` counts as popping `a`'s value
             Op::JumpIfZero(_) | Op::Jump(_) => -1,
-            Op::Store(_) | Op::StoreShared(_) => -1,
+            Op::Store(_) | Op::StoreShared(_) | Op::StoreSinCos(..) => -1,
             // the binary operators
             _ => -1,
         }
@@ -270,14 +273,51 @@ impl Program {
         }
         p.shared_asts = Vec::new();
         let mut values = Linked::default();
-        p.link(&p.shared, Op::StoreShared, &mut values);
-        // the shared values are all computed: none is a copy, which would come too late
-        debug_assert!(values.copies.is_empty());
+        p.link_shared(&mut values);
         p.link(&p.outputs, Op::Store, &mut values);
         let mut jacobian = Linked::default();
         p.link(&p.jac, Op::Store, &mut jacobian);
         (p.values, p.jacobian) = (values, jacobian);
         Ok(p)
+    }
+
+    /// Appends the shared slots (all tapes: each is a call) to `linked` as [`Self::link`] does,
+    /// each stored as it is computed, except that a `sin` and a
+    /// `cos` of the same argument are one [`Op::StoreSinCos`] where the first of them was (its
+    /// argument reads only shared values before both).
+    fn link_shared(&self, linked: &mut Linked) {
+        let tape = |slot: Slot| match slot {
+            Slot::Tape(a, b) => &self.ops[a as usize..b as usize],
+            _ => &[],
+        };
+        let mut done = vec![false; self.shared.len()];
+        for j in 0..self.shared.len() {
+            if done[j] {
+                continue;
+            }
+            let tj = tape(self.shared[j]);
+            let pair = match tj.split_last() {
+                Some((&Op::Sin, arg)) => (j + 1..self.shared.len())
+                    .find(|&k| tape(self.shared[k]).split_last() == Some((&Op::Cos, arg)))
+                    .map(|k| (arg, j, k)),
+                Some((&Op::Cos, arg)) => (j + 1..self.shared.len())
+                    .find(|&k| tape(self.shared[k]).split_last() == Some((&Op::Sin, arg)))
+                    .map(|k| (arg, k, j)),
+                _ => None,
+            };
+            match pair {
+                Some((arg, s, c)) => {
+                    fuse(arg, &mut linked.ops);
+                    linked.ops.push(Op::StoreSinCos(s as u32, c as u32));
+                    done[s] = true;
+                    done[c] = true;
+                }
+                None => {
+                    fuse(tj, &mut linked.ops);
+                    linked.ops.push(Op::StoreShared(j as u32));
+                }
+            }
+        }
     }
 
     /// Appends the slots to `linked`: each computed slot's tape ([`fuse`]d) then its store to
@@ -685,6 +725,9 @@ fn run_tape<const S: usize>(
             Op::DivConst(c) => top /= c,
             Op::Store(k) => out[k as usize] = pop!(),
             Op::StoreShared(k) => shared[k as usize] = pop!(),
+            Op::StoreSinCos(j, k) => {
+                (shared[j as usize], shared[k as usize]) = Func1::sin_cos(pop!());
+            }
         }
     }
 }
@@ -868,6 +911,55 @@ mod tests {
 
     /// Programs on both sides of the small stack's depth evaluate as their trees, with their
     /// Jacobians (a deeper one on the small stack would index past it).
+    /// A `sin` and a `cos` of one argument are computed together, to the same bits as apart,
+    /// over arguments small, reduced, huge and not finite.
+    #[test]
+    fn sin_and_cos_of_one_argument_are_one_instruction() {
+        let srcs = [
+            "x*sin(2*x)",
+            "cos(2*x)*y",
+            "sin(2*x)*cos(2*x)",
+            "cos(y)",
+            "cos(y)+1",
+        ];
+        let p = Program::compile(&srcs, &["x", "y"], &["x"]).unwrap();
+        let plain = Program::compile_with(&srcs, &["x", "y"], &["x"], false).unwrap();
+        let pairs = p
+            .values
+            .ops
+            .iter()
+            .filter(|op| matches!(op, Op::StoreSinCos(..)));
+        assert_eq!(pairs.count(), 1, "{:?}", p.values.ops);
+        let xs = [
+            0.0,
+            1e-300,
+            1e-9,
+            0.3,
+            -0.7,
+            0.9,
+            2.0,
+            -7.5,
+            1e5,
+            1e22,
+            f64::INFINITY,
+            f64::NAN,
+        ];
+        for &x in &xs {
+            let (s, c) = Func1::sin_cos(x);
+            assert_eq!(s.to_bits(), Func1::Sin.apply(x).to_bits(), "sin {x}");
+            assert_eq!(c.to_bits(), Func1::Cos.apply(x).to_bits(), "cos {x}");
+            let vars = [x, 0.4];
+            let (mut a, mut b) = ([0.0; 5], [0.0; 5]);
+            let (mut ja, mut jb) = ([0.0; 5], [0.0; 5]);
+            p.eval_with_jacobian(&vars, &mut a, &mut ja);
+            plain.eval_with_jacobian(&vars, &mut b, &mut jb);
+            for k in 0..5 {
+                assert_eq!(a[k].to_bits(), b[k].to_bits(), "{} at {x}", srcs[k]);
+                assert_eq!(ja[k].to_bits(), jb[k].to_bits(), "d/dx {} at {x}", srcs[k]);
+            }
+        }
+    }
+
     /// Outputs and Jacobian entries that are copies (a constant, zero, a variable, a shared
     /// value) are written beside the tape, every one of them, whatever the buffers held; the
     /// fused instructions keep the operands' order.
