@@ -302,9 +302,17 @@ pub struct ParamServices {
     set_atomic:
         ros2_client::Server<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse>,
     describe: ros2_client::Server<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse>,
+    /// When the services are next looked at ([`Self::poll_with`]).
+    next_poll: std::cell::Cell<std::time::Instant>,
 }
 
 use ros2_client::rcl_interfaces as rcl;
+
+/// How often a polling node looks at its parameter services. Each look is six reader takes
+/// (a lock of each topic's cache and a drain of its notifications): at every tick that was 5%
+/// of the event loop of `knr controller --instances 100`, for requests that come once in a
+/// while from a person or a launch file, for whom 20 ms more is nothing.
+pub const PARAM_POLL_PERIOD: std::time::Duration = std::time::Duration::from_millis(20);
 
 impl ParamServices {
     /// Create them under the node's private namespace.
@@ -317,6 +325,7 @@ impl ParamServices {
         let q = super::qos::service;
         let t = |n: &str| ros2_client::ServiceTypeName::new("rcl_interfaces", n);
         Ok(ParamServices {
+            next_poll: std::cell::Cell::new(std::time::Instant::now()),
             events: node.create_publisher(
                 &ctx.get_parameter_events_topic(),
                 Some(super::qos::parameter_events()),
@@ -404,8 +413,9 @@ impl ParamServices {
         self.publish_event(params, &params.names(), &[], stamp_ns)
     }
 
-    /// Answer every pending request without blocking (for a node that polls, like the plant).
-    /// Sets go through `params`; a successful one returns the new config and is published on
+    /// Answer every pending request without blocking (for a node that polls, like the plant),
+    /// at most once per [`PARAM_POLL_PERIOD`] (a call sooner does nothing). Sets go through
+    /// `params`; a successful one returns the new config and is published on
     /// `/parameter_events`, stamped `stamp_ns` (ns of the node's clock).
     pub fn poll(&self, params: &mut Params, stamp_ns: i64) -> Option<Config> {
         self.poll_with(params, stamp_ns, |_| {})
@@ -418,6 +428,11 @@ impl ParamServices {
         stamp_ns: i64,
         mut on_event: impl FnMut(&raw::ParameterEvent),
     ) -> Option<Config> {
+        let now = std::time::Instant::now();
+        if now < self.next_poll.get() {
+            return None;
+        }
+        self.next_poll.set(now + PARAM_POLL_PERIOD);
         let mut changed = None;
         while let Ok(Some((id, req))) = self.list.receive_request() {
             let names = params
