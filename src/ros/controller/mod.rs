@@ -21,7 +21,7 @@ mod inputs;
 mod outputs;
 mod services;
 
-use super::io::{ReferenceSub, StateSub};
+use super::io::{Received, ReferenceSub, StateSub};
 use super::lifecycle::LifecycleServices;
 use super::msgs::{self, *};
 use super::params::{ParamServices, Params};
@@ -33,6 +33,7 @@ use crate::online::{FitOutcome, OnlineController};
 use crate::record::ChannelId;
 use crate::ros::realtime::RtReport;
 use crate::rt::Ticker;
+use crate::wire::adapt::ReferenceMsg;
 pub use fits::FitPool;
 use futures::StreamExt;
 use handlers::{ControllerLoop, Flow};
@@ -388,6 +389,23 @@ struct Wakeups {
     end: Option<Instant>,
 }
 
+/// What the loop reads besides the ticker, the clock and the state: each stream is polled only
+/// when it has been woken (`futures::stream::select_all`, a `FuturesUnordered` inside). In the
+/// `select!` beside the state, the ten readers behind them (reference, true state, the four
+/// lifecycle queries, change_state, the three model services) were each polled after every
+/// event, that is three rounds per tick: with `--instances 100` that was most of the 28% of
+/// the event loop spent polling readers (perf, BENCHMARKS.md).
+enum Other {
+    Reference(Received<ReferenceMsg>),
+    TrueState(Received<Float64MultiArray>),
+    Change(
+        ros2_client::RmwRequestId,
+        super::lifecycle::ChangeStateRequest,
+    ),
+    Query(ros2_client::RmwRequestId, super::lifecycle::Query),
+    Model(ros2_client::RmwRequestId, services::ModelRequest),
+}
+
 /// The event loop: each event goes to its handler; returns when a handler or `stop` says so.
 async fn serve(
     ctl: &mut ControllerLoop,
@@ -406,8 +424,6 @@ async fn serve(
     let end = *end;
     let clock = futures::stream::iter(inputs.clock.iter()).flat_map(|s| s.async_stream());
     let mut states = inputs.state.stream();
-    let true_states = inputs.true_state.async_stream();
-    let refs = inputs.reference.stream();
     // states queued while the process set up (RustDDS keeps more than the subscription's depth
     // of one; with --instances 100 about twenty each, taken out of order and refused): only
     // the newest is a state to act on
@@ -419,23 +435,33 @@ async fn serve(
     if let Some(r) = newest {
         ctl.on_state(r);
     }
-    let lc_changes = srv.lifecycle.changes();
-    let lc_queries = srv.lifecycle.queries();
-    let model_requests = srv.model.requests();
+    let true_states = inputs.true_state.async_stream();
+    let mut others = futures::stream::select_all([
+        inputs
+            .reference
+            .stream()
+            .map(Other::Reference)
+            .boxed_local(),
+        true_states
+            .map(|r| Other::TrueState(r.map_err(|e| format!("{e:?}"))))
+            .boxed_local(),
+        srv.lifecycle
+            .changes()
+            .map(|(id, r)| Other::Change(id, r))
+            .boxed_local(),
+        srv.lifecycle
+            .queries()
+            .map(|(id, q)| Other::Query(id, q))
+            .boxed_local(),
+        srv.model
+            .requests()
+            .map(|(id, r)| Other::Model(id, r))
+            .boxed_local(),
+    ]);
     let mut reset = ResetCall::new(srv.reset.as_ref());
     let far = Instant::now() + Duration::from_secs(u32::MAX as u64);
     let end_sleep = tokio::time::sleep_until(end.unwrap_or(far).into());
-    futures::pin_mut!(
-        clock,
-        states,
-        true_states,
-        refs,
-        lc_changes,
-        lc_queries,
-        model_requests,
-        end_sleep,
-        stop
-    );
+    futures::pin_mut!(clock, states, end_sleep, stop);
     loop {
         if ctl.tracked_enough() {
             info!(node = %name, track_s = ctl.track_duration(), "tracked for --track-duration: stopping");
@@ -464,26 +490,9 @@ async fn serve(
                 ctl.on_state(r);
                 Flow::Continue
             }
-            Some(r) = refs.next() => {
-                ctl.on_reference(r);
-                Flow::Continue
-            }
-            Some(r) = true_states.next() => {
-                ctl.on_true_state(r);
-                Flow::Continue
-            }
+            Some(other) = others.next() => on_other(ctl, srv, other).await,
             Some(out) = fit_results.recv() => {
                 ctl.on_fit_done(out);
-                Flow::Continue
-            }
-            Some((id, req)) = lc_changes.next() => change_state(ctl, srv, id, &req).await,
-            Some((id, query)) = lc_queries.next() => {
-                srv.lifecycle.answer(ctl.lifecycle(), id, query).await;
-                Flow::Continue
-            }
-            Some((id, req)) = model_requests.next() => {
-                let resp = ctl.on_service_request(req);
-                srv.model.reply(req, id, resp).await;
                 Flow::Continue
             }
             ok = reset.reply(&name), if reset.in_flight() => {
@@ -497,6 +506,21 @@ async fn serve(
         // start a reset call if the core asks for one
         ctl.start_reset_if_asked(&mut reset);
     }
+}
+
+/// One of the [`Other`] events to its handler.
+async fn on_other(ctl: &mut ControllerLoop, srv: &Services, other: Other) -> Flow {
+    match other {
+        Other::Reference(r) => ctl.on_reference(r),
+        Other::TrueState(r) => ctl.on_true_state(r),
+        Other::Change(id, req) => return change_state(ctl, srv, id, &req).await,
+        Other::Query(id, query) => srv.lifecycle.answer(ctl.lifecycle(), id, query).await,
+        Other::Model(id, req) => {
+            let resp = ctl.on_service_request(req);
+            srv.model.reply(req, id, resp).await;
+        }
+    }
+    Flow::Continue
 }
 
 /// The newest item `s` has ready now, and how many older ones it had before it.
