@@ -139,6 +139,18 @@ fn bench_lift(
     });
 }
 
+/// The values of a basis without derivatives.
+fn bench_values(c: &mut Criterion, name: &str, basis: &[&str], vars: &[&str], x: &[f64]) {
+    let p = Program::compile(basis, vars, &[]).expect("compiles");
+    let mut out = vec![0.0; basis.len()];
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            p.eval(black_box(x), &mut out);
+            black_box(&out);
+        })
+    });
+}
+
 fn benches(c: &mut Criterion) {
     bench_lift(
         c,
@@ -165,23 +177,20 @@ fn benches(c: &mut Criterion) {
         &CRANE_DIFF,
         &CRANE_POINT,
     );
-    let p = Program::compile(&CRANE_BASIS, &CRANE_VARS, &[]).expect("compiles");
-    let mut out = [0.0; 9];
-    c.bench_function("lift_crane_basis_values_only", |b| {
-        b.iter(|| {
-            p.eval(black_box(&CRANE_POINT), &mut out);
-            black_box(&out);
-        })
-    });
-
-    let p = Program::compile(&CAR_BASIS, &CAR_VARS, &[]).expect("compiles");
-    let mut out = [0.0; 7];
-    c.bench_function("lift_car_basis_values_only", |b| {
-        b.iter(|| {
-            p.eval(black_box(&CAR_POINT), &mut out);
-            black_box(&out);
-        })
-    });
+    bench_values(
+        c,
+        "lift_crane_basis_values_only",
+        &CRANE_BASIS,
+        &CRANE_VARS,
+        &CRANE_POINT,
+    );
+    bench_values(
+        c,
+        "lift_car_basis_values_only",
+        &CAR_BASIS,
+        &CAR_VARS,
+        &CAR_POINT,
+    );
     c.bench_function("compile_car_basis_with_du", |b| {
         b.iter(|| Program::compile(black_box(&CAR_BASIS), &CAR_VARS, &CAR_DIFF).expect("compiles"))
     });
