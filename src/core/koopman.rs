@@ -83,7 +83,22 @@ pub struct Basis {
     program: Program,
     n: usize,
     m: usize,
-    depends_on_u: bool,
+    /// The functions of the inputs on their own (`None` when none is).
+    input_terms: Option<InputTerms>,
+}
+
+/// The basis functions that depend on the inputs, compiled alone over the same variables.
+///
+/// Why: in a trajectory's snapshots `z_{k+1} = phi(x_{k+1}, u_{k+1})` and the previous one's
+/// `z'_k = phi(x_{k+1}, u_k)` share the state, so the fit takes `z_{k+1}` as `z'_k` with only
+/// these re-evaluated at `u_{k+1}` instead of lifting twice per snapshot (the crane's basis:
+/// one function of nine, `F*cos(theta)`). Same bits: each is the same expression, evaluated
+/// alone.
+#[derive(Clone, Debug)]
+struct InputTerms {
+    program: Program,
+    /// Their places in `z`.
+    index: Vec<usize>,
 }
 
 impl Basis {
@@ -115,13 +130,21 @@ impl Basis {
             }
         }
         let m = inputs.len();
-        let depends_on_u =
-            (0..program.n_outputs()).any(|i| (0..m).any(|j| !program.jacobian_is_zero(i, j)));
+        let index: Vec<usize> = (0..program.n_outputs())
+            .filter(|&i| (0..m).any(|j| !program.jacobian_is_zero(i, j)))
+            .collect();
+        let input_terms = if index.is_empty() {
+            None
+        } else {
+            let subset: Vec<&str> = index.iter().map(|&i| srcs[i]).collect();
+            let program = Program::compile(&subset, &vars, &[])?;
+            Some(InputTerms { program, index })
+        };
         Ok(Self {
             program,
             n,
             m,
-            depends_on_u,
+            input_terms,
         })
     }
 
@@ -139,7 +162,11 @@ impl Basis {
     }
     /// Whether any basis function depends on the inputs.
     pub fn depends_on_inputs(&self) -> bool {
-        self.depends_on_u
+        self.input_terms.is_some()
+    }
+    /// How many basis functions depend on the inputs (the scratch [`Self::relift_inputs`] needs).
+    pub fn n_input_terms(&self) -> usize {
+        self.input_terms.as_ref().map_or(0, |t| t.index.len())
     }
     /// Source text of the basis functions.
     pub fn sources(&self) -> &[String] {
@@ -154,6 +181,20 @@ impl Basis {
     #[inline]
     pub fn lift(&self, xu: &[f64], z: &mut [f64]) {
         self.program.eval(xu, z);
+    }
+
+    /// `z = phi(x, u)` from `z = phi(x, u_before)`: only the functions of the inputs are
+    /// evaluated, at `xu = [x, u]`; the same bits as [`Self::lift`]. `scratch` holds at least
+    /// [`Self::n_input_terms`] values.
+    #[inline]
+    pub fn relift_inputs(&self, xu: &[f64], z: &mut [f64], scratch: &mut [f64]) {
+        if let Some(t) = &self.input_terms {
+            let s = &mut scratch[..t.index.len()];
+            t.program.eval(xu, s);
+            for (&i, &v) in t.index.iter().zip(s.iter()) {
+                z[i] = v;
+            }
+        }
     }
 
     /// `z = phi(x, u)` and `dz = dphi/du` (N x m row-major).
@@ -352,7 +393,7 @@ pub fn fit(
     let mut w = vec![0.0; p];
     let mut xu = vec![0.0; n + m];
     let mut index = 0usize;
-    let reuse = !basis.depends_on_inputs();
+    let mut scratch = vec![0.0; basis.n_input_terms()];
     for seg in &data.segments {
         let l = seg.u.len() / m.max(1);
         if l == 0 {
@@ -364,11 +405,6 @@ pub fn fit(
         basis.lift(&xu, &mut w[..nn]);
         for k in 0..l {
             let u = &seg.u[k * m..(k + 1) * m];
-            if k > 0 && !reuse {
-                xu[..n].copy_from_slice(&seg.x[k * n..(k + 1) * n]);
-                xu[n..].copy_from_slice(u);
-                basis.lift(&xu, &mut w[..nn]);
-            }
             w[nn..].copy_from_slice(u);
             xu[..n].copy_from_slice(&seg.x[(k + 1) * n..(k + 2) * n]);
             xu[n..].copy_from_slice(u);
@@ -379,9 +415,12 @@ pub fn fit(
             if !w.iter().chain(zn.iter()).all(|v| v.is_finite()) {
                 return Err(KoopmanError::NonFinite(index));
             }
-            if reuse {
-                // z_{k+1} = phi(x_{k+1}) = z'_k when the basis ignores u
-                w[..nn].copy_from_slice(zn);
+            // z_{k+1} = phi(x_{k+1}, u_{k+1}) is z'_k = phi(x_{k+1}, u_k) but for the
+            // functions of the inputs (InputTerms)
+            w[..nn].copy_from_slice(zn);
+            if k + 1 < l {
+                xu[n..].copy_from_slice(&seg.u[(k + 1) * m..(k + 2) * m]);
+                basis.relift_inputs(&xu, &mut w[..nn], &mut scratch);
             }
             index += 1;
         }
@@ -783,6 +822,58 @@ mod tests {
         let c = model.horizon(0.15, HorizonVariant::Continuous).unwrap();
         assert_eq!(d.steps, 15);
         assert!((&d.p - &c.p).amax() < 1e-8 && (&d.q - &c.q).amax() < 1e-8);
+    }
+
+    /// The shipped crane's basis (its `sin` and `cos` shared with the input term
+    /// `F*cos(theta)`), states and inputs.
+    fn crane_basis() -> (Basis, Vec<String>, Vec<String>) {
+        let path = format!("{}/config/overhead_crane.yaml", env!("CARGO_MANIFEST_DIR"));
+        let cfg = crate::config::Config::load(std::path::Path::new(&path)).unwrap();
+        let (st, inp) = (cfg.plant.states, cfg.plant.inputs);
+        (Basis::new(&cfg.koopman.basis, &st, &inp).unwrap(), st, inp)
+    }
+
+    /// `relift_inputs` after a lift at another input is the lift at this one, bit for bit.
+    #[test]
+    fn relift_inputs_is_the_lift_at_the_new_input() {
+        let (basis, _, _) = crane_basis();
+        assert_eq!(basis.n_input_terms(), 1);
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let (mut z, mut want, mut scratch) = ([0.0; 9], [0.0; 9], [0.0; 1]);
+        for _ in 0..200 {
+            let mut xu: Vec<f64> = (0..5).map(|_| rng.random_range(-3.0..3.0)).collect();
+            basis.lift(&xu, &mut z);
+            xu[4] = rng.random_range(-50.0..50.0);
+            basis.relift_inputs(&xu, &mut z, &mut scratch);
+            basis.lift(&xu, &mut want);
+            assert_eq!(z.map(f64::to_bits), want.map(f64::to_bits));
+        }
+    }
+
+    /// The fit of trajectories (each next snapshot's lift taken from the last one's `z'`) is the
+    /// fit of the same snapshots each lifted on its own (one segment per snapshot), bit for bit.
+    #[test]
+    fn fit_of_trajectories_is_the_fit_of_single_snapshots() {
+        let (basis, st, inp) = crane_basis();
+        let mut rng = ChaCha8Rng::seed_from_u64(32);
+        let (mut whole, mut single) = (Dataset::new(4, 1), Dataset::new(4, 1));
+        for _ in 0..3 {
+            let mut x: Vec<f64> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+            whole.begin_segment(&x);
+            for _ in 0..50 {
+                let u = [rng.random_range(-50.0..50.0)];
+                let xn: Vec<f64> = x.iter().map(|v| v + rng.random_range(-0.1..0.1)).collect();
+                whole.push(&u, &xn);
+                single.begin_segment(&x);
+                single.push(&u, &xn);
+                x = xn;
+            }
+        }
+        let settings = FitSettings { ridge: 1e-8 };
+        let a = fit(&basis, &whole, 0.01, &st, &inp, &settings).unwrap();
+        let b = fit(&basis, &single, 0.01, &st, &inp, &settings).unwrap();
+        let bits = |m: &DMatrix<f64>| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!((bits(&a.a), bits(&a.b)), (bits(&b.a), bits(&b.b)));
     }
 
     #[test]
