@@ -1,7 +1,7 @@
 //! Benchmarks of the numeric core on the paper's examples: one KNR tick, one model-based NR
-//! tick, an EDMD fit on 2000 snapshots, one update of the recursive learner beside the batch
-//! refit of the same 2000-pair window (and the rebuild's solve), and whole paper runs
-//! (identification included).
+//! tick, the paper's trials (2000 snapshots) and an EDMD fit of them, one update of the
+//! recursive learner beside the batch refit of the same 2000-pair window (and the rebuild's
+//! solve), and whole paper runs (identification included).
 //!
 //! Run: `cargo bench --bench core`. Figures go to BENCHMARKS.md as measured.
 
@@ -44,7 +44,7 @@ fn ticks(c: &mut Criterion) {
 }
 
 fn edmd(c: &mut Criterion) {
-    for name in ["van_der_pol", "diff_drive"] {
+    for name in ["van_der_pol", "overhead_crane", "diff_drive"] {
         let cfg = example(name);
         let plant = cfg.plant.build();
         // 10 trials x 2 s at 100 Hz = 2000 snapshot pairs
@@ -55,6 +55,9 @@ fn edmd(c: &mut Criterion) {
         let settings = FitSettings {
             ridge: cfg.koopman.ridge,
         };
+        c.bench_function(&format!("trials_2000/{name}"), |b| {
+            b.iter(|| sim::collect_trials(&cfg, &*plant, &mut sim::run_rng(1, 0)))
+        });
         c.bench_function(&format!("edmd_fit_2000/{name}"), |b| {
             b.iter(|| {
                 koopman::fit(
