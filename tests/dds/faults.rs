@@ -147,9 +147,12 @@ fn stopping_the_plant_gives_the_safe_command_and_restarting_resumes() {
         "safe status {delay:.4} s after the last state (bound: timeout {timeout} + period {period} + 5 ms); seen here {seen:.4} s after; message: {}",
         s.message
     );
+    // the states are best effort: the last one this test saw may not have reached the
+    // controller (seen once in CI on a loaded VM: safe 0.492 s after it), whose own last state
+    // is then a period older, so the lower bound allows one period
     assert!(
-        delay > timeout,
-        "safe after {delay} s, before the {timeout} s timeout"
+        delay > timeout - period,
+        "safe after {delay} s, before the {timeout} s timeout less one period {period}"
     );
     assert!(delay <= bound, "{delay} > {bound}");
     assert!(s.message.contains("stale"), "{}", s.message);
@@ -431,18 +434,24 @@ impl Rule {
     }
 }
 
-/// Wait (up to 10 s) until the network interface `name` of this namespace is up.
-fn wait_for_link(name: &str) {
-    let up = poll(Duration::from_secs(10), Duration::from_millis(20), || {
+/// Wait (up to 10 s) until the network interface `name` of this namespace is up (`up`), or
+/// gone (`!up`).
+fn wait_for_link(name: &str, up: bool) {
+    let done = poll(Duration::from_secs(10), Duration::from_millis(20), || {
         let out = std::process::Command::new("ip")
             .args(["-br", "link", "show", name])
             .output()
             .ok()?;
-        String::from_utf8_lossy(&out.stdout)
-            .contains("LOWER_UP")
-            .then_some(())
+        let is_up =
+            out.status.success() && String::from_utf8_lossy(&out.stdout).contains("LOWER_UP");
+        let gone = !out.status.success();
+        (if up { is_up } else { gone }).then_some(())
     });
-    assert!(up.is_some(), "{name} never came up");
+    assert!(
+        done.is_some(),
+        "{name} never came {}",
+        if up { "up" } else { "down" }
+    );
 }
 
 impl Drop for Rule {
@@ -486,7 +495,7 @@ fn packet_loss_cpu_hogs_and_a_second_host_keep_the_loop_tracking() {
             // this host's end must exist before the controller's participant lists its
             // interfaces, or it neither joins the link's multicast nor advertises its address
             let n = link[link.iter().position(|a| *a == "--link").unwrap() + 1];
-            wait_for_link(&format!("knr{n}-a"));
+            wait_for_link(&format!("knr{n}-a"), true);
         }
         let sum = dir.path().join(format!("{tag}.json"));
         let log = dir.path().join(format!("{tag}_c.log"));
@@ -520,6 +529,12 @@ fn packet_loss_cpu_hogs_and_a_second_host_keep_the_loop_tracking() {
         let j = |h: std::thread::ScopedJoinHandle<'_, serde_json::Value>| h.join().unwrap();
         (j(base), j(veth), j(veth_loss))
     });
+    // the kernel removes a veth pair some time after its far namespace went with the plant;
+    // a participant started meanwhile lists the vanishing address and fails to bind a sender
+    // to it (EADDRNOTAVAIL, seen once in CI), so the next runs wait for both links to go
+    for n in [1, 2] {
+        wait_for_link(&format!("knr{n}-a"), false);
+    }
     let cases: Vec<(&str, serde_json::Value)> = vec![
         (
             "the plant on a second host (veth), beside the run without faults",
