@@ -156,6 +156,45 @@ pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
     }
 }
 
+/// How many bytes of a thread's name the kernel keeps (`TASK_COMM_LEN` less its NUL): what
+/// `/proc/self/task/*/comm` shows and [`set_realtime_named`] matches.
+pub const THREAD_NAME_MAX: usize = 15;
+
+/// Put every thread of this process whose name starts with `prefix` (at most
+/// [`THREAD_NAME_MAX`] bytes) at `SCHED_FIFO` `priority` (1-99), by thread id from
+/// `/proc/self/task`; returns how many. For threads a library spawns where the node cannot
+/// set their policy itself, such as the middleware's event loop that delivers the loop's
+/// states. The first refusal is returned (the threads before it keep the policy).
+pub fn set_realtime_named(prefix: &str, priority: i32) -> Result<usize, std::io::Error> {
+    debug_assert!(
+        prefix.len() <= THREAD_NAME_MAX,
+        "{prefix:?}: longer than a thread name"
+    );
+    let param = libc::sched_param {
+        sched_priority: priority.clamp(1, 99),
+    };
+    let mut n = 0;
+    for entry in std::fs::read_dir("/proc/self/task")? {
+        let path = entry?.path();
+        // a thread that ended meanwhile has no comm to read: not one of ours to set
+        let Ok(name) = std::fs::read_to_string(path.join("comm")) else {
+            continue;
+        };
+        let tid = path
+            .file_name()
+            .and_then(|f| f.to_str()?.parse::<libc::pid_t>().ok());
+        let Some(tid) = tid.filter(|_| name.trim_end_matches('\n').starts_with(prefix)) else {
+            continue;
+        };
+        // SAFETY: tid is a thread of this process; param is a valid sched_param.
+        if unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        n += 1;
+    }
+    Ok(n)
+}
+
 /// Run the calling thread only when a CPU is otherwise idle (`SCHED_IDLE`): any other thread
 /// that wakes preempts it at once. For work that may lag but must never delay a tick, such as
 /// the recorder's writer. Falls back to [`set_background`] if refused.
@@ -216,6 +255,44 @@ pub fn return_large_allocations() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A thread found by its name gets the policy; the others keep theirs. Where the OS
+    /// refuses `SCHED_FIFO` (no `CAP_SYS_NICE`, no `rtprio` limit) the error is the OS's.
+    #[test]
+    fn a_thread_named_by_prefix_gets_fifo_and_the_others_keep_their_policy() {
+        let policy = |tid: libc::pid_t| unsafe { libc::sched_getscheduler(tid) };
+        let tid = || unsafe { libc::syscall(libc::SYS_gettid) as libc::pid_t };
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let named = std::thread::Builder::new()
+            .name("knr-test-rt-named-thread".into())
+            .spawn(move || {
+                tx.send(tid()).unwrap();
+                done_rx.recv().unwrap();
+            })
+            .unwrap();
+        let other = tid();
+        let named_tid = rx.recv().unwrap();
+        assert_eq!(policy(named_tid), libc::SCHED_OTHER);
+        match set_realtime_named("knr-test-rt-na", 7) {
+            Ok(n) => {
+                assert_eq!(n, 1);
+                assert_eq!(policy(named_tid), libc::SCHED_FIFO);
+                let mut p = libc::sched_param { sched_priority: 0 };
+                assert_eq!(unsafe { libc::sched_getparam(named_tid, &mut p) }, 0);
+                assert_eq!(p.sched_priority, 7);
+            }
+            Err(e) => assert_eq!(e.raw_os_error(), Some(libc::EPERM), "{e}"),
+        }
+        assert_eq!(
+            policy(other),
+            libc::SCHED_OTHER,
+            "the caller keeps its policy"
+        );
+        assert_eq!(set_realtime_named("no-such-thread", 7).unwrap(), 0);
+        done_tx.send(()).unwrap();
+        named.join().unwrap();
+    }
 
     #[test]
     fn a_thread_pinned_to_one_cpu_reports_that_cpu_and_an_impossible_cpu_is_refused() {

@@ -317,7 +317,12 @@ fn realtime_settings_are_applied_or_refused_by_name() {
     assert!(ok, "{err}");
     let s = crate::common::summary(&summary);
     let rt = &s["details"]["realtime"];
-    for k in ["thread_priority", "cpu_affinity", "lock_memory"] {
+    for k in [
+        "thread_priority",
+        "dds_thread_priority",
+        "cpu_affinity",
+        "lock_memory",
+    ] {
         assert_eq!(rt[k], "off", "{k}: {rt}");
     }
     let cpu = *knr::rt::affinity().unwrap().last().unwrap();
@@ -336,6 +341,8 @@ fn realtime_settings_are_applied_or_refused_by_name() {
     eprintln!("realtime: {rt}");
     for (k, granted) in [
         ("thread_priority", "SCHED_FIFO 10".to_string()),
+        // the DDS event loop's thread, which delivers the states, at the loop's priority
+        ("dds_thread_priority", "SCHED_FIFO 10".to_string()),
         ("cpu_affinity", format!("[{cpu}]")),
         ("lock_memory", "locked".to_string()),
     ] {
