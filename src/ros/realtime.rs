@@ -9,9 +9,10 @@
 //! the datagrams and hands the loop its states. Why: left at the normal policy under
 //! `SCHED_FIFO` loops, it ran only when they left a CPU free, so the states a loop waited for
 //! queued behind the loops themselves (`knr controller --instances 100` beside `knr plant
-//! --instances 100`, both at `SCHED_FIFO 80`: state age p99 16-27 ms and median settled MSE
-//! 1.9e-7 / 6.5e-7, against 2.1-6.8 ms and 7.1e-9 / 8.9e-9 with it; BENCHMARKS.md). ros2_control
-//! users do the same for their middleware's receive threads (Cyclone DDS's `Threads` setting).
+//! --instances 100`, both at `SCHED_FIFO 80`, six alternating pairs: state age p99 17.6-29.7
+//! ms and median settled MSE 1.9e-8 to 1.9e-6 without it, 1.9-9.5 ms and 6.3e-9 to 6.0e-8 with
+//! it; BENCHMARKS.md). RustDDS has no hook for its threads' policy, so the thread is found by
+//! its name. Cyclone DDS users set the same for its receive threads (its `Threads` setting).
 
 use crate::config::Config;
 use crate::rt::{self, RtOutcome, RtSettings};

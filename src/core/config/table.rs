@@ -178,7 +178,7 @@ pub static PARAMS: &[ParamDef] = &[
     def("controller.trigger", Kind::Choice(variants::<Trigger>), Fallback::Text("timer"), "",
         Range::Any, false, "what starts a tick: the steady timer, or each new state"),
     def("controller.thread_priority", Kind::Int, Fallback::Int(0), "", Range::IntIn(0, 99), false,
-        "`SCHED_FIFO` priority of the nodes' ticker and loop threads, 0 = off (ros2_control_node's `thread_priority`)"),
+        "`SCHED_FIFO` priority of the nodes' ticker and loop threads and of RustDDS's event loop, 0 = off (ros2_control_node's `thread_priority`)"),
     def("controller.cpu_affinity", Kind::Ints, Fallback::Unset("any CPU"), "", Range::NonNegative,
         false, "CPUs the nodes' ticker and loop threads run on (ros2_control_node's `cpu_affinity`)"),
     def("controller.lock_memory", Kind::Bool, Fallback::Bool(false), "", Range::Any, false,
