@@ -140,13 +140,18 @@ pub fn lock_memory() -> Result<(), std::io::Error> {
     }
 }
 
+/// The `SCHED_FIFO` parameter for `priority`, brought into the policy's range 1-99.
+fn fifo_param(priority: i32) -> libc::sched_param {
+    libc::sched_param {
+        sched_priority: priority.clamp(1, 99),
+    }
+}
+
 /// Ask for `SCHED_FIFO` at `priority` (1-99) for the calling thread. Needs `CAP_SYS_NICE` or an
 /// `rtprio` limit (e.g. `/etc/security/limits.d`), as ros2_control's real-time threads do;
 /// returns the OS error otherwise and the thread keeps its normal policy.
 pub fn set_realtime(priority: i32) -> Result<(), std::io::Error> {
-    let param = libc::sched_param {
-        sched_priority: priority.clamp(1, 99),
-    };
+    let param = fifo_param(priority);
     // SAFETY: pthread_self() is the calling thread; param is a valid sched_param.
     let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
     if rc == 0 {
@@ -170,9 +175,7 @@ pub fn set_realtime_named(prefix: &str, priority: i32) -> Result<usize, std::io:
         prefix.len() <= THREAD_NAME_MAX,
         "{prefix:?}: longer than a thread name"
     );
-    let param = libc::sched_param {
-        sched_priority: priority.clamp(1, 99),
-    };
+    let param = fifo_param(priority);
     let mut n = 0;
     for entry in std::fs::read_dir("/proc/self/task")? {
         let path = entry?.path();
